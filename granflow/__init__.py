@@ -1,0 +1,70 @@
+"""granflow: dense granular drainage in silos and hoppers.
+
+One labelled xarray data model for experiments and simulations, model
+backends registered through pluggy, shared comparison metrics, an xarray
+accessor (``ds.granflow``) and CF-compliant netCDF archives.
+"""
+
+from __future__ import annotations
+
+from granflow import accessor as _accessor  # registers ds.granflow
+from granflow import scenes
+from granflow._hooks import hookimpl
+from granflow._version import __version__
+from granflow.exceptions import (
+    ConvergenceError,
+    FitError,
+    GranflowError,
+    GranflowPluginWarning,
+    GranflowWarning,
+    ModelNotFoundError,
+    ParameterError,
+    PluginConflictError,
+    PluginError,
+    SceneError,
+    SchemaError,
+    ToleranceError,
+)
+from granflow.geometry import Geometry, Hopper, Silo
+from granflow.io import open_dataset, to_netcdf
+from granflow.model import Estimate, ModelBackend, ParameterSpec
+from granflow.plugin_manager import refresh_models
+from granflow.scene import OBSERVABLES, Scene
+from granflow.schema import field_dataset, tracks_dataset, validate
+from granflow.solve import models, solve
+
+del _accessor
+
+__all__ = [
+    "OBSERVABLES",
+    "ConvergenceError",
+    "Estimate",
+    "FitError",
+    "Geometry",
+    "GranflowError",
+    "GranflowPluginWarning",
+    "GranflowWarning",
+    "Hopper",
+    "ModelBackend",
+    "ModelNotFoundError",
+    "ParameterError",
+    "ParameterSpec",
+    "PluginConflictError",
+    "PluginError",
+    "Scene",
+    "SceneError",
+    "SchemaError",
+    "Silo",
+    "ToleranceError",
+    "__version__",
+    "field_dataset",
+    "hookimpl",
+    "models",
+    "open_dataset",
+    "refresh_models",
+    "scenes",
+    "solve",
+    "to_netcdf",
+    "tracks_dataset",
+    "validate",
+]
