@@ -90,7 +90,10 @@ def _base_attrs(kind: str, scene: Scene | Mapping[str, Any]) -> dict[str, Any]:
     if isinstance(scene, Scene):
         scene_attrs = scene.to_attrs()
     elif isinstance(scene, Mapping):
-        scene_attrs = Scene.from_attrs(scene).to_attrs()
+        try:
+            scene_attrs = Scene.from_attrs(scene).to_attrs()
+        except ValueError as exc:
+            raise SchemaError(str(exc)) from None
     else:
         msg = (
             "scene must be a granflow.Scene (or its attributes), "
