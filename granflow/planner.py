@@ -10,6 +10,7 @@ a model restrict the candidates to backends that accept them all.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -75,6 +76,11 @@ def plan(scene: Scene, **params: Any) -> Plan:
             est = backend.estimate(scene, **checked)
         except GranflowError as exc:
             candidates[name] = f"cannot estimate: {exc}"
+            continue
+        except Exception as exc:  # a plugin's bug must not stop the others
+            if os.environ.get("GRANFLOW_STRICT_PLUGINS", "") in {"1", "true", "yes", "on"}:
+                raise
+            candidates[name] = f"estimate failed ({type(exc).__name__}: {exc})"
             continue
         candidates[name] = est
     estimates = {n: e for n, e in candidates.items() if isinstance(e, Estimate)}

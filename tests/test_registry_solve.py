@@ -47,7 +47,7 @@ class Plug(ModelBackend):
         return ds
 
     def estimate(self, scene, /, *, scale, label, n):
-        return Estimate(seconds=1e-4, error=0.5, method="plug", reason="cheap and rough")
+        return Estimate(seconds=1e-9, error=0.5, method="plug", reason="cheap and rough")
 
 
 class Exact(Plug):
@@ -61,7 +61,7 @@ class Exact(Plug):
         return ds
 
     def estimate(self, scene, /):
-        return Estimate(seconds=1e-2, error=1e-9, method="exact", reason="exact")
+        return Estimate(seconds=1e-8, error=1e-9, method="exact", reason="exact")
 
 
 def test_solve_stamps_provenance(register_backend, silo_scene):

@@ -63,7 +63,7 @@ class ModelBackendConformance:
         return backend
 
     def test_capabilities_are_well_formed(self, backend: ModelBackend) -> None:
-                assert re.fullmatch(r"[a-z][a-z0-9_]*", backend.name)
+        assert re.fullmatch(r"[a-z][a-z0-9_]*", backend.name)
         assert backend.description, "describe the backend in one line"
         assert set(backend.observables) <= set(OBSERVABLES)
         for spec in backend.parameters:
