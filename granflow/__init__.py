@@ -8,9 +8,10 @@ accessor (``ds.granflow``) and CF-compliant netCDF archives.
 from __future__ import annotations
 
 from granflow import accessor as _accessor  # registers ds.granflow
-from granflow import scenes
+from granflow import metrics, plots, scenes
 from granflow._hooks import hookimpl
 from granflow._version import __version__
+from granflow.compare import compare
 from granflow.exceptions import (
     ConvergenceError,
     FitError,
@@ -25,6 +26,7 @@ from granflow.exceptions import (
     SchemaError,
     ToleranceError,
 )
+from granflow.fitting import fit_b, predict
 from granflow.geometry import Geometry, Hopper, Silo
 from granflow.io import open_dataset, to_netcdf
 from granflow.model import Estimate, ModelBackend, ParameterSpec
@@ -57,10 +59,15 @@ __all__ = [
     "Silo",
     "ToleranceError",
     "__version__",
+    "compare",
     "field_dataset",
+    "fit_b",
     "hookimpl",
+    "metrics",
     "models",
     "open_dataset",
+    "plots",
+    "predict",
     "refresh_models",
     "scenes",
     "solve",

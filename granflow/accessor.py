@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import xarray as xr
 
@@ -51,3 +52,67 @@ class GranflowAccessor:
         from granflow.metrics import variance
 
         return variance(self._ds)
+
+    def fit_b(
+        self, z: Any = None, *, model: str = "kinematic", joint: bool = False,
+        bounds: tuple[float, float] | None = None, **fixed_params: Any,
+    ) -> xr.Dataset:
+        """Fit a model's parameter per height (:func:`granflow.fit_b`)."""
+        from granflow.fitting import fit_b
+
+        return fit_b(self._ds, z, model=model, joint=joint, bounds=bounds, **fixed_params)
+
+    def predict(self, z_from: float, z_to: float, *, model: str = "kinematic",
+                **kwargs: Any) -> xr.Dataset:
+        """Profile at ``z_to`` with the parameter fitted at ``z_from`` (:func:`granflow.predict`)."""
+        from granflow.fitting import predict
+
+        return predict(self._ds, z_from, z_to, model=model, **kwargs)
+
+    def b_from_variance(self, z_max: float) -> xr.Dataset:
+        """b from the slope of ``<x^2>_v`` (:func:`granflow.metrics.b_from_variance`)."""
+        from granflow.metrics import b_from_variance
+
+        return b_from_variance(self._ds, z_max)
+
+    def local_b(self, threshold: float = 0.05) -> xr.DataArray:
+        """``u / (dv/dx)`` per cell (:func:`granflow.metrics.local_b`)."""
+        from granflow.metrics import local_b
+
+        return local_b(self._ds, threshold)
+
+    def phi_estimate(self, bins: Any = 10, **kwargs: Any) -> xr.Dataset:
+        """Binned local b against ``v/v*`` (:func:`granflow.metrics.phi_estimate`)."""
+        from granflow.metrics import phi_estimate
+
+        return phi_estimate(self._ds, bins, **kwargs)
+
+    def flow_rate(self, rows: int = 3) -> xr.Dataset:
+        """``v*`` and ``Q`` from the plug rows (:func:`granflow.metrics.flow_rate`)."""
+        from granflow.metrics import flow_rate
+
+        return flow_rate(self._ds, rows)
+
+    def shocks(self) -> xr.Dataset:
+        """Largest relative jump of ``v`` between neighbours (:func:`granflow.metrics.shocks`)."""
+        from granflow.metrics import shocks
+
+        return shocks(self._ds)
+
+    def compare(self, other: xr.Dataset, *, var: str = "v") -> xr.Dataset:
+        """Per-height errors against another field (:func:`granflow.compare`)."""
+        from granflow.compare import compare
+
+        return compare(self._ds, other, var=var)
+
+    def plot(self, kind: str = "field", **kwargs: Any) -> Any:
+        """A figure: ``kind`` in ``field``, ``profiles``, ``variance``, ``local_b``."""
+        from granflow import plots
+
+        kinds = ("field", "profiles", "variance", "local_b")
+        if kind not in kinds:
+            from granflow.exceptions import ParameterError
+
+            msg = f"plot kind must be one of {', '.join(kinds)}, got {kind!r}"
+            raise ParameterError(msg)
+        return getattr(plots, f"plot_{kind}")(self._ds, **kwargs)
