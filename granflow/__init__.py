@@ -8,7 +8,7 @@ accessor (``ds.granflow``) and CF-compliant netCDF archives.
 from __future__ import annotations
 
 from granflow import accessor as _accessor  # registers ds.granflow
-from granflow import metrics, plots, scenes
+from granflow import ingest, linking, metrics, plots, plots_tracks, scenes, tracks
 from granflow._hooks import hookimpl
 from granflow._version import __version__
 from granflow.compare import compare
@@ -28,7 +28,9 @@ from granflow.exceptions import (
 )
 from granflow.fitting import fit_b, predict
 from granflow.geometry import Geometry, Hopper, Silo
+from granflow.ingest import tracks_from_arrays, tracks_from_dataframe, tracks_to_dataframe
 from granflow.io import open_dataset, to_netcdf
+from granflow.linking import link
 from granflow.model import Estimate, ModelBackend, ParameterSpec
 from granflow.plugin_manager import refresh_models
 from granflow.scene import OBSERVABLES, Scene
@@ -63,15 +65,23 @@ __all__ = [
     "field_dataset",
     "fit_b",
     "hookimpl",
+    "ingest",
+    "link",
+    "linking",
     "metrics",
     "models",
     "open_dataset",
     "plots",
+    "plots_tracks",
     "predict",
     "refresh_models",
     "scenes",
     "solve",
     "to_netcdf",
+    "tracks",
     "tracks_dataset",
+    "tracks_from_arrays",
+    "tracks_from_dataframe",
+    "tracks_to_dataframe",
     "validate",
 ]

@@ -116,3 +116,50 @@ class GranflowAccessor:
             msg = f"plot kind must be one of {', '.join(kinds)}, got {kind!r}"
             raise ParameterError(msg)
         return getattr(plots, f"plot_{kind}")(self._ds, **kwargs)
+
+    # -- tracks (granflow.tracks, granflow.ingest, granflow.plots_tracks) ----------
+    def to_field(self, cell: float | None = None) -> xr.Dataset:
+        """Bin the tracks into a mean-flow field (:func:`granflow.tracks.to_field`)."""
+        from granflow.tracks import to_field
+
+        return to_field(self._ds, cell)
+
+    def ensemble_mean(self) -> xr.Dataset:
+        """Average a per-run field over runs (:func:`granflow.tracks.ensemble_mean`)."""
+        from granflow.tracks import ensemble_mean
+
+        return ensemble_mean(self._ds)
+
+    def diffusion(self, **kwargs: Any) -> xr.Dataset:
+        """Random-displacement MSD vs lag and distance fallen (:func:`granflow.tracks.diffusion`)."""
+        from granflow.tracks import diffusion
+
+        return diffusion(self._ds, **kwargs)
+
+    def peclet(self, *, b: float | None = None, fallen_min: float | None = None,
+               **diffusion_kwargs: Any) -> xr.Dataset:
+        """Pe, b_p and w (:func:`granflow.tracks.peclet`); on tracks, runs diffusion() first."""
+        from granflow.tracks import diffusion, peclet
+
+        ds = self._ds
+        if ds.attrs.get("granflow_result") != "diffusion":
+            ds = diffusion(ds, **diffusion_kwargs)
+        return peclet(ds, b=b, fallen_min=fallen_min)
+
+    def to_trackpy(self, **kwargs: Any) -> Any:
+        """The tracks as a trackpy DataFrame (:func:`granflow.ingest.tracks_to_dataframe`)."""
+        from granflow.ingest import tracks_to_dataframe
+
+        return tracks_to_dataframe(self._ds, **kwargs)
+
+    def plot_trajectories(self, **kwargs: Any):  # type: ignore[no-untyped-def]
+        """Trajectories over the container (:func:`granflow.plots_tracks.plot_trajectories`)."""
+        from granflow.plots_tracks import plot_trajectories
+
+        return plot_trajectories(self._ds, **kwargs)
+
+    def plot_msd(self, **kwargs: Any):  # type: ignore[no-untyped-def]
+        """MSD vs distance fallen of a diffusion() result (:func:`granflow.plots_tracks.plot_msd`)."""
+        from granflow.plots_tracks import plot_msd
+
+        return plot_msd(self._ds, **kwargs)

@@ -54,7 +54,8 @@ def require_kind(ds: xr.Dataset, kind: str, what: str) -> None:
     how = {
         "field": "build one with granflow.field_dataset(...), granflow.solve(scene, ...) or "
         "tracks.granflow.to_field()",
-        "tracks": "build one with granflow.tracks_dataset(...) or a particle backend",
+        "tracks": "build one with granflow.tracks_dataset(...), granflow.tracks_from_dataframe(...), "
+        "granflow.link(...) or a particle backend (granflow.solve with observables=('tracks',))",
     }[kind]
     msg = f"{what} needs a granflow {kind} dataset, got granflow_kind={got!r}; {how}"
     raise SchemaError(msg)

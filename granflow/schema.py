@@ -54,7 +54,7 @@ TRACKS_DIMS = ("run", "particle", "time")
 
 #: Coordinate conventions.
 COORDS: dict[str, dict[str, Any]] = {
-    "x": {"units": "m", "long_name": "horizontal position from the orifice centre line",
+    "x": {"units": "m", "long_name": "horizontal position from the container centre line",
           "axis": "X"},
     "z": {"units": "m", "long_name": "height above the orifice plane", "positive": "up",
           "axis": "Z"},
@@ -282,8 +282,8 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
     SchemaError
         Listing each problem: missing variable, wrong dims, missing or wrong
         units, non-monotonic or NaN coordinates, negative ``v`` beyond
-        round-off (or beyond 3 standard errors when ``v_std`` and ``count``
-        are present), missing scene attributes, unknown schema version.
+        round-off (or beyond 6 standard errors when ``v_std`` and ``count``
+        are present; cells with fewer than 4 samples are not checked), missing scene attributes, unknown schema version.
     """
     if not isinstance(ds, xr.Dataset):
         msg = f"expected an xarray.Dataset, got {type(ds).__name__}"
@@ -412,7 +412,11 @@ def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
         n = np.asarray(ds["count"].broadcast_like(ds["v"]).values, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             stderr = np.where(n > 0, std / np.sqrt(np.maximum(n, 1.0)), 0.0)
-        allowed = allowed + 3.0 * np.nan_to_num(stderr)
+        # measured fields: zero-mean stagnant cells scatter both ways; allow 6
+        # standard errors (chance 1e-9 per cell) and skip cells too sparse to
+        # estimate their spread
+        allowed = allowed + 6.0 * np.nan_to_num(stderr)
+        allowed[n < 4] = np.inf
     bad = np.isfinite(v) & (v < -allowed)
     if np.any(bad):
         worst = float(np.min(v[bad]))
