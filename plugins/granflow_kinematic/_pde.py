@@ -1,0 +1,297 @@
+"""Finite-difference solver for the Kinematic Model ``psi_z = b psi_xx``.
+
+Units: lengths in m, ``Q`` in m^2/s, ``b`` in m, velocities in m/s.
+
+Formulation
+-----------
+The channel ``|x| <= Lz(z)/2`` (silo: ``Lz = L``; hopper:
+``Lz = min(L, W + 2 z cot(theta))``) is mapped onto a fixed interval by
+``eta = x / Lz(z)``.  Writing ``psi(x, z) = phi(eta, z)`` and using
+``d eta/dz |_x = -eta Lz'/Lz`` gives
+
+    phi_z = psi_z + psi_x * (dx/dz)|_eta = b psi_xx + eta Lz' psi_x
+          = (b / Lz^2) phi_etaeta + eta (Lz'/Lz) phi_eta,
+
+with Dirichlet data ``phi = -Q/2, +Q/2`` at ``eta = -1/2, +1/2``.  (The sign:
+the walls move outward as z grows, so a fixed-eta point moves outward in x and
+sees the profile that sits at larger x, hence ``+eta Lz'/Lz phi_eta``.)  For a
+symmetric scene (orifice centred) psi is odd in x and only ``eta in [0, 1/2]``
+is solved, with ``phi(0) = 0``.
+
+Discretisation: second-order finite differences on a fixed, piecewise-uniform
+grid in eta whose nodes include the orifice edges (silo), Crank-Nicolson in z
+with the operator taken at the step midpoint (implicit midpoint rule, second
+order also for the z-dependent hopper operator), started by backward-Euler
+sub-steps replacing the first step (Rannacher; ``n_be = 4`` quarter steps by
+default) so the kink or jump of the orifice data does not ring.
+Steps are uniform in the stretched variable
+
+    sigma(z) = ln(1 + z/z_s) + kappa ln(Lz(z)/W),
+
+so they grow geometrically once the solution has smoothed, and shrink while a
+hopper funnel widens quickly; every requested height and the kink height
+``z_t`` are step end points.  One tridiagonal (Thomas) solve per step, compiled
+with numba (``_kernels.march``).
+
+Output: psi at the requested abscissae by a monotone cubic Hermite
+interpolant whose nodal slopes are the second-order finite-difference
+``v = psi_x`` limited to ``[0, 3 delta]`` (de Boor-Swartz box), so ``v`` (its
+derivative) is >= 0, second-order accurate, and integrates to exactly
+``psi(right) - psi(left) = Q``.  ``u = b psi_xx`` comes from five-point
+second differences at the nodes (walls: ``u = -+ v Lz'/2``, the
+wall-tangency condition) and a cubic Hermite interpolant; its accuracy is
+not tolerance-controlled (typically 10-100x the error of v).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Geometry", "PDEResult", "solve_level", "make_grid", "make_steps", "default_params"]
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Scene for the PDE.
+
+    kind: 0 flat silo, 1 hopper (funnel then vertical walls), 2 vertical
+    channel of width W (hopper at 90 degrees; handled by the caller).
+    L, W, xc, b, Q in SI units; cot = 1/tan(theta); zt kink height (m).
+    """
+
+    kind: int
+    L: float
+    W: float
+    xc: float
+    b: float
+    Q: float
+    cot: float = 0.0
+    zt: float = math.inf
+
+    @property
+    def symmetric(self) -> bool:
+        return self.xc == 0.0
+
+    def width(self, z: np.ndarray | float, below: bool = True) -> np.ndarray:
+        """Channel width Lz (m) at z."""
+        z = np.asarray(z, dtype=float)
+        if self.kind == 0:
+            return np.full(z.shape, self.L)
+        return np.minimum(self.L, self.W + 2.0 * z * self.cot)
+
+    def dwidth(self, z: np.ndarray | float) -> np.ndarray:
+        """dLz/dz on the lower side of z (funnel side at z = zt)."""
+        z = np.asarray(z, dtype=float)
+        if self.kind == 0:
+            return np.zeros(z.shape)
+        return np.where(z <= self.zt, 2.0 * self.cot, 0.0)
+
+
+@dataclass
+class PDEResult:
+    """Fields at requested heights/abscissae plus resolution data."""
+
+    psi: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    x_left: np.ndarray
+    x_right: np.ndarray
+    n_cells: int
+    n_steps: int
+    flux_rel_error: float
+    min_delta: float
+    extra: dict = field(default_factory=dict)
+
+
+def make_grid(g: Geometry, level: int, n0: int = 16) -> np.ndarray:
+    """Nodes in eta (dimensionless); half interval [0, 1/2] if symmetric.
+
+    For a silo the orifice edges are nodes.  Each segment between break
+    points gets ``c = max(1, round(length / h0))`` base cells (``h0`` =
+    half-width / ``n0``).  The nodes are the images of a uniform grid (``c *
+    level`` cells per segment) under a smooth monotone map (C1 cubic Hermite
+    through the break points, slopes the harmonic means of the neighbouring
+    base spacings): the spacing varies smoothly, so the three-point scheme
+    keeps its second-order truncation error also at the break points, and
+    levels s and 2s are nested.
+    """
+    lo = 0.0 if g.symmetric else -0.5
+    if g.kind == 0:
+        pts = [lo, 0.5]
+        for e in ((g.xc - 0.5 * g.W) / g.L, (g.xc + 0.5 * g.W) / g.L):
+            if lo < e < 0.5:
+                pts.append(e)
+        pts = np.unique(np.array(pts))
+        # merge break points closer than 1e-6 base cells (a near-point orifice)
+        # (the two edges become the orifice centre, where the data take the
+        # mean of their one-sided limits)
+        tiny = 1e-6 * 0.5 / n0
+        inner = list(pts[1:-1])
+        if len(inner) == 2 and inner[1] - inner[0] <= tiny:
+            inner = [0.5 * (inner[0] + inner[1])]
+        inner = [e for e in inner if e - pts[0] > tiny and 0.5 - e > tiny]
+        pts = np.array([pts[0]] + inner + [0.5])
+    else:
+        pts = np.array([lo, 0.5])
+    h0 = 0.5 / n0
+    lens = np.diff(pts)
+    cells = np.maximum(1, np.round(lens / h0)).astype(int)
+    hseg = lens / cells  # base spacing per segment
+    # slopes d eta / d xi (xi in base cells) at the break points
+    sl = np.empty(pts.size)
+    sl[0], sl[-1] = hseg[0], hseg[-1]
+    sl[1:-1] = 2.0 * hseg[:-1] * hseg[1:] / (hseg[:-1] + hseg[1:])
+    parts = []
+    for i in range(lens.size):
+        m = int(cells[i]) * int(level)
+        t = np.arange(m) / m
+        c = cells[i]
+        h00 = (1 + 2 * t) * (1 - t) ** 2
+        h10 = t * (1 - t) ** 2
+        h01 = t * t * (3 - 2 * t)
+        h11 = t * t * (t - 1)
+        parts.append(h00 * pts[i] + h10 * c * sl[i] + h01 * pts[i + 1] + h11 * c * sl[i + 1])
+    parts.append(np.array([0.5]))
+    return np.concatenate(parts)
+
+
+def make_steps(g: Geometry, zout: np.ndarray, level: int, r0: float, zs: float,
+               kappa: float, n_be: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step end points (m), backward-Euler flags and output map.
+
+    ``zout``: sorted unique positive heights.  Steps are uniform in sigma on
+    each segment between consecutive break points (requested heights and the
+    kink): ``ceil(dsigma / r0)`` steps at level 1, ``level`` times as many at
+    higher levels (nested).  The first step is replaced by ``n_be``
+    backward-Euler sub-steps (Rannacher start-up).
+    """
+    from . import _kernels as K
+
+    zmax = float(zout[-1])
+    brk = zout
+    if g.kind == 1 and 0.0 < g.zt < zmax and not np.any(zout == g.zt):
+        brk = np.sort(np.append(zout, g.zt))
+    brk = np.concatenate(([0.0], brk))
+    zsteps, isend = K.build_steps(brk, int(level), float(r0), float(zs), float(kappa),
+                                  int(g.kind == 1), float(g.W), float(g.cot), float(g.L),
+                                  float(g.zt), int(n_be))
+    K_ = zsteps.size - 1
+    be = np.zeros(K_, dtype=np.bool_)
+    be[:n_be] = True
+    out_at = np.full(K_, -1, dtype=np.int64)
+    idx = np.searchsorted(zsteps, zout)
+    out_at[idx - 1] = np.arange(zout.size)
+    return zsteps, be, out_at
+
+
+def default_params(g: Geometry) -> tuple[float, float]:
+    """(z_s, kappa): stretching scales of the step sequence (m, -)."""
+    ell = g.W if g.W > 0 else g.L / 64.0
+    ell = min(ell, g.L)
+    zs = 0.2 * ell * ell / g.b
+    kappa = 1.0 if g.kind == 1 else 0.0
+    return zs, kappa
+
+
+def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: int = 16,
+                r0: float = 0.5, zs: float | None = None, kappa: float | None = None,
+                n_be: int = 4) -> PDEResult:
+    """One PDE run at a given resolution.
+
+    Parameters
+    ----------
+    g : Geometry
+    zreq : sorted heights (m), >= 0
+    x : sorted output abscissae (m)
+    level : refinement level (integer); levels s and 2s are nested in x and z
+    n0 : cells across the half channel at level 1
+    r0 : step in the stretched variable sigma at level 1
+    zs, kappa : stretching parameters (defaults from :func:`default_params`)
+    """
+    from . import _kernels as K
+
+    zs0, k0 = default_params(g)
+    zs = zs0 if zs is None else zs
+    kappa = k0 if kappa is None else kappa
+    zreq = np.asarray(zreq, dtype=float)
+    x = np.asarray(x, dtype=float)
+    Q, L, W = g.Q, g.L, g.W
+    eta, eta_f, phi0, w, start, w2 = _setup(g, int(level), int(n0))
+    nz = zreq.size
+    n_steps = 0
+    has0 = bool(zreq[0] == 0.0)
+    zpos = zreq[zreq > 0] if has0 else zreq
+    if zpos.size > 1 and not (zpos[1:] > zpos[:-1]).all():
+        zpos = np.unique(zpos)
+    if zpos.size:
+        zsteps, be, out_at = make_steps(g, zpos, level, r0, zs, kappa, n_be)
+        n_steps = zsteps.size - 1
+        sol = K.march(eta, phi0, zsteps, be, out_at, zpos.size, 1 if g.kind == 1 else 0,
+                      g.b, L, W, g.cot, g.zt)
+    if zpos.size == nz:
+        nrow = sol
+    else:
+        nrow = np.empty((nz, eta.size))
+        pos = np.searchsorted(zpos, zreq)
+        for i in range(nz):
+            nrow[i] = phi0 if zreq[i] == 0 else sol[pos[i]]
+    # full domain
+    if g.symmetric:
+        m = eta.size
+        phi_f = np.empty((nz, 2 * m - 1))
+        phi_f[:, m - 1:] = nrow
+        phi_f[:, :m - 1] = -nrow[:, :0:-1]
+    else:
+        phi_f = nrow
+    Lz = g.width(zreq)
+    dLz = g.dwidth(zreq)
+    nx = x.size
+    psi = np.empty((nz, nx))
+    v = np.empty((nz, nx))
+    u = np.empty((nz, nx))
+    flux, mind = K.postprocess(eta_f, np.ascontiguousarray(phi_f), w, start, w2, Lz, dLz,
+                               g.b, Q, x, psi, v, u)
+    if has0:
+        z0 = zreq == 0
+        u[z0] = np.where(np.isnan(u[z0]), np.nan, 0.0)
+        if g.kind == 0:
+            from ._series import initial_data
+            p_, v_, u_ = initial_data(x, Q, W, g.xc)
+            psi[z0], v[z0], u[z0] = p_, v_, u_
+    return PDEResult(psi=psi, v=v, u=u, x_left=-0.5 * Lz, x_right=0.5 * Lz,
+                     n_cells=int(eta.size - 1), n_steps=int(n_steps),
+                     flux_rel_error=float(flux.max()), min_delta=float(mind.min()),
+                     extra={"zs": zs, "kappa": kappa, "r0": r0, "level": level})
+
+
+_CACHE: dict = {}
+
+
+def _setup(g: Geometry, level: int, n0: int):
+    """Grid, mirrored grid, initial data and derivative weights (cached: they
+    depend only on the geometry and the level)."""
+    key = (g, level, n0)
+    got = _CACHE.get(key)
+    if got is None:
+        from . import _kernels as K
+
+        Q, L, W = g.Q, g.L, g.W
+        eta = make_grid(g, level, n0)
+        if g.kind == 0:
+            y = eta * L - g.xc
+            phi0 = 0.5 * Q * np.sign(y) if W == 0 else np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
+        else:
+            phi0 = Q * eta
+        phi0[0] = 0.0 if g.symmetric else -0.5 * Q
+        phi0[-1] = 0.5 * Q
+        eta_f = np.concatenate([-eta[:0:-1], eta]) if g.symmetric else eta
+        w, start = K.deriv_weights(eta_f)
+        w2 = K.deriv2_weights(eta_f, start)
+        for a in (eta, eta_f, phi0, w, start, w2):
+            a.flags.writeable = False
+        if len(_CACHE) > 256:
+            _CACHE.clear()
+        got = _CACHE[key] = (eta, eta_f, phi0, w, start, w2)
+    return got
