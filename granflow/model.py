@@ -104,7 +104,8 @@ class ParameterSpec:
             msg = f"{where} must be {self.allowed()}, got {value!r} of type {type(value).__name__}"
             raise ParameterError(msg)
         if self.type is int:
-            if float(value) != int(value):
+            integral = isinstance(value, int) or _is_np_integer(value) or float(value).is_integer()
+            if not integral:
                 msg = f"{where} must be an integer, got {value!r}"
                 raise ParameterError(msg)
             number: float | int = int(value)
@@ -126,6 +127,12 @@ def _is_np_number(value: Any) -> bool:
     import numpy as np
 
     return isinstance(value, np.integer | np.floating)
+
+
+def _is_np_integer(value: Any) -> bool:
+    import numpy as np
+
+    return isinstance(value, np.integer)
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,11 @@ class ModelBackendConformance:
         return self.model_name
 
     @pytest.fixture
+    def conformance_params(self) -> dict[str, Any]:
+        """Parameters for every solve (override this fixture to vary by model)."""
+        return dict(self.params)
+
+    @pytest.fixture
     def backend(self, conformance_model: str) -> ModelBackend:
         model_name = conformance_model
         models = granflow.models()
@@ -70,9 +75,11 @@ class ModelBackendConformance:
             assert isinstance(spec.units, str)
             assert spec.allowed()
 
-    def test_solves_its_scenes_with_a_valid_result(self, backend: ModelBackend) -> None:
+    def test_solves_its_scenes_with_a_valid_result(
+        self, backend: ModelBackend, conformance_params: dict[str, Any]
+    ) -> None:
         for scene in conformance_scenes(backend):
-            ds = granflow.solve(scene, model=backend.name, **self.params)
+            ds = granflow.solve(scene, model=backend.name, **conformance_params)
             granflow.validate(ds)
             assert ds.attrs["granflow_model"] == backend.name
             assert np.isfinite(ds.attrs["granflow_error_estimate"])
@@ -84,9 +91,11 @@ class ModelBackendConformance:
                 assert np.all(v[inside] >= -1e-12 * np.max(np.abs(v[inside])))
             pickle.loads(pickle.dumps(ds))
 
-    def test_estimate_is_an_estimate(self, backend: ModelBackend) -> None:
+    def test_estimate_is_an_estimate(
+        self, backend: ModelBackend, conformance_params: dict[str, Any]
+    ) -> None:
         for scene in conformance_scenes(backend):
-            params = backend.check_params(dict(self.params))
+            params = backend.check_params(dict(conformance_params))
             est = backend.estimate(scene, **params)
             assert isinstance(est, Estimate)
             assert est.seconds > 0

@@ -1,5 +1,23 @@
-"""Built-in granflow plugin `void` (registered through the `granflow` entry-point group).
+"""Built-in granflow plugin ``void``: the Void Model (Mullins; Caram & Hong), particle tracks.
 
-Its backend is not implemented yet (see the project's issues); the plugin
-is wired up, packaged and loaded like any other, and registers no model.
+Registered through the ``granflow`` entry-point group exactly like a
+third-party plugin; the backend is imported when the hook runs and its numba
+kernels only inside ``solve`` (importing this package does not import numba).
 """
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from granflow import hookimpl
+
+if TYPE_CHECKING:
+    from granflow.registry import ModelRegistry
+
+
+@hookimpl
+def granflow_register_models(registry: ModelRegistry) -> None:
+    """Register :class:`granflow_void.model.VoidModel`."""
+    from granflow_void.model import VoidModel
+
+    registry.add(VoidModel)

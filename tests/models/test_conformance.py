@@ -7,6 +7,12 @@ import pytest
 import granflow
 from granflow.testing.conformance import ModelBackendConformance
 
+#: Short runs for the particle backends (physical seconds).
+PARAMS = {
+    "spot": {"duration": 0.02, "warmup": 0.0, "seed": 1},
+    "void": {"duration": 0.2, "warmup": 0.0, "seed": 1},
+}
+
 
 class TestEveryBackend(ModelBackendConformance):
     """The suite, parametrised over ``granflow.models()``."""
@@ -14,3 +20,7 @@ class TestEveryBackend(ModelBackendConformance):
     @pytest.fixture(params=sorted(granflow.models()))
     def conformance_model(self, request):  # type: ignore[override]
         return request.param
+
+    @pytest.fixture
+    def conformance_params(self, conformance_model):  # type: ignore[override]
+        return dict(PARAMS.get(conformance_model, {}))

@@ -1,0 +1,454 @@
+"""Shared, numpy-only helpers of the particle backends (``void``, ``spot``).
+
+The particle backends simulate disks of diameter ``d`` in the scene's
+container and return a tracks dataset. What they share lives here, so that
+each plugin stays a self-contained package (their numba kernels live in the
+plugins' own ``_kernels.py``):
+
+* :class:`Container` -- the walls as a small float array the kernels read;
+* :func:`fill_height` -- how high to fill (the window top plus a margin);
+* :func:`initial_packing` -- a fast, reproducible dense random packing;
+* :func:`deposit` -- re-insertion of a grain at the free surface (drop and roll);
+* :func:`particle_rate` -- the flux conversion from the scene's ``Q``;
+* :func:`spawn_generators` -- ``runs`` independent streams from one seed;
+* :func:`assemble_tracks` -- frames recorded in preallocated arrays to the
+  tracks layout (only trajectories seen inside the window; NaN elsewhere);
+* :func:`velocity_error_estimate` -- the statistical-error attribute;
+* :class:`Progress` -- a progress line on stderr, only on a terminal.
+
+Flux convention (PHYSICS.md): the scene's ``Q`` is the *bulk* flux, the
+grains' area flux divided by the packing fraction. A simulation whose
+packing has area fraction ``phi`` (measured on its own initial packing) must
+therefore drain ``J = Q phi / (pi d^2 / 4)`` grains per second (per unit
+depth of the quasi-2-D cell); its bulk mean velocity then integrates to
+``Q`` across the container, as the kinematic solution does.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from granflow.exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from granflow.scene import Scene
+
+__all__ = [
+    "PACKING_FRACTION",
+    "TRIANGULAR_FRACTION",
+    "Container",
+    "Progress",
+    "assemble_tracks",
+    "check_run_params",
+    "deposit",
+    "fill_height",
+    "frame_count",
+    "initial_packing",
+    "lattice_sites",
+    "particle_rate",
+    "plain",
+    "spawn_generators",
+    "velocity_error_estimate",
+]
+
+#: Nominal area fraction of a dense random packing of disks (PHYSICS.md).
+PACKING_FRACTION = 0.82
+#: Area fraction of the close-packed triangular lattice, ``pi / (2 sqrt 3)``.
+TRIANGULAR_FRACTION = math.pi / (2.0 * math.sqrt(3.0))
+
+# Indices into Container.array (read by the plugins' kernels).
+GEO_L2, GEO_W2, GEO_XC, GEO_COT, GEO_SIN, GEO_COS, GEO_HOPPER = range(7)
+
+
+@dataclass(frozen=True)
+class Container:
+    """The container's walls in the form the kernels use.
+
+    Attributes
+    ----------
+    array : numpy.ndarray
+        ``[L/2, W/2, x_c, cot(theta), sin(theta), cos(theta), is_hopper]``
+        (m, m, m, 1, 1, 1, 0/1). A silo has a flat floor at ``z = 0`` except
+        over the orifice ``|x - x_c| < W/2``; a hopper has funnel walls
+        ``|x| = W/2 + z cot(theta)`` below the vertical walls ``|x| = L/2``
+        and no floor.
+    """
+
+    array: np.ndarray
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> Container:
+        """The container of ``scene``'s geometry."""
+        g = scene.geometry
+        hopper = g.kind == "hopper"
+        theta = math.radians(g.angle) if hopper else 0.5 * math.pi
+        cot = 0.0 if (not hopper or g.angle >= 90.0) else 1.0 / math.tan(theta)
+        arr = np.array(
+            [0.5 * g.width, 0.5 * g.orifice, g.orifice_center, cot, math.sin(theta),
+             math.cos(theta) if hopper and g.angle < 90.0 else 0.0, 1.0 if hopper else 0.0],
+            dtype=np.float64,
+        )
+        return cls(arr)
+
+    @property
+    def hopper(self) -> bool:
+        """Whether the walls are a hopper's."""
+        return bool(self.array[GEO_HOPPER])
+
+    def x_bounds(self, z: np.ndarray | float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """Allowed range of a centre at heights ``z``, ``margin`` from the side walls (m)."""
+        a = self.array
+        z = np.asarray(z, dtype=float)
+        if self.hopper:
+            half = np.minimum(a[GEO_L2] - margin, a[GEO_W2] + z * a[GEO_COT] - margin / a[GEO_SIN])
+            half = np.maximum(half, 0.0)
+            return -half, half
+        return np.full(z.shape, -a[GEO_L2] + margin), np.full(z.shape, a[GEO_L2] - margin)
+
+    def floor(self, x: np.ndarray | float, margin: float) -> np.ndarray:
+        """Lowest centre height at ``x`` keeping ``margin`` from the floor or funnel (m)."""
+        a = self.array
+        x = np.asarray(x, dtype=float)
+        if self.hopper:
+            if a[GEO_COT] == 0.0:
+                return np.zeros(x.shape)
+            need = np.abs(x) + margin / a[GEO_SIN] - a[GEO_W2]
+            return np.maximum(need / a[GEO_COT], 0.0)
+        over = np.abs(x - a[GEO_XC]) < a[GEO_W2]
+        return np.where(over, 0.0, margin)
+
+    def inside(
+        self, x: np.ndarray, z: np.ndarray, margin: float = 0.0, tol: float = 1e-12
+    ) -> np.ndarray:
+        """True where a centre keeps ``margin`` (less ``tol``) from every wall and ``z >= 0``."""
+        lo, hi = self.x_bounds(z, margin)
+        ok = (x >= lo - tol) & (x <= hi + tol) & (z >= -tol)
+        return ok & (z >= self.floor(x, margin) - tol)
+
+    def area(self, top: float, n: int = 4001) -> float:
+        """Area of the container between ``z = 0`` and ``top`` (m^2)."""
+        z = np.linspace(0.0, top, n)
+        lo, hi = self.x_bounds(z, 0.0)
+        w = hi - lo
+        return float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(z)))
+
+
+def fill_height(scene: Scene, margin: float) -> float:
+    """Height to fill with grains: the window top plus ``margin``, at most ``H`` (m).
+
+    The backends simulate only the container up to here: the free surface,
+    where grains are re-inserted, stays ``margin`` above the window.
+    """
+    return float(min(scene.geometry.height, scene.window_or_container[3] + margin))
+
+
+def lattice_sites(container: Container, spacing: float, top: float, margin: float) -> np.ndarray:
+    """Sites of a triangular lattice (rows horizontal) inside the container.
+
+    Rows are at ``z = margin + j spacing sqrt(3)/2``, ``z <= top``; row ``j``
+    has sites at ``x_c + (k + (j mod 2)/2) spacing``. Only sites keeping
+    ``margin`` from every wall are returned.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n, 3)``: ``x``, ``z`` (m) and the row index ``j``.
+    """
+    a = container.array
+    h = spacing * math.sqrt(3.0) / 2.0
+    nrow = int(math.floor((top - margin) / h + 1e-9)) + 1
+    if nrow <= 0:
+        return np.zeros((0, 3))
+    ncol = int(math.ceil(a[GEO_L2] / spacing)) + 2
+    j = np.repeat(np.arange(nrow), 2 * ncol + 1)
+    k = np.tile(np.arange(-ncol, ncol + 1), nrow)
+    x = a[GEO_XC] + (k + 0.5 * (j % 2)) * spacing
+    z = margin + j * h
+    keep = container.inside(x, z, margin, tol=1e-9 * spacing) & (z <= top + 1e-12)
+    return np.column_stack([x[keep], z[keep], j[keep].astype(float)])
+
+
+def initial_packing(
+    container: Container, d: float, top: float, rng: np.random.Generator,
+    fraction: float = PACKING_FRACTION,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A dense random packing of disks of diameter ``d`` filling the container to ``top``.
+
+    A triangular lattice dilated to the area fraction ``fraction`` (spacing
+    ``a = d sqrt(0.9069 / fraction)``), each disk displaced uniformly within a
+    circle of radius ``(a - d) / 2`` about its site: overlap-free by
+    construction, vectorised and reproducible from ``rng``. The lattice is
+    centred on the orifice; its order is destroyed by the flow itself (spot
+    moves shear it; the void models only permute grains over it).
+
+    Returns
+    -------
+    x, z : numpy.ndarray
+        Centres (m), every one at least ``d/2`` from the walls.
+    """
+    if not 0.3 < fraction <= TRIANGULAR_FRACTION:
+        msg = f"packing fraction must be in (0.3, {TRIANGULAR_FRACTION:.4f}], got {fraction!r}"
+        raise ParameterError(msg)
+    a = d * math.sqrt(TRIANGULAR_FRACTION / fraction)
+    jitter = 0.5 * (a - d)
+    sites = lattice_sites(container, a, top - 0.5 * d, 0.5 * a)
+    n = sites.shape[0]
+    r = jitter * np.sqrt(rng.random(n))
+    phi = 2.0 * np.pi * rng.random(n)
+    x = sites[:, 0] + r * np.cos(phi)
+    z = sites[:, 1] + r * np.sin(phi)
+    return x, z
+
+
+def deposit(
+    x: np.ndarray, z: np.ndarray, alive: np.ndarray, container: Container, d: float,
+    rng: np.random.Generator, *, max_iter: int = 64,
+) -> tuple[float, float]:
+    """Where a grain dropped at a random ``x`` onto the free surface comes to rest.
+
+    Steepest-descent deposition (Visscher-Bolsterli): the grain falls
+    vertically onto the highest grain below it, then rolls around its contact,
+    downhill, until it rests on two grains (one on each side) or against a
+    side wall. Overlap-free; the deposited layer has an area fraction close to
+    that of a random close packing of disks. Only grains within ``8 d`` of the
+    drop column are consulted.
+
+    Parameters
+    ----------
+    x, z, alive : numpy.ndarray
+        Current centres (m) and which grains are in the container.
+    container : Container
+    d : float
+        Grain diameter (m).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (x, z) : tuple of float
+        The resting position (m).
+    """
+    zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
+    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
+    lo, hi = float(lo), float(hi)
+    x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
+    near = alive & (np.abs(x - x0) < 8.0 * d)
+    X = x[near]
+    Z = z[near]
+    d2 = d * d
+
+    def drop(xp: float, zp: float) -> tuple[float, int]:
+        dx2 = d2 - (X - xp) ** 2
+        ok = (dx2 > 0.0) & (Z < zp)
+        floor = float(container.floor(np.array(xp), 0.5 * d))
+        if not np.any(ok):
+            return floor, -1
+        land = np.where(ok, Z + np.sqrt(np.maximum(dx2, 0.0)), -np.inf)
+        j = int(np.argmax(land))
+        if land[j] <= floor:
+            return floor, -1
+        return float(land[j]), j
+
+    px, (pz, j) = x0, drop(x0, np.inf)
+    for _ in range(max_iter):
+        if j < 0:
+            break
+        s = math.copysign(1.0, px - X[j]) if px != X[j] else (1.0 if rng.random() < 0.5 else -1.0)
+        phi0 = math.atan2(px - X[j], pz - Z[j])  # angle from the upward vertical
+        phi_end = s * 0.5 * math.pi
+        best = abs(phi_end - phi0)
+        event, kk = "fall", -1
+        # another grain met while rolling around j
+        cx = X - X[j]
+        cz = Z - Z[j]
+        dist2 = cx * cx + cz * cz
+        cand = (dist2 < 4.0 * d2) & (dist2 > 1e-24)
+        cand[j] = False
+        for k in np.flatnonzero(cand):
+            dk = math.sqrt(dist2[k])
+            hchord = math.sqrt(max(d2 - 0.25 * dist2[k], 0.0))
+            mx, mz = 0.5 * cx[k], 0.5 * cz[k]
+            for sign in (1.0, -1.0):
+                qx = mx + sign * hchord * (-cz[k] / dk)
+                qz = mz + sign * hchord * (cx[k] / dk)
+                ang = math.atan2(qx, qz)
+                rot = (ang - phi0) * s
+                if 1e-12 < rot < best:
+                    best, event, kk = rot, "grain", int(k)
+        # a side wall met while rolling
+        wall = hi if s > 0 else lo
+        sin_w = (wall - X[j]) / d
+        if -1.0 <= sin_w <= 1.0:
+            ang = math.asin(sin_w)
+            rot = (ang - phi0) * s
+            if 0.0 <= rot < best:
+                best, event = rot, "wall"
+        ang = phi0 + s * best
+        px, pz = X[j] + d * math.sin(ang), Z[j] + d * math.cos(ang)
+        if event == "wall":
+            px = min(max(px, lo), hi)
+            break
+        if event == "grain":
+            if (X[kk] - px) * s > 0.0:
+                break  # resting on j and kk, one on each side
+            j = kk
+            continue
+        # rolled to the equator of j: fall from there
+        pz, j = drop(px, pz - 1e-12 * d)
+    px = min(max(px, lo), hi)
+    pz = max(pz, float(container.floor(np.array(px), 0.5 * d)))
+    # round-off guard: never overlap a neighbour
+    for _ in range(8):
+        gap2 = (X - px) ** 2 + (Z - pz) ** 2
+        worst = float(np.min(gap2)) if gap2.size else np.inf
+        if worst >= d2 * (1.0 - 1e-9):
+            break
+        k = int(np.argmin(gap2))
+        pz = float(Z[k] + math.sqrt(max(d2 - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
+    return px, pz
+
+
+def particle_rate(flow_rate: float, fraction: float, d: float) -> float:
+    """Grains per second draining through the orifice: ``J = Q phi / (pi d^2 / 4)`` (s-1).
+
+    ``Q`` is the bulk flux (m^2 s-1), ``phi`` the simulation's area fraction.
+    """
+    return flow_rate * fraction / (0.25 * math.pi * d * d)
+
+
+def check_run_params(
+    model: str, *, frame_rate: float, duration: float, warmup: float, runs: int,
+    seed: int | None,
+) -> None:
+    """Cross-checks of the run parameters beyond their :class:`ParameterSpec` bounds."""
+    n_frames = int(math.floor(duration * frame_rate + 1e-9)) + 1
+    if n_frames < 2:
+        msg = (
+            f"parameter 'duration' of model {model!r} must cover at least one frame interval "
+            f"1/frame_rate = {1.0 / frame_rate!r} s, got {duration!r}"
+        )
+        raise ParameterError(msg)
+    if n_frames > 10_000_000:
+        msg = f"parameter 'duration' of model {model!r} asks for {n_frames} frames; at most 1e7"
+        raise ParameterError(msg)
+
+
+def spawn_generators(seed: int | None, runs: int) -> tuple[int, list[np.random.Generator]]:
+    """``runs`` independent generators from ``SeedSequence(seed).spawn(runs)``.
+
+    ``seed=None`` draws a fresh seed from the OS, returned so it can be recorded;
+    it is below ``2**53`` so that it survives a round trip through a float
+    (netCDF attributes, JSON, :meth:`granflow.ParameterSpec.check`).
+    """
+    if seed is None:
+        seed = int(np.random.SeedSequence().entropy % (2**53))
+    children = np.random.SeedSequence(int(seed)).spawn(runs)
+    return int(seed), [np.random.Generator(np.random.PCG64(c)) for c in children]
+
+
+def frame_count(duration: float, frame_rate: float) -> int:
+    """Number of frames ``0, 1/f, ..., <= duration`` (at least 2)."""
+    return max(int(math.floor(duration * frame_rate + 1e-9)) + 1, 2)
+
+
+def assemble_tracks(
+    frames_x: list[np.ndarray], frames_z: list[np.ndarray], frames_id: list[np.ndarray],
+    frames_alive: list[np.ndarray], window: tuple[float, float, float, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Recorded frames (one preallocated ``(n_frames, n_slots)`` block per run) to tracks.
+
+    Every slot holds one grain at a time; a grain re-inserted at the surface
+    gets a new trajectory identifier, so a trajectory never jumps from the
+    orifice to the top. Only trajectories seen inside ``window`` at some frame
+    are kept; positions outside the window (or while a grain is not in the
+    container) are NaN.
+
+    Returns
+    -------
+    x, z : numpy.ndarray
+        Shape ``(runs, n_trajectories, n_frames)`` (m).
+    ids : numpy.ndarray
+        Sorted trajectory identifiers (the ``particle`` coordinate).
+    """
+    x0, x1, z0, z1 = window
+    masks = []
+    present = []
+    for fx, fz, fid, fa in zip(frames_x, frames_z, frames_id, frames_alive, strict=True):
+        m = fa & (fx >= x0) & (fx <= x1) & (fz >= z0) & (fz <= z1)
+        masks.append(m)
+        present.append(np.unique(fid[m]))
+    ids = np.unique(np.concatenate(present)) if present else np.zeros(0, np.int64)
+    runs = len(frames_x)
+    n_frames = frames_x[0].shape[0] if runs else 0
+    x_out = np.full((runs, ids.size, n_frames), np.nan)
+    z_out = np.full((runs, ids.size, n_frames), np.nan)
+    t_idx = np.broadcast_to(np.arange(n_frames)[:, None], frames_x[0].shape) if runs else None
+    for r in range(runs):
+        m = masks[r]
+        rows = np.searchsorted(ids, frames_id[r][m])
+        cols = t_idx[m]
+        x_out[r, rows, cols] = frames_x[r][m]
+        z_out[r, rows, cols] = frames_z[r][m]
+    return x_out, z_out, ids.astype(np.int64)
+
+
+def velocity_error_estimate(
+    x: np.ndarray, z: np.ndarray, window: tuple[float, float, float, float], d: float,
+    cell: float = 1.6,
+) -> float:
+    """Relative statistical error of the mean velocity field from these tracks.
+
+    ``1 / sqrt(n)``, with ``n`` the mean number of frame-to-frame displacement
+    samples per averaging cell (``cell`` grain diameters square, the paper's
+    1.6 d) inside the window, summed over runs. It assumes a per-sample
+    relative scatter of order one (in the plug region of the spot model it is
+    about 0.3, near the orifice larger): an order-of-magnitude estimate,
+    treating successive displacements as independent.
+    """
+    x0, x1, z0, z1 = window
+    ok = np.isfinite(x[..., 1:]) & np.isfinite(x[..., :-1])
+    n_samples = float(np.count_nonzero(ok))
+    n_cells = max((x1 - x0) * (z1 - z0) / (cell * d) ** 2, 1.0)
+    per_cell = n_samples / n_cells
+    return float(1.0 / math.sqrt(per_cell)) if per_cell > 0 else 1.0
+
+
+class Progress:
+    """A one-line progress report on stderr, shown only when stderr is a terminal."""
+
+    def __init__(self, label: str, total: float, *, enabled: bool | None = None) -> None:
+        self.label = label
+        self.total = max(float(total), 1e-300)
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._last = 0.0
+        self._t0 = time.perf_counter()
+
+    def update(self, done: float) -> None:
+        """Report ``done`` out of ``total`` (at most every 0.25 s)."""
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self._last < 0.25 and done < self.total:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        sys.stderr.write(f"\r{self.label}: {100 * frac:5.1f}% ({now - self._t0:.1f} s)")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        """End the progress line."""
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def plain(value: Any) -> Any:
+    """A value made JSON/netCDF friendly (numpy scalars to Python)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

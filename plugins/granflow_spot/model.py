@@ -1,0 +1,362 @@
+"""The ``spot`` backend: the Spot Model of Bazant (2006) and Rycroft et al. (2006), in 2-D.
+
+Free volume rises from the orifice in extended spots. A spot is born at a
+uniformly random point of the orifice and steps ``dz_s`` up and ``dx_s``
+sideways, ``dx_s ~ N(0, 2 b dz_s)`` (so ``b = Var(dx_s) / (2 dz_s)``, the
+Kinematic Model's diffusion length), the step truncated so that the spot
+centre keeps a buffer of one grain diameter from the walls. Each step moves
+every grain within ``r_s`` of the step's midpoint by ``-w (dx_s, dz_s)`` as a
+block; with ``relax = k > 0`` every ``k``-th step is followed by one
+relaxation sweep (grains within ``r_s + d`` of the spot movable, overlapping
+pairs pushed apart by ``alpha`` times the overlap, half each when both are
+movable and all on the movable one against a fixed grain; walls push
+likewise; all displacements applied at once). Walls are hard: no move takes
+a grain centre closer than ``d/2`` to a wall. A spot is deleted when its
+centre is ``r_s`` above the highest grain.
+
+Spots are simulated one after the other (their transit through the packing
+is instantaneous on the 8 ms frame scale). Grains leaving through the
+orifice are re-inserted at the free surface by steepest-descent deposition
+(:func:`granflow.particles.deposit`), so the flow is steady.
+
+Time: the scene's bulk flux ``Q`` means a grain flux
+``J = Q phi / (pi d^2/4)`` (``phi`` the area fraction of the simulated
+packing, :func:`granflow.particles.particle_rate`). The simulation clock is
+driven by the measured grain flux: time advances by the grain flux each spot
+carries (the summed downward displacement of the grains below a measurement
+height ``z_m`` -- 4 d + r_s under the fill height -- divided by ``z_m``,
+which averages the flux over all heights and is much less noisy than counting
+exits) divided by ``J``. In steady state this equals the exit flux; the
+exits counted while recording are reported as ``spot_flux_check`` (ideally
+1; lower while the packing still compacts from its initial state, so use a
+warm-up).
+
+Defaults are the 2-D values of PHYSICS.md: ``b = 1.3 d``, ``w = 0.0024``,
+``r_s = 2.5 d`` (spot diameter 5 d), ``dz_s = 0.1 d``; ``None`` means "that
+many grain diameters of the scene". The container is filled only up to
+``10 d + r_s`` above the window top (the free surface, where grains are
+re-inserted, stays out of the window), and at most to ``H - 3 d``; a grain
+that would come to rest above the lid ``H - d/2`` is dropped again elsewhere
+(up to 16 times, the lowest kept).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import xarray as xr
+
+import granflow
+from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
+from granflow import particles as gp
+
+if TYPE_CHECKING:
+    from granflow import Scene
+
+__all__ = ["SpotModel"]
+
+_B_IN_D = 1.3
+_RS_IN_D = 2.5
+_DZS_IN_D = 0.1
+_BUFFER_IN_D = 1.0
+_MARGIN_IN_D = 10.0
+_CELL_IN_D = 1.25
+#: Measured cost on one core of the development machine (s), for :meth:`estimate`.
+_SECONDS_PER_MOVE = 4.5e-7
+_SECONDS_PER_RELAX = 3.0e-6
+
+
+class SpotModel(ModelBackend):
+    """Spot Model: grains move as blocks when free-volume spots pass (tracks)."""
+
+    name: ClassVar[str] = "spot"
+    description: ClassVar[str] = (
+        "Spot Model (Bazant 2006): diffusing free-volume spots move blocks of grains, "
+        "optional relaxation; 2-D particle tracks"
+    )
+    observables: ClassVar[frozenset[str]] = frozenset({"tracks", "diffusion"})
+    geometries: ClassVar[frozenset[str]] = frozenset({"silo", "hopper"})
+    requires: ClassVar[tuple[str, ...]] = ("numba",)
+    install_hint: ClassVar[str] = "pip install numba"
+    stochastic: ClassVar[bool] = True
+    parameters: ClassVar[tuple[ParameterSpec, ...]] = (
+        ParameterSpec(name="b", units="m", default=None, positive=True,
+                      description=f"spot diffusion length Var(dx_s)/(2 dz_s); default "
+                                  f"{_B_IN_D} d"),
+        ParameterSpec(name="w", units="1", default=0.0024, positive=True, bounds=(None, 1.0),
+                      description="grain displacement / spot displacement (2-D value 0.0024)"),
+        ParameterSpec(name="r_s", units="m", default=None, positive=True,
+                      description=f"spot radius, >= d/2; default {_RS_IN_D} d"),
+        ParameterSpec(name="dz_s", units="m", default=None, positive=True,
+                      description=f"vertical spot step, <= r_s; default {_DZS_IN_D} d"),
+        ParameterSpec(name="relax", type=int, units="1", default=10, bounds=(0, None),
+                      description="relaxation sweep after every relax-th spot step (0: none)"),
+        ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
+                      description="fraction of each overlap removed by a relaxation sweep"),
+        ParameterSpec(name="frame_rate", units="s-1", default=125.0, positive=True,
+                      bounds=(None, 1e6), description="frames per second of the tracks"),
+        ParameterSpec(name="duration", units="s", default=0.1, positive=True,
+                      description="physical time recorded after the warm-up"),
+        ParameterSpec(name="warmup", units="s", default=0.02, bounds=(0.0, None),
+                      description="physical time simulated before recording"),
+        ParameterSpec(name="runs", type=int, units="1", default=1, bounds=(1, 10_000),
+                      description="independent runs (SeedSequence(seed).spawn(runs))"),
+        ParameterSpec(name="seed", type=int, units="1", default=None, bounds=(0, 2**63 - 1),
+                      description="random seed; None draws one (recorded as granflow_seed)"),
+    )
+
+    # -- parameters ----------------------------------------------------------
+    def _config(self, scene: Scene, params: dict[str, Any]) -> dict[str, Any]:
+        d = scene.grain_diameter
+        cfg = dict(params)
+        cfg["b"] = _B_IN_D * d if params["b"] is None else float(params["b"])
+        cfg["r_s"] = _RS_IN_D * d if params["r_s"] is None else float(params["r_s"])
+        cfg["dz_s"] = _DZS_IN_D * d if params["dz_s"] is None else float(params["dz_s"])
+        if cfg["r_s"] < 0.5 * d:
+            msg = (f"parameter 'r_s' of model 'spot' must be >= d/2 = {0.5 * d!r} m "
+                   f"(a spot at least one grain wide), got {cfg['r_s']!r}")
+            raise ParameterError(msg)
+        if cfg["dz_s"] > cfg["r_s"]:
+            msg = (f"parameter 'dz_s' of model 'spot' must be <= r_s = {cfg['r_s']!r} m "
+                   f"(a step within the spot), got {cfg['dz_s']!r}")
+            raise ParameterError(msg)
+        if cfg["b"] > 1000.0 * d:
+            msg = (f"parameter 'b' of model 'spot' must be <= 1000 d = {1000 * d!r} m, "
+                   f"got {cfg['b']!r}")
+            raise ParameterError(msg)
+        gp.check_run_params("spot", frame_rate=cfg["frame_rate"], duration=cfg["duration"],
+                            warmup=cfg["warmup"], runs=cfg["runs"], seed=cfg["seed"])
+        cfg["buffer"] = _BUFFER_IN_D * d
+        # leave 2 d of headroom under the container top for the rough free surface
+        H = scene.geometry.height
+        top = gp.fill_height(scene, _MARGIN_IN_D * d + cfg["r_s"])
+        cfg["top"] = top if top <= H - 2.0 * d else max(H - 2.0 * d, 0.5 * H)
+        cfg["n_frames"] = gp.frame_count(cfg["duration"], cfg["frame_rate"])
+        return cfg
+
+    # -- the backend contract ---------------------------------------------------
+    def solve(
+        self, scene: Scene, /, *, b: float | None = None, w: float = 0.0024,
+        r_s: float | None = None, dz_s: float | None = None, relax: int = 10,
+        alpha: float = 0.8, frame_rate: float = 125.0, duration: float = 0.1,
+        warmup: float = 0.02, runs: int = 1, seed: int | None = None,
+    ) -> xr.Dataset:
+        """Simulate the Spot Model in ``scene``'s container; return tracks in its window.
+
+        Parameters
+        ----------
+        scene : Scene
+            Container, grain diameter ``d`` (m), bulk flow rate ``Q`` (m^2 s-1), window.
+        b : float, optional
+            Spot diffusion length (m); default ``1.3 d``.
+        w : float
+            Grain displacement per unit spot displacement (1); default 0.0024.
+        r_s : float, optional
+            Spot radius (m), ``>= d/2``; default ``2.5 d``.
+        dz_s : float, optional
+            Vertical spot step (m), ``<= r_s``; default ``0.1 d``.
+        relax : int
+            Relaxation sweep after every ``relax``-th step. Default 10 (the known
+            speed-up: about 4x cheaper than ``relax=1`` here, but overlaps then reach
+            about 5 % of d near the orifice, against 0.3 % with ``relax=1``, the
+            faithful model); 0 for block moves only (the simple spot model).
+        alpha : float
+            Fraction of an overlap removed per sweep, in ``(0, 1]``; default 0.8.
+        frame_rate : float
+            Frames per second (s-1); default 125 (the paper's camera).
+        duration : float
+            Recorded physical time (s) after the warm-up; the default 0.1 s keeps a
+            default run of the paper's silo to seconds (it costs about 10-30 s of
+            wall time per simulated second there, see ``benchmarks/particles.py``).
+        warmup : float
+            Physical time (s) simulated before the first frame (default 0.02 s; a
+            statistically steady packing needs about ``H / v*`` seconds).
+        runs : int
+            Independent runs along the ``run`` dimension (present when ``runs > 1``).
+        seed : int, optional
+            Seed of ``numpy.random.SeedSequence``; same seed, same result, bit for bit.
+
+        Returns
+        -------
+        xarray.Dataset
+            Tracks (``x``, ``z`` in m; NaN outside the window) on dims
+            ``(run?, particle, time)``; ``time`` counts from the first frame (s).
+            Attributes: ``granflow_method``, ``granflow_error_estimate``
+            (:func:`granflow.particles.velocity_error_estimate`), ``granflow_seed``
+            and the resolved ``spot_*`` parameters and diagnostics.
+        """
+        params = self.check_params({
+            "b": b, "w": w, "r_s": r_s, "dz_s": dz_s, "relax": relax, "alpha": alpha,
+            "frame_rate": frame_rate, "duration": duration, "warmup": warmup, "runs": runs,
+            "seed": seed,
+        })
+        cfg = self._config(scene, params)
+        from granflow_spot import _kernels as K  # noqa: N812 - lazy numba import
+
+        container = gp.Container.from_scene(scene)
+        used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
+        progress = gp.Progress("spot", cfg["runs"] * (cfg["warmup"] + cfg["duration"]))
+        t0 = time.perf_counter()
+        records = []
+        diags = []
+        for r, rng in enumerate(rngs):
+            rec, diag = _simulate(K, scene, container, cfg, rng, progress,
+                                  r * (cfg["warmup"] + cfg["duration"]))
+            records.append(rec)
+            diags.append(diag)
+        progress.close()
+        window = scene.window_or_container
+        x, z, ids = gp.assemble_tracks([rr[0] for rr in records], [rr[1] for rr in records],
+                                       [rr[2] for rr in records], [rr[3] for rr in records],
+                                       window)
+        times = np.arange(cfg["n_frames"]) / cfg["frame_rate"]
+        if cfg["runs"] == 1:
+            ds = granflow.tracks_dataset(x[0], z[0], times, particle=ids, scene=scene)
+        else:
+            ds = granflow.tracks_dataset(x, z, times, particle=ids, run=np.arange(cfg["runs"]),
+                                         scene=scene)
+        d = scene.grain_diameter
+        error = gp.velocity_error_estimate(x, z, window, d)
+        method = (f"spot, relaxation every {cfg['relax']} steps" if cfg["relax"] > 0
+                  else "spot, block moves only (no relaxation)")
+        ds.attrs.update({
+            "granflow_method": method,
+            "granflow_error_estimate": error,
+            "granflow_seed": used_seed,
+            "granflow_compute_s": time.perf_counter() - t0,
+            "spot_b": cfg["b"], "spot_w": cfg["w"], "spot_r_s": cfg["r_s"],
+            "spot_dz_s": cfg["dz_s"], "spot_relax": cfg["relax"], "spot_alpha": cfg["alpha"],
+            "spot_wall_buffer": cfg["buffer"],
+            "spot_fill_height": cfg["top"],
+            "spot_packing_fraction": float(np.mean([g["phi"] for g in diags])),
+            "spot_grain_rate": float(np.mean([g["J"] for g in diags])),
+            "spot_seconds_per_spot": float(np.mean([g["tau"] for g in diags])),
+            "spot_moves": float(np.sum([g["moves"] for g in diags])),
+            "spot_relaxations": float(np.sum([g["relaxations"] for g in diags])),
+            "spot_flux_check": float(np.mean([g["flux_check"] for g in diags])),
+            "spot_max_overlap": float(np.max([g["max_overlap"] for g in diags])),
+        })
+        return ds
+
+    def estimate(self, scene: Scene, /, **params: Any) -> Estimate:
+        """Predicted wall time (s) from the measured kernel cost, and the statistical error."""
+        full = self.check_params(params)
+        cfg = self._config(scene, full)
+        d = scene.grain_diameter
+        container = gp.Container.from_scene(scene)
+        phi = gp.PACKING_FRACTION
+        J = gp.particle_rate(scene.flow_rate, phi, d)
+        per_spot = cfg["w"] * math.pi * cfg["r_s"] ** 2 * phi / (0.25 * math.pi * d * d)
+        spots = J / per_spot * (cfg["warmup"] + cfg["duration"]) * cfg["runs"]
+        steps = spots * (cfg["top"] + cfg["r_s"]) / cfg["dz_s"]
+        relax_per = 0.0 if cfg["relax"] == 0 else 1.0 / cfg["relax"]
+        seconds = steps * (_SECONDS_PER_MOVE + relax_per * _SECONDS_PER_RELAX) + 0.05
+        x0, x1, z0, z1 = scene.window_or_container
+        cells = max((x1 - x0) * (z1 - z0) / (1.6 * d) ** 2, 1.0)
+        n_in = phi * container.area(min(z1, cfg["top"])) / (0.25 * math.pi * d * d)
+        samples = n_in * (cfg["n_frames"] - 1) * cfg["runs"] / cells
+        error = 1.0 / math.sqrt(max(samples, 1e-300))
+        return Estimate(seconds=seconds, error=error, method="spot",
+                        reason=f"{steps:.3g} spot steps; 1/sqrt(samples per 1.6 d cell)")
+
+
+def _simulate(
+    K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
+    rng: np.random.Generator, progress: gp.Progress, t_offset: float,
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float]]:
+    """One run: pack, calibrate, warm up, record. Returns the frames and diagnostics."""
+    d = scene.grain_diameter
+    top = cfg["top"]
+    px, pz = gp.initial_packing(container, d, top, rng)
+    n = px.size
+    alive = np.ones(n, dtype=np.bool_)
+    tid = np.arange(n, dtype=np.int64)
+    next_id = n
+    phi = n * 0.25 * math.pi * d * d / container.area(top)
+    J = gp.particle_rate(scene.flow_rate, phi, d)
+    geo = container.array
+    # cell list: square cells of side 1.25 d (>= d, so a 3x3 block holds every contact;
+    # a little above d is measurably faster for the spot queries)
+    h = _CELL_IN_D * d
+    L2 = geo[gp.GEO_L2]
+    ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
+    ncz = int(math.ceil((top + 12 * d) / h)) + 1
+    grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
+    head = np.full(ncx * ncz, -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    prv = np.full(n, -1, dtype=np.int64)
+    pcell = np.full(n, -1, dtype=np.int64)
+    K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+    exitq = np.zeros(n, dtype=np.int64)
+    buf_idx = np.zeros(n, dtype=np.int64)
+    buf_dx = np.zeros(n)
+    buf_dz = np.zeros(n)
+    mark = np.zeros(n, dtype=np.bool_)
+    stats = np.zeros(5)
+    z_meas = max(top - cfg["r_s"] - 4.0 * d, 0.5 * top)
+    # The clock: t = (grain flux carried so far) / J, the grain flux measured as the
+    # summed downward displacement of grains below z_meas divided by z_meas.
+    disp_per_second = J * z_meas
+    lid = scene.geometry.height - 0.5 * d
+
+    def advance(t_target: float) -> None:
+        nonlocal next_id
+        target = t_target * disp_per_second
+        while stats[2] < target:
+            z_delete = float(np.max(pz[alive])) + cfg["r_s"]
+            n_exit = K.run_spots(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, cfg["b"],
+                                 cfg["w"], cfg["r_s"], cfg["dz_s"], cfg["buffer"], cfg["relax"],
+                                 cfg["alpha"], z_delete, z_meas, 256, target, rng, exitq, 0,
+                                 stats, buf_idx, buf_dx, buf_dz, mark)
+            if n_exit:
+                for i in exitq[:n_exit]:
+                    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng)
+                    for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
+                        if z_new <= lid:
+                            break
+                        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng)
+                        if z_try < z_new:
+                            x_new, z_new = x_try, z_try
+                    px[i] = x_new
+                    pz[i] = z_new
+                    alive[i] = True
+                    tid[i] = next_id
+                    next_id += 1
+                K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+            if stats[4] > 64 and stats[2] <= 0.0:
+                msg = "model 'spot': no grain moved (is the orifice blocked?)"
+                raise granflow.ConvergenceError(msg)
+
+    t_warm = cfg["warmup"]
+    t = 0.0
+    while t < t_warm:
+        t = min(t + 0.02, t_warm)
+        advance(t)
+        progress.update(t_offset + t)
+    spots_warm = stats[4]
+    # recording
+    n_frames = cfg["n_frames"]
+    rec_x = np.empty((n_frames, n))
+    rec_z = np.empty((n_frames, n))
+    rec_id = np.empty((n_frames, n), dtype=np.int64)
+    rec_alive = np.empty((n_frames, n), dtype=np.bool_)
+    exits_before = stats[3]
+    for k in range(n_frames):
+        advance(t_warm + k / cfg["frame_rate"])
+        rec_x[k] = px
+        rec_z[k] = pz
+        rec_id[k] = tid
+        rec_alive[k] = alive
+        progress.update(t_offset + t_warm + k / cfg["frame_rate"])
+    t_rec = (n_frames - 1) / cfg["frame_rate"]
+    spots_rec = stats[4] - spots_warm
+    tau = t_rec / spots_rec if spots_rec > 0 else float("nan")
+    exits = stats[3] - exits_before
+    flux_check = exits / (J * t_rec) if t_rec > 0 else float("nan")
+    over = float(K.max_overlap(px, pz, alive, grid, head, nxt, d))
+    diag = {"phi": phi, "J": J, "tau": tau, "moves": stats[0], "relaxations": stats[1],
+            "flux_check": flux_check, "max_overlap": max(over, 0.0) / d}
+    return (rec_x, rec_z, rec_id, rec_alive), diag
