@@ -36,6 +36,7 @@ from granflow.plugin_manager import refresh_models
 from granflow.scene import OBSERVABLES, Scene
 from granflow.schema import field_dataset, tracks_dataset, validate
 from granflow.solve import models, solve
+from granflow.sweep import SweepError, sweep
 
 del _accessor
 
@@ -58,6 +59,7 @@ __all__ = [
     "Scene",
     "SceneError",
     "SchemaError",
+    "SweepError",
     "Silo",
     "ToleranceError",
     "__version__",
@@ -77,6 +79,7 @@ __all__ = [
     "refresh_models",
     "scenes",
     "solve",
+    "sweep",
     "to_netcdf",
     "tracks",
     "tracks_dataset",
