@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from granflow.exceptions import ParameterError
+from granflow.model import ParameterSpec
 
 if TYPE_CHECKING:
     from granflow.scene import Scene
@@ -452,3 +453,23 @@ def plain(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def recording_parameters(*, duration: float, warmup: float) -> tuple[ParameterSpec, ...]:
+    """The recording parameters every particle backend shares.
+
+    ``frame_rate`` (s-1), ``duration`` and ``warmup`` (physical s), ``runs``
+    and ``seed``; the two durations' defaults are the backend's own.
+    """
+    return (
+        ParameterSpec(name="frame_rate", units="s-1", default=125.0, positive=True,
+                      bounds=(None, 1e6), description="frames per second of the tracks"),
+        ParameterSpec(name="duration", units="s", default=duration, positive=True,
+                      description="physical time recorded after the warm-up"),
+        ParameterSpec(name="warmup", units="s", default=warmup, bounds=(0.0, None),
+                      description="physical time simulated before recording"),
+        ParameterSpec(name="runs", type=int, units="1", default=1, bounds=(1, 10_000),
+                      description="independent runs (SeedSequence(seed).spawn(runs))"),
+        ParameterSpec(name="seed", type=int, units="1", default=None, bounds=(0, 2**63 - 1),
+                      description="random seed; None draws one (recorded as granflow_seed)"),
+    )

@@ -96,16 +96,7 @@ class SpotModel(ModelBackend):
                       description="relaxation sweep after every relax-th spot step (0: none)"),
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
-        ParameterSpec(name="frame_rate", units="s-1", default=125.0, positive=True,
-                      bounds=(None, 1e6), description="frames per second of the tracks"),
-        ParameterSpec(name="duration", units="s", default=0.1, positive=True,
-                      description="physical time recorded after the warm-up"),
-        ParameterSpec(name="warmup", units="s", default=0.02, bounds=(0.0, None),
-                      description="physical time simulated before recording"),
-        ParameterSpec(name="runs", type=int, units="1", default=1, bounds=(1, 10_000),
-                      description="independent runs (SeedSequence(seed).spawn(runs))"),
-        ParameterSpec(name="seed", type=int, units="1", default=None, bounds=(0, 2**63 - 1),
-                      description="random seed; None draws one (recorded as granflow_seed)"),
+        *gp.recording_parameters(duration=0.1, warmup=0.02),
     )
 
     # -- parameters ----------------------------------------------------------

@@ -83,16 +83,7 @@ class VoidModel(ModelBackend):
         ParameterSpec(name="dz_v", units="m", default=None, positive=True,
                       description=f"void step height aimed at (variant 'offlattice'); "
                                   f"default {_DZ_IN_D} d"),
-        ParameterSpec(name="frame_rate", units="s-1", default=125.0, positive=True,
-                      bounds=(None, 1e6), description="frames per second of the tracks"),
-        ParameterSpec(name="duration", units="s", default=1.0, positive=True,
-                      description="physical time recorded after the warm-up"),
-        ParameterSpec(name="warmup", units="s", default=0.2, bounds=(0.0, None),
-                      description="physical time simulated before recording"),
-        ParameterSpec(name="runs", type=int, units="1", default=1, bounds=(1, 10_000),
-                      description="independent runs (SeedSequence(seed).spawn(runs))"),
-        ParameterSpec(name="seed", type=int, units="1", default=None, bounds=(0, 2**63 - 1),
-                      description="random seed; None draws one (recorded as granflow_seed)"),
+        *gp.recording_parameters(duration=1.0, warmup=0.2),
     )
 
     def _config(self, scene: Scene, params: dict[str, Any]) -> dict[str, Any]:
