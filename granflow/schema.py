@@ -366,7 +366,7 @@ def _check_layout(
             if name in ds.dims:
                 problems.append(f"coordinate {name!r} is missing")
             continue
-        coord = ds[name]
+        coord = ds.variables[name]
         units = coord.attrs.get("units")
         want = COORDS[name]["units"]
         if units != want:
@@ -382,9 +382,11 @@ def _check_layout(
     for name in required_vars:
         if name not in ds.data_vars:
             problems.append(f"variable {name!r} is missing")
-    for name, var in ds.data_vars.items():
+    want_dims = tuple(d for d in order if d in ds.dims)
+    variables = ds.variables
+    for name in ds.data_vars:
+        var = variables[name]
         dims = var.dims
-        want_dims = tuple(d for d in order if d in ds.dims)
         if name in table and dims != want_dims:
             problems.append(f"variable {name!r} has dims {dims}; expected {want_dims}")
         elif any(d not in order for d in dims):
@@ -401,10 +403,10 @@ def _check_layout(
 def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
     if "v" not in ds.data_vars:
         return
-    v = np.asarray(ds["v"].values, dtype=float)
-    finite = v[np.isfinite(v)]
-    if finite.size == 0:
+    v = np.asarray(ds.variables["v"].values, dtype=float)
+    if not np.any(v < 0):  # NaN compares False
         return
+    finite = v[np.isfinite(v)]
     scale = float(np.max(np.abs(finite)))
     allowed = np.full(v.shape, 1e-9 * scale)
     if "v_std" in ds.data_vars and "count" in ds.data_vars:
