@@ -113,11 +113,14 @@ def build_parser() -> argparse.ArgumentParser:
     p_run = sub.add_parser(
         "run",
         parents=[common],
-        help="solve a scene and write the result as netCDF",
+        help="run the paper's study (no SCENE.toml), or solve a scene",
         description=(
-            "Solve SCENE.toml (default: the paper's flat-bottom silo, "
-            "granflow.scenes.choi2005()) with a model backend and write OUTDIR/result.nc "
-            "(CF netCDF) and OUTDIR/scene.toml."
+            "Without SCENE.toml, --model or --param: run the paper's study on a synthetic "
+            "experiment (granflow.study.run_study: spot-model silo and hoppers, fits, flow "
+            "rate, diffusion) and write its netCDF archives, report.md and figures into "
+            "OUTDIR (--quick: under a minute, lower statistics). Otherwise solve SCENE.toml "
+            "(default: the paper's flat-bottom silo, granflow.scenes.choi2005()) with a model "
+            "backend and write OUTDIR/result.nc (CF netCDF) and OUTDIR/scene.toml."
         ),
     )
     p_run.add_argument(
@@ -152,7 +155,63 @@ def build_parser() -> argparse.ArgumentParser:
         "--explain", action="store_true", help="print why the planner chose the model"
     )
     p_run.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    p_run.add_argument(
+        "--quick",
+        action="store_true",
+        help="the study at lower statistics (under a minute on 2 cores)",
+    )
+    p_run.add_argument(
+        "--seed", type=int, default=2005, metavar="N", help="seed of the study (default 2005)"
+    )
     p_run.set_defaults(func=cmd_run)
+
+    p_bench = sub.add_parser(
+        "bench",
+        parents=[common],
+        help="run every backend's benchmark; write one table and the figures",
+        description=(
+            "Run the benchmarks in benchmarks/*.py (kinematic, fitting, tracks, particles, "
+            "sweep, nonlinear when present) as subprocesses and write OUTDIR/bench.md (one "
+            "combined table and each benchmark's output) and the work-precision figures."
+        ),
+    )
+    p_bench.add_argument("--quick", action="store_true", help="short runs of each benchmark")
+    p_bench.add_argument(
+        "-o", "--outdir", metavar="OUTDIR", default="granflow-bench",
+        help="output directory (default: ./granflow-bench)",
+    )
+    p_bench.add_argument(
+        "--only", action="append", default=None, metavar="NAME",
+        help="run only this benchmark (repeatable), e.g. --only kinematic",
+    )
+    p_bench.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    p_bench.set_defaults(func=cmd_bench)
+
+    p_sweep = sub.add_parser(
+        "sweep",
+        parents=[common],
+        help="run a parameter sweep or ensemble defined in a TOML file",
+        description=(
+            "Run the sweep in SWEEP.toml (model, [params] grid, runs, seed, store, the base "
+            "scene as in Scene.to_toml and a [sweep] table of scene fields to vary; see "
+            "granflow.sweep.read_sweep_toml) on dask. Tasks already complete in the store are "
+            "skipped; a failed task is reported after the others finish (exit status 1)."
+        ),
+    )
+    p_sweep.add_argument("file", metavar="SWEEP.toml", help="sweep definition")
+    p_sweep.add_argument(
+        "--scheduler",
+        choices=("threads", "processes", "sync", "distributed"),
+        help="local dask scheduler (default: the file's, else threads)",
+    )
+    p_sweep.add_argument("--workers", type=int, metavar="N", help="local worker count")
+    p_sweep.add_argument(
+        "--address", metavar="ADDR", help="connect to this dask.distributed scheduler"
+    )
+    p_sweep.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress counter and no summary"
+    )
+    p_sweep.set_defaults(func=cmd_sweep)
     return parser
 
 
@@ -273,10 +332,17 @@ def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
 
 
 def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
-    """``granflow run``: solve a scene and write ``result.nc`` and ``scene.toml``."""
+    """``granflow run``: the study (no scene, model or parameters), else solve a scene."""
     import granflow
     from granflow.io import to_netcdf
 
+    if not args.scene and args.model is None and not args.param:
+        return _cmd_study(args, out)
+    if args.quick:
+        from granflow.exceptions import GranflowError
+
+        raise GranflowError("--quick applies to the study (granflow run without a scene, "
+                            "--model or --param)")
     scene = granflow.Scene.from_toml(args.scene) if args.scene else granflow.scenes.choi2005()
     params = convert_params(args.param, args.model)
     result = granflow.solve(scene, model=args.model, **params)
@@ -300,6 +366,68 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
         ]
         for key, value in lines:
             out.write(f"{key + ':':<16}{value}\n")
+    return EXIT_OK
+
+
+def _cmd_study(args: argparse.Namespace, out: TextIO) -> int:
+    """``granflow run`` without a scene: the paper's study (:func:`granflow.study.run_study`)."""
+    from granflow.report import markdown_table
+    from granflow.study import run_study
+
+    if args.explain:
+        out.write(
+            "plan: the study simulates tracks with 'spot' (silo and hoppers, flow-rate series) "
+            "and 'void' (silo), and fits b with 'kinematic'; see report.md for the settings\n"
+        )
+    result = run_study(args.outdir, quick=args.quick, seed=args.seed, progress=not args.quiet)
+    if not args.quiet:
+        cols = ["quantity", "paper", "granflow", "status"]
+        out.write(markdown_table(result.summary, cols) + "\n")
+        out.write(f"report: {result.paths['report']}\n")
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace, out: TextIO) -> int:
+    """``granflow bench``: run the benchmarks; write ``bench.md`` and the figures."""
+    from granflow.bench import run_bench
+
+    result = run_bench(args.outdir, quick=args.quick, only=args.only, progress=not args.quiet)
+    if not args.quiet:
+        out.write(result.table + "\n")
+        out.write(f"report: {result.report}\n")
+    return EXIT_ERROR if result.failed else EXIT_OK
+
+
+def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
+    """``granflow sweep SWEEP.toml``: run a sweep; print its dimensions and store."""
+    from granflow.sweep import MANIFEST, sweep_from_toml
+
+    progress = False if args.quiet else None
+    overrides = {"scheduler": args.scheduler, "workers": args.workers}
+    if args.address:
+        from distributed import Client
+
+        with Client(args.address) as client:
+            ds = sweep_from_toml(args.file, client=client, progress=progress, **overrides)
+    else:
+        ds = sweep_from_toml(args.file, progress=progress, **overrides)
+    try:
+        if not args.quiet:
+            attrs = ds.attrs
+            dims = ", ".join(f"{d}={n}" for d, n in ds.sizes.items())
+            store = Path(attrs["granflow_sweep_store"])
+            lines = [
+                ("model", str(attrs["granflow_sweep_model"])),
+                ("tasks", f"{attrs['granflow_sweep_tasks']} ({attrs['granflow_sweep_solved']} "
+                          f"solved, {attrs['granflow_sweep_skipped']} already in the store)"),
+                ("dims", dims),
+                ("store", str(store)),
+                ("manifest", str(store / MANIFEST)),
+            ]
+            for key, value in lines:
+                out.write(f"{key + ':':<16}{value}\n")
+    finally:
+        ds.close()
     return EXIT_OK
 
 

@@ -261,7 +261,8 @@ def test_run_scene_file_outdir_quiet(
 def test_run_explain_planner_choice(
     capsys: pytest.CaptureFixture[str], toy_only: type, in_tmp: Path
 ) -> None:
-    code, out, err = run(capsys, "run", "--explain", "--quiet")
+    granflow.scenes.choi2005().to_toml(in_tmp / "s.toml")
+    code, out, err = run(capsys, "run", "s.toml", "--explain", "--quiet")
     assert code == 0, err
     assert out.startswith("plan: chose 'toy' (method 'similarity')")
 
