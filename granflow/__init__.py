@@ -8,7 +8,7 @@ accessor (``ds.granflow``) and CF-compliant netCDF archives.
 from __future__ import annotations
 
 from granflow import accessor as _accessor  # registers ds.granflow
-from granflow import ingest, linking, metrics, plots, plots_tracks, scenes, tracks
+from granflow import closures, ingest, linking, metrics, plots, plots_tracks, scenes, tracks
 from granflow._hooks import hookimpl
 from granflow._version import __version__
 from granflow.compare import compare
@@ -63,6 +63,7 @@ __all__ = [
     "Silo",
     "ToleranceError",
     "__version__",
+    "closures",
     "compare",
     "field_dataset",
     "fit_b",

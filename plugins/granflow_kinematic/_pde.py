@@ -44,49 +44,18 @@ not tolerance-controlled (typically 10-100x the error of v).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from granflow._numerics.grid import (  # noqa: F401  (re-exported)
+    Geometry,
+    default_params,
+    make_grid,
+    make_steps,
+)
+
 __all__ = ["Geometry", "PDEResult", "solve_level", "make_grid", "make_steps", "default_params"]
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """Scene for the PDE.
-
-    kind: 0 flat silo, 1 hopper (funnel then vertical walls), 2 vertical
-    channel of width W (hopper at 90 degrees; handled by the caller).
-    L, W, xc, b, Q in SI units; cot = 1/tan(theta); zt kink height (m).
-    """
-
-    kind: int
-    L: float
-    W: float
-    xc: float
-    b: float
-    Q: float
-    cot: float = 0.0
-    zt: float = math.inf
-
-    @property
-    def symmetric(self) -> bool:
-        return self.xc == 0.0
-
-    def width(self, z: np.ndarray | float, below: bool = True) -> np.ndarray:
-        """Channel width Lz (m) at z."""
-        z = np.asarray(z, dtype=float)
-        if self.kind == 0:
-            return np.full(z.shape, self.L)
-        return np.minimum(self.L, self.W + 2.0 * z * self.cot)
-
-    def dwidth(self, z: np.ndarray | float) -> np.ndarray:
-        """dLz/dz on the lower side of z (funnel side at z = zt)."""
-        z = np.asarray(z, dtype=float)
-        if self.kind == 0:
-            return np.zeros(z.shape)
-        return np.where(z <= self.zt, 2.0 * self.cot, 0.0)
 
 
 @dataclass
@@ -103,96 +72,6 @@ class PDEResult:
     flux_rel_error: float
     min_delta: float
     extra: dict = field(default_factory=dict)
-
-
-def make_grid(g: Geometry, level: int, n0: int = 16) -> np.ndarray:
-    """Nodes in eta (dimensionless); half interval [0, 1/2] if symmetric.
-
-    For a silo the orifice edges are nodes.  Each segment between break
-    points gets ``c = max(1, round(length / h0))`` base cells (``h0`` =
-    half-width / ``n0``).  The nodes are the images of a uniform grid (``c *
-    level`` cells per segment) under a smooth monotone map (C1 cubic Hermite
-    through the break points, slopes the harmonic means of the neighbouring
-    base spacings): the spacing varies smoothly, so the three-point scheme
-    keeps its second-order truncation error also at the break points, and
-    levels s and 2s are nested.
-    """
-    lo = 0.0 if g.symmetric else -0.5
-    if g.kind == 0:
-        pts = [lo, 0.5]
-        for e in ((g.xc - 0.5 * g.W) / g.L, (g.xc + 0.5 * g.W) / g.L):
-            if lo < e < 0.5:
-                pts.append(e)
-        pts = np.unique(np.array(pts))
-        # merge break points closer than 1e-6 base cells (a near-point orifice)
-        # (the two edges become the orifice centre, where the data take the
-        # mean of their one-sided limits)
-        tiny = 1e-6 * 0.5 / n0
-        inner = list(pts[1:-1])
-        if len(inner) == 2 and inner[1] - inner[0] <= tiny:
-            inner = [0.5 * (inner[0] + inner[1])]
-        inner = [e for e in inner if e - pts[0] > tiny and 0.5 - e > tiny]
-        pts = np.array([pts[0]] + inner + [0.5])
-    else:
-        pts = np.array([lo, 0.5])
-    h0 = 0.5 / n0
-    lens = np.diff(pts)
-    cells = np.maximum(1, np.round(lens / h0)).astype(int)
-    hseg = lens / cells  # base spacing per segment
-    # slopes d eta / d xi (xi in base cells) at the break points
-    sl = np.empty(pts.size)
-    sl[0], sl[-1] = hseg[0], hseg[-1]
-    sl[1:-1] = 2.0 * hseg[:-1] * hseg[1:] / (hseg[:-1] + hseg[1:])
-    parts = []
-    for i in range(lens.size):
-        m = int(cells[i]) * int(level)
-        t = np.arange(m) / m
-        c = cells[i]
-        h00 = (1 + 2 * t) * (1 - t) ** 2
-        h10 = t * (1 - t) ** 2
-        h01 = t * t * (3 - 2 * t)
-        h11 = t * t * (t - 1)
-        parts.append(h00 * pts[i] + h10 * c * sl[i] + h01 * pts[i + 1] + h11 * c * sl[i + 1])
-    parts.append(np.array([0.5]))
-    return np.concatenate(parts)
-
-
-def make_steps(g: Geometry, zout: np.ndarray, level: int, r0: float, zs: float,
-               kappa: float, n_be: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step end points (m), backward-Euler flags and output map.
-
-    ``zout``: sorted unique positive heights.  Steps are uniform in sigma on
-    each segment between consecutive break points (requested heights and the
-    kink): ``ceil(dsigma / r0)`` steps at level 1, ``level`` times as many at
-    higher levels (nested).  The first step is replaced by ``n_be``
-    backward-Euler sub-steps (Rannacher start-up).
-    """
-    from . import _kernels as K
-
-    zmax = float(zout[-1])
-    brk = zout
-    if g.kind == 1 and 0.0 < g.zt < zmax and not np.any(zout == g.zt):
-        brk = np.sort(np.append(zout, g.zt))
-    brk = np.concatenate(([0.0], brk))
-    zsteps, isend = K.build_steps(brk, int(level), float(r0), float(zs), float(kappa),
-                                  int(g.kind == 1), float(g.W), float(g.cot), float(g.L),
-                                  float(g.zt), int(n_be))
-    K_ = zsteps.size - 1
-    be = np.zeros(K_, dtype=np.bool_)
-    be[:n_be] = True
-    out_at = np.full(K_, -1, dtype=np.int64)
-    idx = np.searchsorted(zsteps, zout)
-    out_at[idx - 1] = np.arange(zout.size)
-    return zsteps, be, out_at
-
-
-def default_params(g: Geometry) -> tuple[float, float]:
-    """(z_s, kappa): stretching scales of the step sequence (m, -)."""
-    ell = g.W if g.W > 0 else g.L / 64.0
-    ell = min(ell, g.L)
-    zs = 0.2 * ell * ell / g.b
-    kappa = 1.0 if g.kind == 1 else 0.0
-    return zs, kappa
 
 
 def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: int = 16,
@@ -252,7 +131,7 @@ def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: in
     v = np.empty((nz, nx))
     u = np.empty((nz, nx))
     flux, mind = K.postprocess(eta_f, np.ascontiguousarray(phi_f), w, start, w2, Lz, dLz,
-                               g.b, Q, x, psi, v, u)
+                               np.full(phi_f.shape, g.b), Q, x, psi, v, u)
     if has0:
         z0 = zreq == 0
         u[z0] = np.where(np.isnan(u[z0]), np.nan, 0.0)

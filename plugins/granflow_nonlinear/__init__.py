@@ -1,5 +1,24 @@
-"""Built-in granflow plugin `nonlinear` (registered through the `granflow` entry-point group).
+"""Built-in granflow plugin ``nonlinear``: the nonlinear Kinematic Model.
 
-Its backend is not implemented yet (see the project's issues); the plugin
-is wired up, packaged and loaded like any other, and registers no model.
+``u = b dv/dx`` with ``b = b* Phi(v / v*)``, ``v* = Q / L``.  Registered
+through the ``granflow`` entry-point group exactly like a third-party plugin;
+the backend is imported only when the hook runs, and its numba kernels only
+when a PDE solve needs them.
 """
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from granflow import hookimpl
+
+if TYPE_CHECKING:
+    from granflow.registry import ModelRegistry
+
+
+@hookimpl
+def granflow_register_models(registry: ModelRegistry) -> None:
+    """Register :class:`granflow_nonlinear.model.NonlinearModel`."""
+    from granflow_nonlinear.model import NonlinearModel
+
+    registry.add(NonlinearModel)

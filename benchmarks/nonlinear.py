@@ -1,0 +1,211 @@
+"""Work-precision benchmark of the nonlinear Kinematic Model backend.
+
+Usage::
+
+    python benchmarks/nonlinear.py [--quick] [--out DIR]
+
+1. Against the Barenblatt solution (``Phi = s**n``, n = 0.5, 1, 2, 3): a wide
+   silo (L = 0.4 m, walls far from the fronts), Q = 1e-4 m^2/s, b* = 1.3d
+   (d = 3 mm), started from the exact profile at the height z0 where the
+   front is at 0.02 L, heights where it is at 0.1 L and 0.3 L, 801 output
+   abscissae.  For each requested tol: the true max-norm error of v (relative
+   to max v per row), granflow's estimate, the compute time (best of N after
+   JIT warm-up) and the resolution; "ToleranceError" where granflow reports
+   that it cannot reach tol (degenerate fronts limit the max-norm order).
+2. The cost ratio nonlinear / linear at equal tol on the paper's silo
+   (L = 0.2 m, W = 16 mm, heights 9.1d and 29.1d, 201 abscissae): the
+   nonlinear backend with several closures against the kinematic backend's
+   PDE path (the same numerics, linear) and its default (the exact series).
+
+Prints two tables and writes ``nonlinear_work_precision.png`` to DIR
+(default ``benchmarks/out``).  Only the plugins' solver modules are imported.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "plugins"))
+
+from granflow_kinematic.solver import solve_kinematic  # noqa: E402
+from granflow_nonlinear._exact import barenblatt, barenblatt_front  # noqa: E402
+from granflow_nonlinear.solver import solve_nonlinear  # noqa: E402
+
+import granflow  # noqa: E402
+from granflow import closures as C  # noqa: E402
+
+D = 3e-3
+Q = 1e-4
+B = 1.3 * D
+
+
+def best_time(f, reps: int, min_total: float = 0.05) -> float:
+    """Best wall time (s) of f() over at least ``reps`` calls and ``min_total`` seconds."""
+    f()
+    best = math.inf
+    t_start = time.perf_counter()
+    n = 0
+    while n < reps or time.perf_counter() - t_start < min_total:
+        t = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t)
+        n += 1
+        if time.perf_counter() - t_start > 20.0:
+            break
+    return best
+
+
+def rel_rows(a: np.ndarray, r: np.ndarray) -> float:
+    return float(np.max(np.nanmax(np.abs(a - r), axis=1) / np.nanmax(np.abs(r), axis=1)))
+
+
+def barenblatt_case(n: float):
+    from scipy.optimize import brentq
+
+    L = 0.4
+    vs = Q / L
+    xf = lambda z: barenblatt_front(z, Q, B, vs, n)  # noqa: E731
+    zf = lambda frac: brentq(lambda z: xf(z) - frac * L, 1e-14, 1e8)  # noqa: E731
+    z0 = zf(0.02)
+    Z = np.array([zf(0.1), zf(0.3)])
+    X = np.linspace(-L / 2, L / 2, 801)
+    ref = np.array([barenblatt(X, z, Q, B, vs, n)[1] for z in Z])
+    kw = dict(L=L, W=0.0, Q=Q, b_star=B, phi=C.power(n), z=Z, x=X,
+              start=(z0, lambda x: barenblatt(x, z0, Q, B, vs, n)[0]))
+    return kw, ref
+
+
+def part1(quick: bool) -> list[tuple]:
+    tols = [1e-1, 3e-2, 1e-2, 3e-3, 1e-3] if quick else [1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4]
+    rows = []
+    print("Barenblatt (Phi = s**n, point source, wide silo): true max-norm error of v")
+    print(f"{'n':>4} {'tol':>8} {'true err':>10} {'estimate':>10} {'time':>10} "
+          f"{'cells':>7} {'steps':>6} {'it/step':>7}")
+    print("-" * 70)
+    for n in (0.5, 1.0, 2.0, 3.0):
+        kw, ref = barenblatt_case(n)
+        for tol in tols:
+            try:
+                sol = solve_nonlinear(tol=tol, **kw)
+            except granflow.ToleranceError as exc:
+                msg = str(exc).split(":")[1].split(";")[0].strip() if ":" in str(exc) else ""
+                print(f"{n:>4} {tol:>8.0e}  ToleranceError ({msg[:60]})")
+                rows.append((n, tol, math.nan, math.nan, math.nan))
+                continue
+            err = rel_rows(sol.v, ref)
+            t = best_time(lambda: solve_nonlinear(tol=tol, **kw), 2 if quick else 3)  # noqa: B023
+            r = sol.resolution
+            it = r["newton_iterations"] / max(r["n_steps"], 1)
+            print(f"{n:>4} {tol:>8.0e} {err:>10.2e} {sol.error_estimate:>10.2e} "
+                  f"{t * 1e3:>8.2f}ms {r['n_cells']:>7} {r['n_steps']:>6} {it:>7.2f}")
+            rows.append((n, tol, err, sol.error_estimate, t))
+    return rows
+
+
+def part2(quick: bool) -> list[tuple]:
+    L, W = 0.2, 0.016
+    Z = np.array([9.1 * D, 29.1 * D])
+    X = np.linspace(-L / 2, L / 2, 201)
+    closures = [
+        ("constant, b*=1.3d", C.constant(), B),
+        ("rise_fall, b*=d", C.rise_fall(), D),
+        ("table (d..3.4d), b*=d", C.table([0, 1, 2, 4, 12], [1, 2.5, 3.4, 2.5, 1.5]), D),
+        ("s**0.5 (degenerate)", C.power(0.5), B),
+    ]
+    tols = [1e-2, 1e-3, 1e-4] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
+    rows = []
+    print()
+    print("Paper's silo: cost ratio nonlinear / linear at equal tol (best-of times, one core)")
+    print(f"{'closure':<24} {'tol':>7} {'nl time':>10} {'kin pde':>10} {'ratio':>6} "
+          f"{'kin auto':>10} {'ratio':>7} {'nl est':>9} {'nl cells':>8}")
+    print("-" * 100)
+    kin = {}
+    for tol in tols:
+        fk = lambda: solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol, method="pde")  # noqa: E731,B023
+        fa = lambda: solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol)  # noqa: E731,B023
+        kin[tol] = (best_time(fk, 5), best_time(fa, 5))
+    for name, phi, bs in closures:
+        for tol in tols:
+            f = lambda: solve_nonlinear(L=L, W=W, Q=Q, b_star=bs, phi=phi, z=Z, x=X, tol=tol)  # noqa: E731,B023
+            try:
+                sol = f()
+            except granflow.ToleranceError:
+                print(f"{name:<24} {tol:>7.0e}  ToleranceError")
+                continue
+            t = best_time(f, 3 if quick else 5)
+            tk, ta = kin[tol]
+            print(f"{name:<24} {tol:>7.0e} {t * 1e3:>8.2f}ms {tk * 1e3:>8.2f}ms {t / tk:>6.1f} "
+                  f"{ta * 1e3:>8.3f}ms {t / ta:>7.0f} {sol.error_estimate:>9.1e} "
+                  f"{sol.resolution['n_cells']:>8}")
+            rows.append((name, tol, t, tk, ta))
+    return rows
+
+
+def plot(rows1, rows2, out: str) -> str | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not importable: no PNG written")
+        return None
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for n in sorted({r[0] for r in rows1}):
+        pts = [(r[2], r[4]) for r in rows1 if r[0] == n and np.isfinite(r[2])]
+        if pts:
+            e, t = zip(*pts, strict=True)
+            a1.loglog(e, np.array(t) * 1e3, "o-", label=f"n = {n:g}")
+    a1.set_xlabel("true max-norm error of v / max v")
+    a1.set_ylabel("compute time (ms)")
+    a1.set_title("Barenblatt, Phi = s**n")
+    a1.grid(True, which="both", alpha=0.3)
+    a1.legend()
+    for name in dict.fromkeys(r[0] for r in rows2):
+        pts = [(r[1], r[2] / r[3]) for r in rows2 if r[0] == name]
+        tol, ratio = zip(*pts, strict=True)
+        a2.semilogx(tol, ratio, "o-", label=name)
+    a2.axhline(5.0, color="k", ls="--", lw=0.8)
+    a2.set_yscale("log")
+    a2.set_xlabel("tol")
+    a2.set_ylabel("time nonlinear / kinematic pde")
+    a2.set_title("paper's silo: cost ratio at equal tol")
+    a2.invert_xaxis()
+    a2.grid(True, which="both", alpha=0.3)
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "nonlinear_work_precision.png")
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer tolerances and repetitions")
+    ap.add_argument("--out", default=os.path.join(HERE, "out"), help="directory of the PNG")
+    args = ap.parse_args(argv)
+    t = time.perf_counter()
+    solve_nonlinear(L=0.2, W=0.016, Q=Q, b_star=B, phi="rise_fall", z=[0.03], x=[0.0])
+    solve_nonlinear(L=0.2, W=0.018, angle=45, Q=Q, b_star=B, phi="linear", z=[0.03], x=[0.0],
+                    tol=1e-1)
+    print(f"JIT warm-up (cache load or compile): {time.perf_counter() - t:.2f} s")
+    rows1 = part1(args.quick)
+    rows2 = part2(args.quick)
+    path = plot(rows1, rows2, args.out)
+    if path:
+        print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

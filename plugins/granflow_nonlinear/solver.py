@@ -1,0 +1,521 @@
+"""Solver of the nonlinear Kinematic Model: :func:`solve_nonlinear`.
+
+``u = b dv/dx`` with ``b = b* Phi(v / v*)``, ``v* = Q / L``, so
+
+    psi_z = b* Phi(psi_x / v*) psi_xx,   psi(walls) = -+ Q/2.
+
+Units: lengths in m (L, W, xc, b*, z, x), ``Q`` in m^2/s, velocities in m/s,
+psi in m^2/s.  Conventions of PHYSICS.md (x centred on the axis, z up from the
+orifice, ``v = psi_x >= 0`` downward, ``u = psi_z``).
+
+Numerics (shared with the kinematic backend through ``granflow._numerics``:
+the mapped coordinate ``eta = x / Lz(z)``, the half domain for a symmetric
+scene, the graded nested grids with the orifice edges on nodes, the growing
+steps landing on the requested heights and the hopper kink, the Rannacher
+start, the Thomas solves and the monotone Hermite output):
+
+* second-order finite differences in eta in flux form,
+  ``psi_z = d/dx F(psi_x)`` with ``F(v) = b* v* integral_0^(v/v*) Phi``
+  taken on the cell slopes (exact in psi, conservative in v; the integral
+  is exact for constant and power closures, and from the piecewise cubic for
+  tables and sampled closures, see ``Closure.kernel_spec``: ``rise_fall``
+  and plain callables are sampled on ``[0, 2 L/W]`` and interpolated by
+  PCHIP to a relative accuracy of 1e-9 (recorded as
+  ``closure_sample_error``), constant beyond);
+* per step the theta-scheme (4 backward-Euler quarter steps first, then the
+  implicit midpoint rule) solved by Newton's method on the tridiagonal
+  Jacobian (an M-matrix); convergence is checked at every step; a
+  step that does not converge is split (up to 64 sub-steps), and then
+  :class:`NonlinearConvergenceError` (a :class:`granflow.ConvergenceError`)
+  names the height and the step; no result is returned silently;
+* exact mass conservation: psi is held at ``+-Q/2`` on the walls, so
+  ``integral v dx = Q`` at every height (the output interpolant integrates
+  exactly to the nodal difference); ``v >= 0`` by the limited Hermite slopes;
+* degenerate ``Phi(0) = 0`` (power law, finite-speed fronts) needs no floor:
+  a node whose two cells are both flat has ``Phi = 0`` and its Jacobian row
+  is the identity; the front advances when the neighbouring cell steepens.
+
+Accuracy control (Richardson between nested levels, as in the kinematic
+backend, but with the observed order): at level ``s`` (``16 s`` cells across
+the half channel, ``s`` times the level-1 steps) the difference
+``d_s = max_rows max|v_s - v_{s/2}| / max v`` and the observed order
+``p = log2(d_{s/2} / d_s)`` (clipped to [0.5, 2]; to [0.5, 1] for a
+degenerate closure, ``Phi(0) = 0``, whose fronts limit the max-norm
+convergence) give the estimate ``d_s / (2^p - 1)`` of the level-s error.  Where the observed order is near 2
+(smooth Phi) the extrapolation ``v_s + (v_s - v_{s/2})/3`` is used with its
+own estimate, exactly as the kinematic backend does.  Degenerate closures
+converge at a lower order near their fronts; the estimate then follows the
+observed order, and :class:`NonlinearToleranceError` is raised when the
+observed convergence predicts that ``max_nx`` cannot reach ``tol``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import granflow.exceptions as gx
+from granflow.closures import Closure, resolve
+
+__all__ = [
+    "NonlinearConvergenceError",
+    "NonlinearError",
+    "NonlinearSolution",
+    "NonlinearToleranceError",
+    "solve_nonlinear",
+]
+
+_N0 = 16
+_R0 = 0.5
+_N_BE = 4
+_SAFE = 0.5
+_MAX_NX = 16384
+_MAXIT = 60
+_MAX_SPLIT = 64
+
+
+class NonlinearError(gx.ParameterError):
+    """Invalid input to the nonlinear solver (names the parameter and its range)."""
+
+
+class NonlinearToleranceError(NonlinearError, gx.ToleranceError):
+    """``tol`` cannot be met within ``max_nx``."""
+
+
+class NonlinearConvergenceError(gx.ConvergenceError):
+    """Newton did not converge on a step even after splitting it into sub-steps."""
+
+
+@dataclass
+class NonlinearSolution:
+    """Result of :func:`solve_nonlinear` (arrays ``(len(z), len(x))``, NaN outside walls)."""
+
+    psi: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    x_left: np.ndarray
+    x_right: np.ndarray
+    z: np.ndarray
+    x: np.ndarray
+    method: str
+    reason: str
+    error_estimate: float
+    v_star: float
+    resolution: dict = field(default_factory=dict)
+    compute_seconds: float = 0.0
+
+
+@dataclass
+class _Problem:
+    L: float
+    W: float
+    xc: float
+    angle: float
+    Q: float
+    b_star: float
+    closure: Closure
+    z: np.ndarray
+    x: np.ndarray
+    tol: float
+    max_nx: int
+    kind: str
+    start: tuple[float, Callable[[np.ndarray], np.ndarray]] | None
+
+    @property
+    def v_star(self) -> float:
+        return self.Q / self.L
+
+
+def _finite(name: str, val: Any, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False) -> float:
+    try:
+        val = float(val)
+    except (TypeError, ValueError):
+        raise NonlinearError(f"{name} must be a real number, got {val!r}") from None
+    if not math.isfinite(val):
+        raise NonlinearError(f"{name} must be finite, got {val!r}")
+    if lo is not None and (val < lo or (lo_open and val == lo)):
+        op = ">" if lo_open else ">="
+        raise NonlinearError(f"{name} = {val!r} is out of range: need {name} {op} {lo:g}")
+    if hi is not None and val > hi:
+        raise NonlinearError(f"{name} = {val!r} is out of range: need {name} <= {hi:g}")
+    return val
+
+
+def _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start) -> _Problem:
+    L = _finite("L", L, 0.0, lo_open=True)
+    W = _finite("W", W, 0.0, L)
+    xc = _finite("xc", xc)
+    lim = 0.5 * (L - W)
+    if abs(xc) > lim * (1 + 1e-12):
+        raise NonlinearError(f"xc = {xc!r} puts the orifice across a wall: need |xc| <= {lim!r}")
+    xc = max(-lim, min(lim, xc))
+    angle = 0.0 if angle is None else _finite("angle", angle, 0.0, 90.0)
+    Q = _finite("Q", Q, 0.0, lo_open=True)
+    b_star = _finite("b_star", b_star, 0.0, lo_open=True)
+    tol = _finite("tol", tol, 1e-12)
+    if tol >= 1.0:
+        raise NonlinearError(f"tol = {tol!r} is out of range: need 1e-12 <= tol < 1")
+    max_nx = int(max_nx)
+    if max_nx < 64:
+        raise NonlinearError(f"max_nx = {max_nx} is out of range: need max_nx >= 64")
+    closure = resolve(phi)
+    z = np.ascontiguousarray(z, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    for nm, a in (("z", z), ("x", x)):
+        if a.ndim != 1 or a.size == 0 or not np.isfinite(a).all():
+            raise NonlinearError(f"{nm} must be a non-empty 1-D array of finite values")
+        if a.size > 1 and (a[1:] < a[:-1]).any():
+            raise NonlinearError(f"{nm} must be sorted in increasing order")
+    if z[0] < 0:
+        raise NonlinearError(f"z must be >= 0 (heights above the orifice), got min {z[0]!r}")
+    if angle == 0.0:
+        kind = "silo"
+    else:
+        if xc != 0.0:
+            raise NonlinearError(f"xc = {xc!r}: a hopper (angle = {angle!r}) needs xc = 0")
+        if W == 0.0:
+            raise NonlinearError(f"W = 0 with angle = {angle!r}: a hopper needs W > 0")
+        kind = "channel" if (angle == 90.0 or W == L) else "hopper"
+    if start is not None:
+        z0 = _finite("start z0", start[0], 0.0, lo_open=True)
+        if kind != "silo" or not callable(start[1]):
+            raise NonlinearError("start = (z0, psi0) needs a silo and a callable psi0(x)")
+        if z[0] <= z0:
+            raise NonlinearError(f"with start z0 = {z0!r} every height must be > z0")
+        start = (z0, start[1])
+    return _Problem(L, W, xc, angle, Q, b_star, closure, z, x, tol, max_nx, kind, start)
+
+
+def _geometry(p: _Problem, b_eff: float):
+    from granflow._numerics.grid import Geometry
+
+    if p.kind == "silo":
+        return Geometry(0, p.L, p.W, p.xc, b_eff, p.Q)
+    th = math.radians(p.angle)
+    cot = math.cos(th) / math.sin(th)
+    return Geometry(1, p.L, p.W, 0.0, b_eff, p.Q, cot, 0.5 * (p.L - p.W) / cot)
+
+
+def _s_top(p: _Problem) -> float:
+    """Largest v/v* expected: the orifice speed Q/W (a point orifice: 4 cells)."""
+    w = p.W if p.W > 0 else p.L / (4.0 * p.max_nx)
+    return 2.0 * p.L / w
+
+
+def _b_eff(p: _Problem) -> float:
+    """Diffusion length scale (m) for the step stretching: b* max Phi on [1, L/W]."""
+    s = np.geomspace(1.0, max(2.0, min(_s_top(p), 1e4)), 33)
+    ph = float(np.max(p.closure(s)))
+    return p.b_star * max(ph, 1e-3)
+
+
+@dataclass
+class _Level:
+    psi: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    x_left: np.ndarray
+    x_right: np.ndarray
+    n_cells: int
+    n_steps: int
+    min_delta: float  # largest nodal dip of psi, as a relative error of v
+    stats: np.ndarray
+
+
+def _run(p: _Problem, g, spec, level: int) -> _Level:
+    from granflow._numerics import _kernels as KS
+    from granflow._numerics.grid import default_params, make_steps
+
+    from . import _kernels as K
+
+    code, prm, xb, cb, gb = spec
+    eta, eta_f, w, st, w2, idx = _setup(g, level)
+    Q, L, W = p.Q, p.L, p.W
+    if p.start is not None:
+        z0 = p.start[0]
+        phi0 = np.clip(np.asarray(p.start[1](eta * L), dtype=float), -0.5 * Q, 0.5 * Q)
+    else:
+        z0 = 0.0
+        if g.kind == 0:
+            y = eta * L - g.xc
+            phi0 = 0.5 * Q * np.sign(y) if W == 0 else np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
+        else:
+            phi0 = Q * eta
+    phi0[0] = 0.0 if g.symmetric else -0.5 * Q
+    phi0[-1] = 0.5 * Q
+    zreq = p.z
+    nz = zreq.size
+    zpos = zreq[zreq > z0] - z0
+    zs, kappa = default_params(g)
+    n_steps = 0
+    stats = np.zeros(8)
+    nrow = np.empty((nz, eta.size))
+    if zpos.size:
+        zsteps, be, out_at = make_steps(g, zpos, level, _R0, zs, kappa, _N_BE)
+        n_steps = zsteps.size - 1
+        eps = max(1e-14, min(1e-10, 1e-3 * p.tol / (_N0 * level)))
+        sol, status, stats = K.march_nl(eta, phi0, zsteps, be, out_at, zpos.size,
+                                        1 if g.kind == 1 else 0, p.b_star, p.v_star, L, W,
+                                        g.cot, g.zt, code, prm, xb, cb, gb, eps * Q, _MAXIT,
+                                        _MAX_SPLIT)
+        if status == 2:
+            raise gx.ParameterError(
+                f"closure phi = {p.closure!r} returned {stats[3]!r} at s = v/v* = "
+                f"{stats[2]:.6g}; Phi must be finite and non-negative")
+        if status != 0:
+            raise NonlinearConvergenceError(
+                f"Newton iteration did not converge at z = {stats[5] + z0:.6g} m even "
+                f"with the step split into {_MAX_SPLIT} sub-steps of {stats[6]:.3g} m "
+                f"(level {level}, {eta.size - 1} cells); closure {p.closure!r}")
+        pos = np.searchsorted(zpos, zreq - z0)
+        for i in range(nz):
+            nrow[i] = phi0 if zreq[i] <= z0 else sol[pos[i]]
+    else:
+        nrow[:] = phi0
+    if g.symmetric:
+        m = eta.size
+        phi_f = np.empty((nz, 2 * m - 1))
+        phi_f[:, m - 1:] = nrow
+        phi_f[:, :m - 1] = -nrow[:, :0:-1]
+    else:
+        phi_f = np.ascontiguousarray(nrow)
+    Lz = g.width(zreq)
+    dLz = g.dwidth(zreq)
+    vn = np.maximum(np.einsum("jk,rjk->rj", w, phi_f[:, idx]), 0.0) / Lz[:, None]
+    bn = p.b_star * p.closure(vn / p.v_star)
+    x = p.x
+    psi = np.empty((nz, x.size))
+    v = np.empty((nz, x.size))
+    u = np.empty((nz, x.size))
+    _, mind = KS.postprocess(eta_f, phi_f, w, st, w2, Lz, dLz, np.ascontiguousarray(bn), Q,
+                             x, psi, v, u)
+    if p.start is None and np.any(zreq == 0.0):
+        z0m = zreq == 0.0
+        u[z0m] = np.where(np.isnan(u[z0m]), np.nan, 0.0)
+        if g.kind == 0:
+            y = x - p.xc
+            if W == 0:
+                psi[z0m] = 0.5 * Q * np.sign(y)
+                v[z0m] = 0.0
+            else:
+                psi[z0m] = np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
+                v[z0m] = np.where(np.abs(y) < 0.5 * W, Q / W,
+                                  np.where(np.abs(y) == 0.5 * W, 0.5 * Q / W, 0.0))
+    # nodal dips of psi (where Phi vanishes the midpoint rule is not
+    # positivity-preserving) as an error of v: dip / cell width / max v
+    hmin = float(np.min(np.diff(eta)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vmax = np.nanmax(v, axis=1)
+        dip = np.where(vmax > 0, np.maximum(-mind, 0.0) / (hmin * Lz) / vmax, 0.0)
+    return _Level(psi, v, u, -0.5 * Lz, 0.5 * Lz, int(eta.size - 1), int(n_steps),
+                  float(np.max(dip[zreq > z0])) if np.any(zreq > z0) else 0.0, stats)
+
+
+_CACHE: dict = {}
+
+
+def _setup(g, level: int):
+    """Grid, mirrored grid and derivative weights (cached per geometry and level)."""
+    key = (g, level)
+    got = _CACHE.get(key)
+    if got is None:
+        from granflow._numerics import _kernels as KS
+        from granflow._numerics.grid import make_grid
+
+        eta = make_grid(g, level, _N0)
+        eta_f = np.concatenate([-eta[:0:-1], eta]) if g.symmetric else eta
+        w, st = KS.deriv_weights(eta_f)
+        w2 = KS.deriv2_weights(eta_f, st)
+        idx = st[:, None] + np.arange(5)[None, :]
+        got = (eta, eta_f, w, st, w2, idx)
+        for a in got:
+            a.flags.writeable = False
+        if len(_CACHE) > 256:
+            _CACHE.clear()
+        _CACHE[key] = got
+    return got
+
+
+_SPECS: dict = {}
+
+
+def _kernel_spec(closure: Closure, s_top: float):
+    """The closure's compiled form (cached by its JSON description when reproducible)."""
+    d = closure.to_dict()
+    if d.get("family") == "callable":
+        return closure.kernel_spec(s_top)
+    import json
+
+    key = (json.dumps(d, sort_keys=True), s_top)
+    got = _SPECS.get(key)
+    if got is None:
+        got = closure.kernel_spec(s_top)
+        if len(_SPECS) > 64:
+            _SPECS.clear()
+        _SPECS[key] = got
+    return got
+
+
+def _rel_diff(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> float:
+    with np.errstate(invalid="ignore"):
+        d = np.nanmax(np.abs(a[rows] - b[rows]), axis=1)
+        s = np.nanmax(np.abs(b[rows]), axis=1)
+    ok = np.isfinite(d) & (s > 0)
+    return float(np.max(d[ok] / s[ok])) if np.any(ok) else 0.0
+
+
+def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
+    out = psi.copy()
+    for i in range(out.shape[0]):
+        ok = np.isfinite(out[i])
+        if ok.any():
+            out[i, ok] = np.clip(np.maximum.accumulate(out[i, ok]), -0.5 * Q, 0.5 * Q)
+    return out
+
+
+def _plan(p: _Problem, g, spec):
+    """Levels 1, 2, 4, ... until an estimate is <= tol/2; see the module docstring."""
+    z0 = p.start[0] if p.start is not None else 0.0
+    rows = p.z > z0
+    if not rows.any():
+        r = _run(p, g, spec, 1)
+        return r, r.psi, r.v, r.u, 0.0, False, 2.0, [1]
+    smax = max(1, p.max_nx // _N0)
+    # degenerate closures (Phi(0) = 0): fronts limit the max-norm convergence
+    pmax = 1.0 if p.closure.degenerate else 2.0
+    runs: list[_Level] = []
+    levels: list[int] = []
+    dv: list[float] = []
+    R: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    dR: list[float] = []
+    s = 1
+    while True:
+        r = _run(p, g, spec, s)
+        runs.append(r)
+        levels.append(s)
+        est, order = math.inf, 2.0
+        if len(runs) >= 2:
+            c = runs[-2]
+            dv.append(_rel_diff(r.v, c.v, rows))
+            if len(dv) >= 2 and dv[-1] > 0 and dv[-2] > 0:
+                order = min(pmax, max(0.5, math.log2(dv[-2] / dv[-1])))
+            elif pmax < 2.0:
+                order = pmax
+            est = dv[-1] / (2.0 ** order - 1.0)
+            R.append((r.psi + (r.psi - c.psi) / 3.0, r.v + (r.v - c.v) / 3.0,
+                      r.u + (r.u - c.u) / 3.0))
+            if len(R) >= 2:
+                dR.append(_rel_diff(R[-1][1], R[-2][1], rows))
+            # nodal psi may dip where Phi vanishes; accept dips whose effect on
+            # v is far below the tolerance (they are removed from the output)
+            mono = r.min_delta <= 0.1 * p.tol
+            if pmax == 2.0 and len(dR) >= 2 and dR[-1] > 0 and dR[-2] > 0 and order >= 1.7:
+                qo = min(3.0, max(2.0, math.log2(dR[-2] / dR[-1])))
+                estR = dR[-1] / (2.0 ** qo - 1.0)
+                Rp, Rv, Ru = R[-1]
+                with np.errstate(invalid="ignore"):
+                    ok = np.nanmin(Rv) >= -1e-13 * np.nanmax(Rv)
+                if mono and ok and estR <= _SAFE * p.tol and estR < est:
+                    Rv = np.where(Rv < 0, 0.0, Rv)
+                    return r, _monotone_rows(Rp, p.Q), Rv, Ru, estR, True, qo, levels
+            if mono and len(runs) >= 3 and est <= _SAFE * p.tol:
+                return r, _monotone_rows(r.psi, p.Q), r.v, r.u, est, False, order, levels
+        if len(runs) >= 3 and est > 0:
+            # optimistic: the best order the closure allows (coarse levels are
+            # often pre-asymptotic, with a lower observed order)
+            need = s * (est / (_SAFE * p.tol)) ** (1.0 / pmax)
+            if need > 2 * smax:
+                raise NonlinearToleranceError(
+                    f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
+                    f"the half channel: the estimated relative error of v is {est:.3g} with "
+                    f"{r.n_cells} cells and {r.n_steps} steps (observed order {order:.2f}); "
+                    f"even at order {pmax:g} about {_N0 * need:.3g} cells would be needed")
+        if 2 * s > smax:
+            raise NonlinearToleranceError(
+                f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
+                f"half channel: the estimated relative error of v reached {est:.3g}")
+        s *= 2
+
+
+def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None = 0.0,
+                    Q: float, b_star: float, phi: Any = "constant", z: np.ndarray,
+                    x: np.ndarray, tol: float = 1e-3, max_nx: int = _MAX_NX,
+                    start: tuple[float, Callable[[np.ndarray], np.ndarray]] | None = None,
+                    ) -> NonlinearSolution:
+    """Solve the nonlinear Kinematic Model for a silo or hopper.
+
+    Parameters
+    ----------
+    L, W, xc, angle, Q, z, x, tol, max_nx
+        As for the kinematic backend's solver: silo width (m), orifice width
+        (m), orifice centre (m), hopper angle from the horizontal (degrees; 0
+        or None a flat silo), flow rate per unit depth (m^2/s), sorted heights
+        (m) and abscissae (m), max-norm tolerance on v relative to max v per
+        row, cap on cells across the half channel.
+    b_star : float
+        Diffusion length scale b* (m), > 0.
+    phi : closure
+        Anything :func:`granflow.closures.resolve` accepts.
+    start : (z0, psi0), optional
+        Start from the stream function ``psi0(x)`` (m^2/s) at height ``z0``
+        (m) instead of the orifice (silo only; every height must exceed z0).
+        Used for similarity solutions whose point-source start is singular.
+
+    Returns
+    -------
+    NonlinearSolution
+
+    Raises
+    ------
+    NonlinearError
+        Invalid input (a :class:`granflow.ParameterError`), including a Phi
+        that is NaN, infinite or negative at some ``s``.
+    NonlinearToleranceError
+        tol cannot be met within ``max_nx``.
+    NonlinearConvergenceError
+        A step did not converge even after splitting it into 64 sub-steps.
+    """
+    t0 = time.perf_counter()
+    p = _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start)
+    if p.kind == "channel":
+        nz, nx = p.z.size, p.x.size
+        xl, xr = np.full(nz, -0.5 * p.W), np.full(nz, 0.5 * p.W)
+        psi = np.broadcast_to(p.Q * p.x / p.W, (nz, nx)).copy()
+        v = np.full((nz, nx), p.Q / p.W)
+        u = np.zeros((nz, nx))
+        out = (p.x[None, :] < xl[:, None]) | (p.x[None, :] > xr[:, None])
+        psi[out] = v[out] = u[out] = np.nan
+        p.closure(np.array([p.L / p.W]))
+        return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "series",
+                                 "vertical channel: exact plug flow v = Q/W (psi_xx = 0)",
+                                 0.0, p.v_star, {"forms": ["plug"] * nz},
+                                 time.perf_counter() - t0)
+    g = _geometry(p, _b_eff(p))
+    spec = _kernel_spec(p.closure, _s_top(p))
+    r, psi, v, u, est, extrap, order, levels = _plan(p, g, spec)
+    xl, xr = r.x_left, r.x_right
+    psi[p.x[None, :] == xl[:, None]] = -0.5 * p.Q
+    psi[p.x[None, :] == xr[:, None]] = 0.5 * p.Q
+    what = "hopper" if p.kind == "hopper" else "silo"
+    reason = (f"{what}: nonlinear psi_z = b* Phi(psi_x/v*) psi_xx has no closed form; "
+              "Newton-implicit midpoint rule with a Rannacher start in mapped coordinates")
+    res = {"n_cells": r.n_cells, "n_steps": r.n_steps, "n_rannacher": _N_BE,
+           "level": levels[-1], "levels": levels, "extrapolated": extrap,
+           "observed_order": order, "symmetric": g.symmetric,
+           "newton_iterations": int(r.stats[0]), "refined_steps": int(r.stats[1]),
+           "max_substeps": int(max(r.stats[7], 1)),
+           "closure": p.closure.to_dict(), "r0": _R0, "n0": _N0}
+    if g.kind == 1:
+        res["z_t"] = g.zt
+    if p.start is not None:
+        res["start_z0"] = p.start[0]
+    sample = getattr(p.closure, "sample_error", None)
+    if sample is not None:
+        res["closure_sample_error"] = float(sample)
+    return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(est),
+                             p.v_star, res, time.perf_counter() - t0)

@@ -1,0 +1,93 @@
+"""The ``nonlinear`` backend through granflow.solve: registration, output,
+provenance, closures round-tripping through netCDF, the estimate."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import granflow
+from granflow import closures as C
+
+
+def test_registered_with_its_parameters() -> None:
+    backend = granflow.models()["nonlinear"]
+    assert backend.fit_parameters() == ("b_star",)
+    spec = backend.parameter("phi")
+    assert spec.type is object and spec.default == "constant"
+    assert {"velocity", "stream_function"} <= set(backend.observables)
+
+
+@pytest.mark.parametrize("kind", ["silo", "hopper"])
+def test_output_like_the_kinematic_backend(kind) -> None:
+    scene = granflow.scenes.choi2005(kind, angle=45, tol=1e-4,
+                                     observables=("velocity", "stream_function"))
+    nl = granflow.solve(scene, model="nonlinear")  # Phi = 1, b* = 1.3 d
+    kin = granflow.solve(scene, model="kinematic")
+    assert set(kin.data_vars) <= set(nl.data_vars)
+    for name in ("v", "u", "psi", "x_left", "x_right"):
+        assert nl[name].dims == kin[name].dims and nl[name].attrs == kin[name].attrs
+    v, vk = nl.v.values, kin.v.values
+    assert np.nanmax(np.abs(v - vk)) <= 1e-4 * np.nanmax(vk)
+    assert nl.attrs["granflow_method"] == "pde"
+    assert nl.attrs["granflow_error_estimate"] <= 1e-4
+    res = json.loads(nl.attrs["granflow_resolution"])
+    assert res["closure"] == {"family": "constant", "params": {"value": 1.0}}
+    assert nl.attrs["nonlinear_v_star"] == pytest.approx(scene.flow_rate / scene.geometry.width)
+    assert nl.attrs["nonlinear_b_star"] == pytest.approx(1.3 * scene.grain_diameter)
+
+
+def test_closure_round_trips_through_netcdf(tmp_path) -> None:
+    scene = granflow.scenes.choi2005("silo", tol=1e-3)
+    clo = C.rise_fall(low=0.8, peak=3.0)
+    ds = granflow.solve(scene, model="nonlinear", phi=clo, b_star=2e-3)
+    path = granflow.to_netcdf(ds, tmp_path / "nl.nc")
+    back = granflow.open_dataset(path)
+    params = json.loads(back.attrs["granflow_params"])
+    again = C.from_dict(params["phi"])
+    assert again == clo
+    assert C.from_dict(json.loads(back.attrs["nonlinear_phi"])) == clo
+    ds2 = granflow.solve(scene, model="nonlinear", phi=again, b_star=params["b_star"])
+    assert np.array_equal(ds2.v.values, ds.v.values)
+
+
+def test_named_and_table_closures_round_trip() -> None:
+    scene = granflow.scenes.choi2005("silo", tol=1e-2)
+    for phi in ("linear", C.table([0.0, 1.0, 4.0], [1.0, 2.5, 1.2])):
+        ds = granflow.solve(scene, model="nonlinear", phi=phi)
+        rec = json.loads(ds.attrs["granflow_params"])["phi"]
+        assert C.from_dict(rec) == C.resolve(phi)
+
+
+def test_u_is_local_b_dv_dx_in_the_dataset() -> None:
+    scene = granflow.scenes.choi2005("silo", tol=1e-5)
+    clo = C.rise_fall()
+    ds = granflow.solve(scene, model="nonlinear", phi=clo)
+    v, u, x = ds.v.values, ds.u.values, ds.x.values
+    bl = ds.attrs["nonlinear_b_star"] * clo(v / ds.attrs["nonlinear_v_star"])
+    assert np.allclose(u[:, 3:-3], (bl * np.gradient(v, x, axis=1))[:, 3:-3], rtol=0,
+                       atol=5e-3 * np.abs(u).max())
+
+
+def test_channel_is_plug_flow() -> None:
+    scene = granflow.Scene(granflow.Hopper(width=0.2, orifice=0.018, angle=90.0, height=0.9), grain_diameter=3e-3,
+                           flow_rate=1e-4, heights=(0.03,))
+    ds = granflow.solve(scene, model="nonlinear", phi="quadratic")
+    v = ds.v.values
+    assert np.allclose(v[np.isfinite(v)], 1e-4 / 0.018)
+
+
+def test_estimate() -> None:
+    backend = granflow.models()["nonlinear"]
+    scene = granflow.scenes.choi2005("silo", tol=1e-4)
+    est = backend.estimate(scene, phi="rise_fall")
+    assert est.seconds > 0 and est.error == pytest.approx(1e-4) and est.method == "pde"
+
+
+def test_bad_phi_parameter_is_a_parameter_error() -> None:
+    scene = granflow.scenes.choi2005("silo", tol=1e-2)
+    with pytest.raises(granflow.ParameterError, match="phi"):
+        granflow.solve(scene, model="nonlinear", phi="no-such-closure")
+    with pytest.raises(granflow.ParameterError, match="b_star"):
+        granflow.solve(scene, model="nonlinear", b_star=-1.0)

@@ -1,0 +1,253 @@
+"""granflow_nonlinear.solver: Phi = 1 against the kinematic backend, the
+Barenblatt solution for Phi = s**n, strongly varying Phi, Q-scaling, the hard
+cases of PHYSICS.md, convergence failures and closure errors.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import granflow
+from granflow import closures as C
+from granflow_kinematic.solver import solve_kinematic
+from granflow_nonlinear import solver as S
+from granflow_nonlinear._exact import barenblatt, barenblatt_front
+from granflow_nonlinear.solver import (
+    NonlinearConvergenceError,
+    NonlinearToleranceError,
+    solve_nonlinear,
+)
+
+d = 3e-3
+L = 0.2
+Q = 1e-4
+b = 1.3 * d
+ZP = np.array([9.1 * d, 29.1 * d])
+XP = np.linspace(-L / 2, L / 2, 201)
+
+
+def rel_rows(a, r):
+    return float(np.max(np.nanmax(np.abs(a - r), axis=1) / np.nanmax(np.abs(r), axis=1)))
+
+
+def flux_ok(sol, rtol=1e-9):
+    """Q at every height: psi(right wall) - psi(left wall), and the interpolant's integral."""
+    x = sol.x
+    for i in range(sol.z.size):
+        inside = np.isfinite(sol.psi[i])
+        span = sol.psi[i, inside][-1] - sol.psi[i, inside][0]
+        if x[inside][0] <= sol.x_left[i] + 1e-15 and x[inside][-1] >= sol.x_right[i] - 1e-15:
+            assert span == pytest.approx(Q, rel=rtol)
+    return True
+
+
+def invariants(sol):
+    assert np.all(np.isfinite(sol.v[np.isfinite(sol.psi)]))
+    assert np.nanmin(sol.v) >= 0.0
+    assert np.all(np.diff(sol.psi, axis=1)[np.isfinite(np.diff(sol.psi, axis=1))] >= -1e-12 * Q)
+    flux_ok(sol)
+    assert math.isfinite(sol.error_estimate)
+
+
+# ------------------------------------------------------------------ Phi = 1
+@pytest.mark.parametrize("case", [dict(W=0.016), dict(W=0.018, angle=45.0),
+                                  dict(W=0.012, xc=0.03), dict(W=0.018, angle=30.0)])
+@pytest.mark.parametrize("tol", [1e-3, 1e-5])
+def test_constant_phi_equals_kinematic(case, tol) -> None:
+    s = solve_nonlinear(L=L, Q=Q, b_star=b, phi="constant", z=ZP, x=XP, tol=tol, **case)
+    k = solve_kinematic(L=L, Q=Q, b=b, z=ZP, x=XP, tol=tol, method="pde", **case)
+    ref = solve_kinematic(L=L, Q=Q, b=b, z=ZP, x=XP, tol=min(1e-8, tol / 100),
+                          method="pde" if "angle" in case else "auto", **case)
+    assert rel_rows(s.v, ref.v) <= tol
+    assert s.error_estimate <= tol
+    assert rel_rows(s.v, k.v) <= tol
+    invariants(s)
+    # scaled closure: Phi = c is the kinematic model with b = c b*
+    s2 = solve_nonlinear(L=L, Q=Q, b_star=b / 2, phi=C.constant(2.0), z=ZP, x=XP, tol=tol, **case)
+    assert rel_rows(s2.v, ref.v) <= tol
+
+
+# ------------------------------------------------------------------ Barenblatt
+LB = 0.4  # wide silo: the front stays inside 0.3 L
+
+
+def _bb_heights(n):
+    vs = Q / LB
+    xf = lambda z: barenblatt_front(z, Q, b, vs, n)  # noqa: E731
+    zf = lambda frac: brentq(lambda z: xf(z) - frac * LB, 1e-14, 1e8)  # noqa: E731
+    return zf(0.02), np.array([zf(0.1), zf(0.3)]), xf
+
+
+@pytest.mark.parametrize("n", [0.5, 1.0, 2.0, 3.0])
+def test_barenblatt_satisfies_the_pde(n) -> None:
+    vs = Q / LB
+    z = 0.05
+    xf = barenblatt_front(z, Q, b, vs, n)
+    x = np.linspace(-1.6 * xf, 1.6 * xf, 40001)
+    h = x[1] - x[0]
+    dz = 1e-6 * z
+    _, v = barenblatt(x, z, Q, b, vs, n)
+    vz = (barenblatt(x, z + dz, Q, b, vs, n)[1] - barenblatt(x, z - dz, Q, b, vs, n)[1]) / (2 * dz)
+    F = b * (0.5 * (v[1:] + v[:-1]) / vs) ** n * np.diff(v) / h   # b* Phi(v/v*) v_x
+    rhs = np.diff(F) / h
+    inner = np.abs(x[1:-1]) < 0.8 * xf
+    assert np.max(np.abs(vz[1:-1] - rhs)[inner]) <= 1e-5 * np.max(np.abs(vz))
+    assert np.trapezoid(v, x) == pytest.approx(Q, rel=1e-4)  # trapezoid error at the front
+    psi, _ = barenblatt(x, z, Q, b, vs, n)
+    assert np.allclose(np.gradient(psi, x)[1:-1][inner], v[1:-1][inner], rtol=1e-3,
+                       atol=1e-4 * v.max())
+    assert barenblatt(np.array([1.0001 * xf]), z, Q, b, vs, n)[1][0] == 0.0
+
+
+@pytest.mark.parametrize("n, tol", [(0.5, 1e-2), (0.5, 1e-3), (1.0, 1e-2), (2.0, 5e-2),
+                                    (3.0, 1e-1)])
+def test_barenblatt(n, tol) -> None:
+    """Started from the Barenblatt profile at z0 (front at 0.02 L: a point source is
+    singular); max-norm error of v and the front position within tol."""
+    vs = Q / LB
+    z0, Z, xf = _bb_heights(n)
+    X = np.linspace(-LB / 2, LB / 2, 801)
+    s = solve_nonlinear(L=LB, W=0.0, Q=Q, b_star=b, phi=C.power(n), z=Z, x=X, tol=tol,
+                        start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, n)[0]))
+    ref = np.array([barenblatt(X, z, Q, b, vs, n)[1] for z in Z])
+    assert rel_rows(s.v, ref) <= tol
+    assert s.error_estimate <= tol
+    dx = X[1] - X[0]
+    for i, z in enumerate(Z):
+        # front: the outermost abscissa where v exceeds tol * max v (exact: xf scaled)
+        wet = X[s.v[i] > tol * s.v[i].max()]
+        xt = xf(z) * math.sqrt(1.0 - tol ** n)  # exact: [1 - (x/xf)^2]^(1/n) = tol
+        assert abs(wet[-1] - xt) <= tol * xf(z) + dx
+        assert abs(-wet[0] - xt) <= tol * xf(z) + dx
+    invariants(s)
+
+
+def test_barenblatt_tight_tol_is_a_clear_error() -> None:
+    vs = Q / LB
+    z0, Z, _ = _bb_heights(3.0)
+    with pytest.raises(granflow.ToleranceError, match="cannot be met"):
+        solve_nonlinear(L=LB, W=0.0, Q=Q, b_star=b, phi=C.power(3.0), z=Z,
+                        x=np.linspace(-LB / 2, LB / 2, 201), tol=1e-4,
+                        start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, 3.0)[0]))
+
+
+# ------------------------------------------------------------------ other closures
+def _strong(s):
+    return 0.1 + 9.9 * s * s / (1.0 + s * s)  # from 0.1 to 10: ratio 100
+
+
+@pytest.mark.parametrize("phi", [_strong, C.table([0.0, 1.0, 3.0, 20.0], [0.1, 1.0, 10.0, 10.0]),
+                                 C.rise_fall(low=0.05, peak=5.0)])
+@pytest.mark.parametrize("angle", [0.0, 45.0])
+@pytest.mark.parametrize("tol", [1e-2, pytest.param(1e-3, marks=pytest.mark.slow)])
+def test_strongly_varying_phi(phi, angle, tol) -> None:
+    W = 0.016 if angle == 0 else 0.018
+    s = solve_nonlinear(L=L, W=W, angle=angle, Q=Q, b_star=b, phi=phi, z=ZP, x=XP, tol=tol)
+    ref = solve_nonlinear(L=L, W=W, angle=angle, Q=Q, b_star=b, phi=phi, z=ZP, x=XP,
+                          tol=tol / 100)
+    assert rel_rows(s.v, ref.v) <= tol
+    assert s.error_estimate <= tol
+    invariants(s)
+
+
+def test_rescaling_q_scales_v() -> None:
+    kw = dict(L=L, W=0.016, b_star=b, phi=C.rise_fall(), z=ZP, x=XP, tol=1e-4)
+    a = solve_nonlinear(Q=Q, **kw)
+    c = solve_nonlinear(Q=37.0 * Q, **kw)
+    assert np.allclose(c.v / (37.0 * Q), a.v / Q, rtol=1e-9, atol=1e-12 * np.max(a.v / Q))
+    assert np.allclose(c.u / (37.0 * Q), a.u / Q, rtol=1e-8, atol=1e-9 * np.nanmax(np.abs(a.u / Q)))
+    assert c.v_star == pytest.approx(37.0 * Q / L)
+
+
+def test_u_is_the_local_b_times_dv_dx() -> None:
+    clo = C.rise_fall()
+    s = solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=clo, z=ZP, x=XP, tol=1e-6)
+    dvdx = np.gradient(s.v, XP, axis=1)
+    bl = b * clo(s.v / (Q / L))
+    inner = slice(5, -5)
+    assert np.allclose(s.u[:, inner], (bl * dvdx)[:, inner], rtol=0,
+                       atol=2e-3 * np.abs(s.u).max())
+
+
+# ------------------------------------------------------------------ hard cases
+HARD = {
+    "point orifice": dict(W=0.0),
+    "W near L": dict(W=0.99 * L),
+    "b << dx": dict(W=0.016, b_star=1e-3 * d),
+    "b >> L": dict(W=0.016, b_star=50 * L),
+    "tall": dict(W=0.016, z=np.array([9.1 * d, 300 * d, 600 * d])),
+    "hopper 89.9": dict(W=0.018, angle=89.9),
+    "hopper 90": dict(W=0.018, angle=90.0),
+    "hopper 3": dict(W=0.018, angle=3.0, z=np.array([2 * d, 5 * d])),
+    "hopper kink": dict(W=0.018, angle=60.0, z=None),
+    "off-centre": dict(W=0.012, xc=-0.09 + 0.006),
+    "narrow 5d": dict(L=5 * d, W=2 * d, x=np.linspace(-2.5 * d, 2.5 * d, 41)),
+    "wide 1000d": dict(L=1000 * d, W=5 * d, x=np.linspace(-500 * d, 500 * d, 801)),
+}
+CLOSURES = {"constant": C.constant(), "power1": C.power(1.0), "power0.5": C.power(0.5),
+            "rise_fall": C.rise_fall(), "strong": _strong}
+
+
+@pytest.mark.parametrize("case", list(HARD))
+@pytest.mark.parametrize("phi", ["constant", "power1", "rise_fall"])
+def test_hard_cases(case, phi) -> None:
+    _hard(case, phi, 1e-2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(HARD))
+@pytest.mark.parametrize("phi", list(CLOSURES))
+@pytest.mark.parametrize("tol", [1e-3, 1e-4])
+def test_hard_cases_tight(case, phi, tol) -> None:
+    _hard(case, phi, tol)
+
+
+def _hard(case, phi, tol) -> None:
+    kw = dict(L=L, Q=Q, b_star=b, z=ZP, x=XP, tol=tol)
+    kw.update(HARD[case])
+    if kw["z"] is None:  # heights around the kink z_t of a 60 degree hopper
+        zt = 0.5 * (L - kw["W"]) * math.tan(math.radians(kw["angle"]))
+        kw["z"] = np.array([0.5 * zt, zt, 1.01 * zt, 2 * zt])
+    try:
+        s = solve_nonlinear(phi=CLOSURES[phi], **kw)
+    except (granflow.ToleranceError, granflow.ConvergenceError) as exc:
+        assert "tol" in str(exc) or "converge" in str(exc)
+        return
+    invariants(s)
+    assert s.error_estimate <= tol
+
+
+# ------------------------------------------------------------------ failures
+def test_non_convergence_is_a_clear_error(monkeypatch) -> None:
+    monkeypatch.setattr(S, "_MAXIT", 1)
+    monkeypatch.setattr(S, "_MAX_SPLIT", 2)
+    with pytest.raises(NonlinearConvergenceError, match=r"did not converge at z = "):
+        solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(2.0), z=ZP, x=XP)
+    assert issubclass(NonlinearConvergenceError, granflow.ConvergenceError)
+
+
+def test_bad_phi_in_the_solve_names_s() -> None:
+    def phi(s):
+        return np.where(s > 5.0, -1.0, 1.0)
+
+    with pytest.raises(granflow.ParameterError, match=r"at s = v/v\* = 5(\.\d+)?;"):
+        solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=phi, z=ZP, x=XP)
+
+
+def test_cap_gives_tolerance_error() -> None:
+    with pytest.raises(NonlinearToleranceError, match="max_nx"):
+        solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi="rise_fall", z=ZP, x=XP, tol=1e-9,
+                        max_nx=64)
+
+
+@pytest.mark.parametrize("kw, match", [(dict(b_star=0.0), "b_star"), (dict(W=2 * L), "W"),
+                                       (dict(tol=2.0), "tol"), (dict(angle=120.0), "angle"),
+                                       (dict(phi="nope"), "closure name")])
+def test_invalid_input(kw, match) -> None:
+    args = dict(L=L, W=0.016, Q=Q, b_star=b, z=ZP, x=XP)
+    args.update(kw)
+    with pytest.raises(granflow.ParameterError, match=match):
+        solve_nonlinear(**args)
