@@ -19,6 +19,9 @@ def atomic_path(target: Path, suffix: str = "") -> Iterator[Path]:
     untouched (an existing file keeps its old content).
     """
     target = Path(target)
+    if target.is_dir():
+        msg = f"cannot write {str(target)!r}: it is a directory"
+        raise IsADirectoryError(msg)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp", dir=target.parent)
     os.close(fd)

@@ -215,6 +215,13 @@ def _encode(ds: xr.Dataset) -> tuple[xr.Dataset, dict[str, dict[str, Any]]]:
     return out, encoding
 
 
+def _as_path(path: object) -> Path:
+    if not isinstance(path, str | os.PathLike):
+        msg = f"path must be a string or os.PathLike, got {path!r} of type {type(path).__name__}"
+        raise SchemaError(msg)
+    return Path(path)
+
+
 def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     """Write a granflow dataset to a CF-1.10 netCDF4 file, atomically.
 
@@ -239,7 +246,10 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
         If ``ds`` is not a valid granflow dataset, or a variable or attribute
         cannot be stored exactly (the message names it and what is allowed).
     """
-    path = Path(path)
+    path = _as_path(path)
+    if path.is_dir():
+        msg = f"cannot write {str(path)!r}: it is a directory; give a file name such as result.nc"
+        raise SchemaError(msg)
     try:
         validate(ds)
         out, encoding = _encode(ds)
@@ -358,7 +368,7 @@ def open_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
         damaged, not a granflow file, a newer ``granflow_schema_version``, or
         contents that do not follow the data model.
     """
-    path = Path(path)
+    path = _as_path(path)
     _check_header(path)
     try:
         with xr.open_dataset(

@@ -346,11 +346,17 @@ class Scene:
 
         Errors name the offending key and its line in the file.
         """
+        if not isinstance(path, str | os.PathLike):
+            msg = f"scene file path must be a string or path, got {path!r}"
+            raise SceneError(msg)
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             msg = f"cannot read scene file {str(path)!r}: {exc.strerror or exc}"
+            raise SceneError(msg) from None
+        except UnicodeDecodeError:
+            msg = f"scene file {str(path)!r} is not UTF-8 text (a TOML scene is expected)"
             raise SceneError(msg) from None
         try:
             data = tomllib.loads(text)

@@ -122,7 +122,11 @@ def _coord(name: str, values: npt.ArrayLike, *, integer: bool = False) -> xr.Var
             raise SchemaError(msg)
         arr = arr.astype(np.int64)
     else:
-        arr = arr.astype(np.float64)
+        try:
+            arr = arr.astype(np.float64)
+        except (TypeError, ValueError):
+            msg = f"coordinate {name!r} must hold numbers, got {values!r}"
+            raise SchemaError(msg) from None
     return xr.Variable((name,), arr, attrs=dict(COORDS[name]))
 
 
@@ -218,7 +222,8 @@ def tracks_dataset(
     xarray.Dataset
         ``granflow_kind = "tracks"``, ``featureType = "trajectory"``.
     """
-    x_arr = np.asarray(x, dtype=float)
+    x_arr = _float_array("x", x)
+    z = _float_array("z", z)
     n_particle = x_arr.shape[-2] if x_arr.ndim >= 2 else -1
     coords: dict[str, xr.Variable] = {}
     dims: list[str] = []
@@ -241,6 +246,14 @@ def tracks_dataset(
     return validate(ds)
 
 
+def _float_array(name: str, value: Any) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        msg = f"variable {name!r} must hold numbers (positions in m), got {value!r}"
+        raise SchemaError(msg) from None
+
+
 def _variable(
     name: str,
     value: Any,
@@ -252,6 +265,17 @@ def _variable(
         if "units" not in value.attrs and name not in table:
             msg = f"variable {name!r} has no 'units' attribute; give it CF units (e.g. 'm s-1')"
             raise SchemaError(msg)
+        sizes = dict(zip(dims, shape, strict=True))
+        for dim, size in value.sizes.items():
+            if dim not in sizes:
+                msg = f"variable {name!r} has dimension {dim!r}; allowed: {tuple(dims)}"
+                raise SchemaError(msg)
+            if size != sizes[dim]:
+                msg = (
+                    f"variable {name!r} has {size} values along {dim!r}; "
+                    f"the dataset has {sizes[dim]}"
+                )
+                raise SchemaError(msg)
         attrs = {**table.get(name, {}), **value.attrs}
         return xr.Variable(value.dims, value.values, attrs=attrs)
     if name not in table:
@@ -336,6 +360,7 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
         _check_layout(
             ds, TRACKS_DIMS, ("particle", "time"), TRACKS_VARIABLES, _TRACKS_REQUIRED, problems
         )
+        _check_positions(ds, problems)
         if attrs.get("featureType") != "trajectory":
             problems.append(
                 f"attribute 'featureType' must be 'trajectory' for tracks, got {attrs.get('featureType')!r}"
@@ -404,6 +429,11 @@ def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
     if "v" not in ds.data_vars:
         return
     v = np.asarray(ds.variables["v"].values, dtype=float)
+    if np.any(np.isinf(v)):
+        problems.append(
+            f"variable 'v' (downward speed) has {int(np.isinf(v).sum())} infinite value(s); "
+            "use NaN for cells without data"
+        )
     if not np.any(v < 0):  # NaN compares False
         return
     finite = v[np.isfinite(v)]
@@ -425,4 +455,35 @@ def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
         problems.append(
             f"variable 'v' (downward speed) is negative beyond round-off at {int(bad.sum())} "
             f"point(s), down to {worst!r} m s-1; v >= 0 is required"
+        )
+
+
+def _check_positions(ds: xr.Dataset, problems: list[str]) -> None:
+    """Tracks: some finite positions, none outside the container by more than d/2."""
+    if "x" not in ds.data_vars or "z" not in ds.data_vars:
+        return
+    x = np.asarray(ds.variables["x"].values, dtype=float)
+    z = np.asarray(ds.variables["z"].values, dtype=float)
+    if x.shape != z.shape:
+        return  # reported as a dims problem
+    seen = np.isfinite(x) & np.isfinite(z)
+    if np.any(np.isinf(x) | np.isinf(z)):
+        problems.append("variables 'x'/'z' have infinite positions; use NaN where a particle is unseen")
+    if x.size and not seen.any():
+        problems.append("variables 'x' and 'z' hold no finite position (every particle is unseen)")
+        return
+    try:
+        scene = Scene.from_attrs(ds.attrs)
+    except ValueError:
+        return  # reported with the scene attributes
+    tol = 0.5 * scene.grain_diameter
+    g = scene.geometry
+    xs, zs = x[seen], z[seen]
+    left, right = g.walls(np.clip(zs, 0.0, g.height))
+    outside = (xs < left - tol) | (xs > right + tol) | (zs < -tol) | (zs > g.height + tol)
+    if outside.any():
+        i = int(np.argmax(outside))
+        problems.append(
+            f"{int(outside.sum())} tracked position(s) lie outside the {g.kind} by more than "
+            f"d/2 = {tol!r} m, e.g. (x, z) = ({float(xs[i])!r}, {float(zs[i])!r}) m"
         )

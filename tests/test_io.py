@@ -81,7 +81,7 @@ def field(silo_scene: granflow.Scene) -> xr.Dataset:
 @pytest.fixture
 def tracks(hopper_scene: granflow.Scene, rng: np.random.Generator) -> xr.Dataset:
     x = rng.uniform(-0.1, 0.1, (2, 4, 7))
-    z = rng.uniform(0.0, 0.5, (2, 4, 7))
+    z = rng.uniform(0.1, 0.5, (2, 4, 7))  # above the kink: inside
     x[0, 1, :3] = np.nan
     z[0, 1, :3] = np.nan
     return granflow.tracks_dataset(

@@ -66,7 +66,7 @@ def _tracks(scene: granflow.Scene, runs: bool) -> xr.Dataset:
     shape = (2, 5, 8) if runs else (5, 8)
     x = rng.uniform(-0.1, 0.1, shape)
     x[..., 0, :2] = np.nan
-    z = rng.uniform(0.0, 0.5, shape)
+    z = rng.uniform(0.1, 0.5, shape)  # above the 45 deg kink: inside
     z[..., 0, :2] = np.nan
     return granflow.tracks_dataset(
         x, z, np.arange(8) / 125.0, run=[0, 1] if runs else None, scene=scene

@@ -209,8 +209,13 @@ def tracks_datasets(
             lambda p: np.asarray(sorted(p), dtype=np.int64)
         )
     )
-    x = draw(hnp.arrays(np.float64, shape, elements=_pos(-1.0, 1.0) | _NAN))
-    z = draw(hnp.arrays(np.float64, shape, elements=_pos(0.0, 2.0) | _NAN))
+    # positions inside the container: a height, then a fraction of the width there
+    z = draw(hnp.arrays(np.float64, shape, elements=_pos(0.0, sc.geometry.height) | _NAN))
+    frac = draw(hnp.arrays(np.float64, shape, elements=_pos(0.0, 1.0)))
+    left, right = sc.geometry.walls(np.nan_to_num(z))
+    x = np.where(np.isnan(z), np.nan, left + frac * (right - left))
+    if not np.isfinite(x).any():  # at least one particle seen
+        x.flat[0], z.flat[0] = 0.0, 0.0
     ds = tracks_dataset(
         x, z, draw(coordinates(n_t, 0.0, 100.0)), particle=particle, run=run, scene=sc
     )

@@ -219,6 +219,10 @@ def silo_cosine(x: np.ndarray, z: float, Q: float, b: float, L: float, W: float,
 
 
 # ---------------------------------------------------------------- image form
+#: Mirror-image orders beyond this are never worth evaluating.
+_MAX_IMAGES = 100_000
+
+
 def image_count(eps: float, z: float, L: float, Q: float, b: float) -> int:
     """Mirror-image order M so the omitted images add < ``eps Q/L`` to v.
 
@@ -226,7 +230,11 @@ def image_count(eps: float, z: float, L: float, Q: float, b: float) -> int:
     also asks their flux (psi error) to be below ``1e-16 Q``.
     """
     sd = math.sqrt(4.0 * b * z)
-    M = 0
+    # erfc(D / sd) <= 2.5e-17 needs D / sd > 5.8: start there, and give up
+    # (the cosine series is then far cheaper) beyond _MAX_IMAGES
+    M = max(0, math.floor(5.8 * sd / (2.0 * L)) - 1)
+    if M > _MAX_IMAGES:
+        return _MAX_IMAGES + 1
     while True:
         D = 2.0 * M * L
         r = D / sd
