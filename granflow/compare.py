@@ -113,6 +113,15 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
         if var not in ds.data_vars:
             msg = f"compare() argument {name} has no variable {var!r} (variables: {list(ds.data_vars)})"
             raise SchemaError(msg)
+        nz, nx = int(ds.sizes.get("z", 0)), int(ds.sizes.get("x", 0))
+        if nz == 0 or nx == 0:
+            msg = (f"compare() argument {name} is an empty field: no rows (z has {nz} and x has "
+                   f"{nx} points)")
+            raise SchemaError(msg)
+        if not bool(np.isfinite(np.asarray(ds[var].values, dtype=float)).any()):
+            msg = (f"compare() argument {name} has no finite {var} (every value is NaN: no flow "
+                   "observed); nothing to compare")
+            raise SchemaError(msg)
     grid = {}
     for dim in ("z", "x"):
         grid[dim] = _common_axis(np.asarray(a[dim].values, dtype=float),

@@ -109,12 +109,13 @@ class Silo(Geometry):
         D = None if self.depth is None else check_positive("depth", self.depth)
         xc = check_real("orifice_center", self.orifice_center)
         limit = (L - W) / 2.0
-        if abs(xc) > limit * (1.0 + 1e-12):
+        if abs(xc) > limit + 1e-12 * L:  # round-off allowance relative to the width
             msg = (
                 f"orifice_center must lie in [{-limit!r}, {limit!r}] m so the orifice "
                 f"stays between the walls, got {self.orifice_center!r}"
             )
             raise SceneError(msg)
+        xc = math.copysign(min(abs(xc), limit), xc)  # round-off overshoot: onto the wall
         for name, value in (("width", L), ("orifice", W), ("height", H), ("depth", D),
                             ("orifice_center", xc)):
             object.__setattr__(self, name, value)

@@ -34,7 +34,7 @@ import numpy.typing as npt
 import pandas as pd
 import xarray as xr
 
-from granflow.exceptions import SchemaError
+from granflow.exceptions import ParameterError, SchemaError
 from granflow.metrics import require_kind
 from granflow.scene import Scene
 from granflow.schema import tracks_dataset
@@ -53,6 +53,8 @@ REQUIRED_COLUMNS = ("x", "y", "frame", "particle")
 _CAL_ATTRS = ("granflow_pixel_size", "granflow_frame_rate", "granflow_orifice_px")
 
 _MAX_SHOWN = 5
+#: Longest dense time axis (frames from the first to the last) a DataFrame may span.
+MAX_FRAMES = 10_000_000
 
 
 def _positive(name: str, value: Any, units: str) -> float:
@@ -65,6 +67,32 @@ def _positive(name: str, value: Any, units: str) -> float:
         msg = f"{name} must be a finite number > 0 {units}, got {value!r}"
         raise SchemaError(msg)
     return out
+
+
+def _tolerance(tolerance: Any, d: float) -> float:
+    """The distance (m) a position may lie outside the container; default ``d / 2``."""
+    if tolerance is None:
+        return 0.5 * d
+    try:
+        tol = float(tolerance)
+    except (TypeError, ValueError):
+        tol = math.nan
+    if not math.isfinite(tol) or tol < 0.0:
+        msg = (f"tolerance must be a finite number >= 0 m (the distance a position may lie "
+               f"outside the container; default d/2 = {0.5 * d!r} m), got {tolerance!r}")
+        raise ParameterError(msg)
+    return tol
+
+
+def _float_array(name: str, values: Any) -> np.ndarray:
+    """``values`` as a new float array, or a :class:`SchemaError` naming the array."""
+    try:
+        return np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        shown = repr(values) if len(repr(values)) <= 60 else repr(values)[:57] + "..."
+        units = "s" if name == "time" else "m"
+        msg = f"{name} must be an array of numbers ({units}), got {shown}"
+        raise SchemaError(msg) from None
 
 
 def _as_scene(scene: Scene | Mapping[str, Any]) -> Scene:
@@ -216,7 +244,7 @@ def tracks_from_dataframe(
     if not (math.isfinite(x0_px) and math.isfinite(y0_px)):
         msg = f"orifice_px must be finite pixel coordinates, got {orifice_px!r}"
         raise SchemaError(msg)
-    tol = 0.5 * scene.grain_diameter if tolerance is None else float(tolerance)
+    tol = _tolerance(tolerance, scene.grain_diameter)
     has_run = "run" in df.columns
     chk = _Checker(len(df), drop_invalid, df.index)
 
@@ -259,6 +287,12 @@ def tracks_from_dataframe(
     frame = np.round(df["frame"].to_numpy(dtype=float)[good]).astype(np.int64)
     pid = np.round(df["particle"].to_numpy(dtype=float)[good]).astype(np.int64)
     runs = np.round(df["run"].to_numpy(dtype=float)[good]).astype(np.int64) if has_run else None
+    f_lo, f_hi = int(frame.min()), int(frame.max())
+    if f_hi - f_lo + 1 > MAX_FRAMES:
+        msg = (f"column 'frame' spans frames {f_lo} to {f_hi} ({f_hi - f_lo + 1} frames), more "
+               f"than the {MAX_FRAMES} frames a dense time axis may hold; check the frame "
+               "numbers (or split the recording)")
+        raise SchemaError(msg)
     ds = _assemble(xm[good], zm[good], frame, pid, runs, fps, scene)
     ds.attrs["granflow_pixel_size"] = px
     ds.attrs["granflow_frame_rate"] = fps
@@ -359,8 +393,8 @@ def tracks_from_arrays(
         Naming the array, the offending entries and what is allowed.
     """
     scene = _as_scene(scene)
-    xa = np.array(x, dtype=float)
-    za = np.array(z, dtype=float)
+    xa = _float_array("x", x)
+    za = _float_array("z", z)
     if xa.shape != za.shape:
         msg = (f"x and z must have the same shape (run?, particle, time); "
                f"got {xa.shape} and {za.shape}")
@@ -372,7 +406,7 @@ def tracks_from_arrays(
             f"got shape {xa.shape}"
         )
         raise SchemaError(msg)
-    t = np.asarray(time, dtype=float)
+    t = _float_array("time", time)
     if t.ndim != 1 or t.size != xa.shape[-1]:
         msg = (f"time must be 1-D with {xa.shape[-1]} values (the last axis of x), "
                f"got shape {t.shape}")
@@ -380,7 +414,7 @@ def tracks_from_arrays(
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         msg = "time must be finite and strictly increasing (s)"
         raise SchemaError(msg)
-    tol = 0.5 * scene.grain_diameter if tolerance is None else float(tolerance)
+    tol = _tolerance(tolerance, scene.grain_diameter)
     flat_x, flat_z = xa.reshape(-1), za.reshape(-1)
     n = flat_x.size
     chk = _Checker(n, drop_invalid)

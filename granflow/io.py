@@ -266,8 +266,8 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
 def _check_header(path: Path) -> None:
     """Fail early on a missing, non-netCDF or truncated file."""
     try:
-        size = path.stat().st_size
-        with open(path, "rb") as fh:
+        with open(path, "rb") as fh:  # size and header from one descriptor: a
+            size = os.fstat(fh.fileno()).st_size  # concurrent rename cannot mix files
             head = fh.read(64)
     except FileNotFoundError:
         raise SchemaError(f"cannot read {str(path)!r}: no such file") from None

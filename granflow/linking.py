@@ -16,14 +16,14 @@ correctly. Unlinked detections start new tracks; gaps are not bridged.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import xarray as xr
 
-from granflow.exceptions import SchemaError
+from granflow.exceptions import ParameterError, SchemaError
 from granflow.scene import Scene
 
 __all__ = ["link", "link_ids_to_tracks"]
@@ -138,9 +138,20 @@ def _kernels() -> tuple[Any, Any]:
 
 
 def _as_frames(positions_per_frame: Sequence[npt.ArrayLike]) -> list[np.ndarray]:
+    if isinstance(positions_per_frame, str | bytes | xr.Dataset) or not isinstance(
+            positions_per_frame, Iterable):
+        msg = ("positions_per_frame must be a sequence with one (n, 2) array of (x, z) in m per "
+               f"frame, got {type(positions_per_frame).__name__}")
+        raise SchemaError(msg)
     frames = []
     for k, p in enumerate(positions_per_frame):
-        a = np.asarray(p, dtype=float)
+        try:
+            a = np.asarray(p, dtype=float)
+        except (TypeError, ValueError):
+            shown = repr(p) if len(repr(p)) <= 60 else repr(p)[:57] + "..."
+            msg = (f"positions_per_frame[{k}] must be an (n, 2) array of (x, z) in m, "
+                   f"got {shown}")
+            raise SchemaError(msg) from None
         if a.size == 0:
             a = a.reshape(0, 2)
         if a.ndim != 2 or a.shape[1] != 2:
@@ -235,7 +246,12 @@ def link(
     from scipy.spatial import cKDTree
 
     frames = _as_frames(positions_per_frame)
-    r = float(search_radius)
+    try:
+        r = float(search_radius)
+    except (TypeError, ValueError):
+        msg = (f"search_radius must be a distance > 0 m (the paper's is 0.66 d), "
+               f"got {search_radius!r}")
+        raise ParameterError(msg) from None
     if not math.isfinite(r) or r <= 0.0:
         msg = (f"search_radius must be a distance > 0 m (the paper's is 0.66 d), "
                f"got {search_radius!r}")

@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import xarray as xr
 
-from granflow.exceptions import FitError, SchemaError
+from granflow.exceptions import FitError, ParameterError, SchemaError
 
 if TYPE_CHECKING:
     from granflow.scene import Scene
@@ -47,9 +47,23 @@ __all__ = [
 
 
 def require_kind(ds: xr.Dataset, kind: str, what: str) -> None:
-    """Raise :class:`SchemaError` unless ``ds`` is a granflow dataset of ``kind``."""
+    """Raise :class:`SchemaError` unless ``ds`` is a valid granflow dataset of ``kind``.
+
+    The kind is checked first (so a wrong kind gets this message), then the
+    data model (:func:`granflow.schema.validate`: units, dims, coordinates,
+    scene). Finite negative ``v`` is not refused here: measured fields without
+    ``v_std``/``count`` scatter below zero in stagnant cells and are still
+    fine to analyse (the sign check guards the writers, e.g. ``to_netcdf``).
+    """
     got = ds.attrs.get("granflow_kind") if isinstance(ds, xr.Dataset) else None
     if got == kind:
+        from granflow.schema import validate
+
+        try:
+            validate(ds, check_sign=False)
+        except SchemaError as exc:
+            msg = f"{what}: {exc}"
+            raise SchemaError(msg) from None
         return
     how = {
         "field": "build one with granflow.field_dataset(...), granflow.solve(scene, ...) or "
@@ -74,6 +88,23 @@ def require_scene(ds: xr.Dataset, what: str) -> Scene:
     except ValueError as exc:
         msg = f"{what} needs the scene attributes of the dataset (scene_*): {exc}"
         raise SchemaError(msg) from None
+
+
+def _require_rows(ds: xr.Dataset, what: str) -> None:
+    """Raise :class:`SchemaError` when the field has no ``z`` or ``x`` rows (an empty field)."""
+    nz, nx = int(ds.sizes.get("z", 0)), int(ds.sizes.get("x", 0))
+    if nz == 0 or nx == 0:
+        msg = (f"{what} got an empty field dataset: no rows (z has {nz} and x has {nx} "
+               "points); select at least one row and column")
+        raise SchemaError(msg)
+
+
+def _require_finite(ds: xr.Dataset, what: str, var: str = "v") -> None:
+    """Raise :class:`SchemaError` when ``var`` has no finite value at all (an all-NaN field)."""
+    if not bool(np.isfinite(np.asarray(ds[var].values, dtype=float)).any()):
+        msg = (f"{what}: no finite {var} in the field dataset (every value is NaN: no flow "
+               "observed); give a field with at least one finite cell")
+        raise SchemaError(msg)
 
 
 def _field(ds: xr.Dataset, what: str, var: str = "v") -> Scene:
@@ -104,6 +135,8 @@ def variance(ds: xr.Dataset) -> xr.DataArray:
     from the orifice centre; NaN where a row has no flow.
     """
     scene = _field(ds, "variance()")
+    _require_rows(ds, "variance()")
+    _require_finite(ds, "variance()")
     xc = float(scene.geometry.orifice_center)
     v = ds["v"].fillna(0.0)
     x2 = (ds["x"] - xc) ** 2
@@ -211,7 +244,12 @@ def local_b(ds: xr.Dataset, threshold: float = 0.05) -> xr.DataArray:
         ``b_local`` on the field's dims (m).
     """
     scene = _field(ds, "local_b()", "u")
-    threshold = float(threshold)
+    given = threshold
+    try:
+        threshold = float(threshold)
+    except (TypeError, ValueError):
+        msg = f"threshold must be a real number >= 0 (in units of v*/d), got {given!r}"
+        raise ParameterError(msg) from None
     if not threshold >= 0.0:
         msg = f"threshold must be >= 0 (in units of v*/d), got {threshold!r}"
         raise SchemaError(msg)
@@ -285,7 +323,15 @@ def phi_estimate(
         lo, hi = float(s.min()), float(s.max())
         edges = np.linspace(lo, hi if hi > lo else lo + 1.0, int(bins) + 1)
     else:
-        edges = np.asarray(bins, dtype=float)
+        try:
+            edges = np.asarray(bins, dtype=float)
+        except (TypeError, ValueError):
+            msg = (f"bins must be a positive number of bins or a sequence of strictly "
+                   f"increasing finite edges (units of v*), got {bins!r}")
+            raise ParameterError(msg) from None
+        if edges.ndim == 1 and not np.all(np.isfinite(edges)):
+            msg = f"bins must be finite, strictly increasing edges (units of v*), got {bins!r}"
+            raise ParameterError(msg)
         if edges.ndim != 1 or edges.size < 2 or np.any(np.diff(edges) <= 0):
             msg = f"bins must be strictly increasing edges (units of v*), got {bins!r}"
             raise SchemaError(msg)
@@ -355,6 +401,14 @@ def flow_rate(ds: xr.Dataset, rows: int = 3) -> xr.Dataset:
         the rows used), keeping dims such as ``run``; attribute ``z_rows``.
     """
     scene = _field(ds, "flow_rate()")
+    try:
+        if isinstance(rows, bool):
+            raise TypeError
+        int(rows)
+    except (TypeError, ValueError):
+        msg = f"rows must be a whole number of top rows >= 1, got {rows!r}"
+        raise ParameterError(msg) from None
+    _require_rows(ds, "flow_rate()")
     g = scene.geometry
     z = ds["z"].values
     z_t = getattr(g, "kink_height", 0.0)
@@ -367,6 +421,11 @@ def flow_rate(ds: xr.Dataset, rows: int = 3) -> xr.Dataset:
         raise FitError(msg)
     use = candidates[-int(rows):]
     v = ds["v"].isel(z=use)
+    if not bool(np.isfinite(np.asarray(v.values, dtype=float)).any()):
+        msg = (f"flow_rate(): no finite v in the plug rows z = "
+               f"{np.round(np.asarray(z[use], dtype=float), 6).tolist()} m (every value is NaN: "
+               "no flow observed there); give a field with flow in its top rows")
+        raise SchemaError(msg)
     finite = v.notnull()
     xs = v["x"].where(finite)
     span = xs.max("x") - xs.min("x")

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import xarray as xr
 
+from granflow.exceptions import SchemaError
 from granflow.metrics import require_kind, require_scene
 
 if TYPE_CHECKING:
@@ -69,6 +70,16 @@ def plot_field(ds: xr.Dataset, var: str = "v", *, ax: Axes | None = None,
     """
     require_kind(ds, "field", "plot_field()")
     scene = require_scene(ds, "plot_field()")
+    if var not in ds.data_vars:
+        msg = (f"plot_field() needs the variable {var!r} in the field dataset "
+               f"(variables: {list(ds.data_vars)})")
+        raise SchemaError(msg)
+    nz, nx = int(ds.sizes.get("z", 0)), int(ds.sizes.get("x", 0))
+    if nz < 2 or nx < 2:
+        what = "an empty field: no rows" if nz == 0 or nx == 0 else "too few rows"
+        msg = (f"plot_field() got {what} (z has {nz} and x has {nx} points); filled contours "
+               "need at least 2 of each")
+        raise SchemaError(msg)
     d = scene.grain_diameter
     g = scene.geometry
     da = _in_d(_mean_runs(ds[var]), d)

@@ -296,7 +296,7 @@ def _variable(
     return xr.Variable(tuple(dims), arr, attrs=dict(table[name]))
 
 
-def validate(ds: xr.Dataset) -> xr.Dataset:
+def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
     """Check that ``ds`` follows the granflow data model and return it.
 
     Every problem is collected before raising, so one call reports them all.
@@ -307,7 +307,9 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
         Listing each problem: missing variable, wrong dims, missing or wrong
         units, non-monotonic or NaN coordinates, negative ``v`` beyond
         round-off (or beyond 6 standard errors when ``v_std`` and ``count``
-        are present; cells with fewer than 4 samples are not checked), missing scene attributes, unknown schema version.
+        are present; cells with fewer than 4 samples are not checked; off
+        with ``check_sign=False``, which the metrics use: a measured field
+        without uncertainties may scatter below zero in stagnant cells), missing scene attributes, unknown schema version.
     """
     if not isinstance(ds, xr.Dataset):
         msg = f"expected an xarray.Dataset, got {type(ds).__name__}"
@@ -355,7 +357,7 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
             problems.append(f"scene attributes are invalid: {exc}")
     if kind == "field":
         _check_layout(ds, FIELD_DIMS, ("z", "x"), FIELD_VARIABLES, _FIELD_REQUIRED, problems)
-        _check_v_sign(ds, problems)
+        _check_v_sign(ds, problems, check_sign)
     elif kind == "tracks":
         _check_layout(
             ds, TRACKS_DIMS, ("particle", "time"), TRACKS_VARIABLES, _TRACKS_REQUIRED, problems
@@ -425,7 +427,7 @@ def _check_layout(
             )
 
 
-def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
+def _check_v_sign(ds: xr.Dataset, problems: list[str], check_sign: bool = True) -> None:
     if "v" not in ds.data_vars:
         return
     v = np.asarray(ds.variables["v"].values, dtype=float)
@@ -434,7 +436,7 @@ def _check_v_sign(ds: xr.Dataset, problems: list[str]) -> None:
             f"variable 'v' (downward speed) has {int(np.isinf(v).sum())} infinite value(s); "
             "use NaN for cells without data"
         )
-    if not np.any(v < 0):  # NaN compares False
+    if not check_sign or not np.any(v < 0):  # NaN compares False
         return
     finite = v[np.isfinite(v)]
     scale = float(np.max(np.abs(finite)))

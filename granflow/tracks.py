@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from granflow.exceptions import FitError, GranflowWarning, SchemaError
+from granflow.exceptions import FitError, GranflowWarning, ParameterError, SchemaError
 from granflow.metrics import require_kind
 from granflow.scene import Scene
 from granflow.schema import field_dataset
@@ -35,6 +35,10 @@ __all__ = ["diffusion", "ensemble_mean", "mean_flow_at", "peclet", "to_field"]
 
 #: Elements (particles x frames) processed per chunk: bounds temporary memory.
 CHUNK_ELEMENTS = 1 << 22
+#: Smallest cell of :func:`to_field`, in grain diameters (far below any averaging cell).
+MIN_CELL_D = 0.05
+#: Largest grid of :func:`to_field` (cells x runs): bounds the per-cell sums' memory.
+MAX_GRID_CELLS = 10**8
 
 _KERNELS: dict[str, Any] = {}
 
@@ -196,11 +200,23 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
     t_start = _time.perf_counter()
     scene = _scene(tracks)
     c = _check_cell(cell, scene.grain_diameter)
+    d = scene.grain_diameter
+    if c < MIN_CELL_D * d:
+        msg = (f"cell must be at least {MIN_CELL_D} d = {MIN_CELL_D * d:.3g} m (default 1.6 d = "
+               f"{1.6 * d:.3g} m), got {cell!r}")
+        raise ParameterError(msg)
+    has_run = "run" in tracks.dims
+    runs = tracks["run"].values if has_run else np.array([0])
+    wx0, wx1, wz0, wz1 = scene.window_or_container
+    n_grid = (math.ceil((wx1 - wx0) / c) + 1) * (math.ceil((wz1 - wz0) / c) + 1) * runs.size
+    if n_grid > MAX_GRID_CELLS:
+        msg = (f"cell={cell!r} m gives a grid of about {n_grid:.3g} cells over the scene window "
+               f"and {runs.size} run(s), more than the cap {MAX_GRID_CELLS:.0e}; use a larger "
+               f"cell (default 1.6 d = {1.6 * d:.3g} m)")
+        raise ParameterError(msg)
     xc, zc, x0, z0 = _grid(scene, c)
     nx, nz = xc.size, zc.size
     t = np.asarray(tracks["time"].values, dtype=float)
-    has_run = "run" in tracks.dims
-    runs = tracks["run"].values if has_run else np.array([0])
     kernel = _kernel("bin")
     n_p = tracks.sizes["particle"]
     step = max(2, CHUNK_ELEMENTS // max(n_p, 1))
@@ -224,6 +240,15 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
                     uref = float(np.nan_to_num(np.nanmean(np.diff(xs[:, :m], axis=1) / dt)))
                     vref = float(np.nan_to_num(np.nanmean(-np.diff(zs[:, :m], axis=1) / dt)))
             kernel(xs, zs, t[a:b], x0, z0, c, nx, nz, uref, vref, cnt[r], *(s[r] for s in sums))
+    if not cnt.any():
+        wx0, wx1, wz0, wz1 = scene.window_or_container
+        msg = (
+            f"to_field(): no frame-to-frame displacement falls inside the scene window "
+            f"x in [{wx0!r}, {wx1!r}] m, z in [{wz0!r}, {wz1!r}] m: no particle is seen in two "
+            "consecutive frames there (0 samples binned); check the positions, their units and "
+            "the scene window"
+        )
+        raise SchemaError(msg)
     su, sv, suu, svv = sums
     n = cnt.astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -395,6 +420,31 @@ def _alpha(lag: np.ndarray, msd: np.ndarray) -> np.ndarray:
         return np.gradient(np.log(msd), np.log(lag), axis=-1)
 
 
+def _no_segment_window(
+    tracks: xr.Dataset, window: tuple[float, float, float, float] | None
+) -> tuple[float, ...] | None:
+    """The window when no particle is seen inside it in two consecutive frames, else None.
+
+    Used only to explain why invalid tracks (e.g. all NaN, or far outside the
+    container) cannot give a diffusion curve; any doubt answers None.
+    """
+    if tracks.attrs.get("granflow_kind") != "tracks":
+        return None
+    try:
+        win = _scene(tracks).window_or_container if window is None else tuple(
+            float(w) for w in window)
+        x = np.asarray(tracks["x"].transpose(..., "time").values, dtype=float)
+        z = np.asarray(tracks["z"].transpose(..., "time").values, dtype=float)
+        with np.errstate(invalid="ignore"):
+            seen = np.isfinite(x) & np.isfinite(z)
+            inwin = seen & (x >= win[0]) & (x <= win[1]) & (z >= win[2]) & (z <= win[3])
+        if bool((inwin[..., :-1] & seen[..., 1:]).any()):
+            return None
+        return tuple(float(w) for w in win)
+    except Exception:  # noqa: BLE001 - only an explanation; the schema error is raised anyway
+        return None
+
+
 def diffusion(
     tracks: xr.Dataset,
     *,
@@ -464,7 +514,14 @@ def diffusion(
     several per cent for sparse synthetic sets; pass an independent ``field``
     (another run, a model) to avoid it.
     """
-    require_kind(tracks, "tracks", "diffusion()")
+    try:
+        require_kind(tracks, "tracks", "diffusion()")
+    except SchemaError as exc:
+        win0 = _no_segment_window(tracks, window)
+        if win0 is None:
+            raise
+        msg = f"no particle segment starts inside the window {win0!r} (m); {exc}"
+        raise SchemaError(msg) from None
     if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 2:
         msg = f"n_boot must be a whole number of bootstrap resamples >= 2, got {n_boot!r}"
         raise SchemaError(msg)
