@@ -209,7 +209,7 @@ def initial_packing(
 
 def deposit(
     x: np.ndarray, z: np.ndarray, alive: np.ndarray, container: Container, d: float,
-    rng: np.random.Generator, *, max_iter: int = 64,
+    rng: np.random.Generator, *, max_iter: int = 64, x0: float | None = None,
 ) -> tuple[float, float]:
     """Where a grain dropped at a random ``x`` onto the free surface comes to rest.
 
@@ -228,6 +228,9 @@ def deposit(
     d : float
         Grain diameter (m).
     rng : numpy.random.Generator
+    x0 : float, optional
+        Where to drop the grain (m; clipped to the container at the free surface).
+        Default: uniformly at random across the free surface (one draw from ``rng``).
 
     Returns
     -------
@@ -237,7 +240,10 @@ def deposit(
     zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
     lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
     lo, hi = float(lo), float(hi)
-    x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
+    if x0 is None:
+        x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
+    else:
+        x0 = min(max(float(x0), lo), hi) if hi > lo else 0.5 * (lo + hi)
     near = alive & (np.abs(x - x0) < 8.0 * d)
     X = x[near]
     Z = z[near]

@@ -1123,10 +1123,7 @@ def test_to_field_of_unusable_tracks_says_why(moving_tracks: xr.Dataset,
     ("model", "outcome"),
     [
         pytest.param("void", "raises", id="void"),
-        pytest.param("spot", "raises", id="spot", marks=bug(
-            "plugins/granflow_spot/model.py solve on Silo(width=d, orifice=d, height=10d) (one "
-            "grain wide, no room for a spot and its 1d wall buffer) returns a tracks dataset "
-            "with 0 particles silently instead of a ParameterError/SceneError")),
+        pytest.param("spot", "raises", id="spot"),
     ],
 )
 def test_particle_backends_refuse_a_one_grain_wide_silo(model: str, outcome: str) -> None:
@@ -1136,11 +1133,6 @@ def test_particle_backends_refuse_a_one_grain_wide_silo(model: str, outcome: str
            "must be|too narrow|width|L/2", value=True)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: plugins/granflow_spot/model.py _simulate: with seed=7, relax=0, duration=0.3, "
-    "warmup=0.01 in Hopper(20d, 4d, 89 deg, 30d) the last frame holds 98 particles, every other "
-    "frame 99: a grain that left through the orifice is not yet re-inserted when the final "
-    "frame is recorded (particle number not conserved)"))
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_spot_conserves_the_particle_number_in_every_frame() -> None:
     geo = granflow.Hopper(20 * D, 4 * D, 89.0, 30 * D)

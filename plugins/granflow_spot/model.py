@@ -37,7 +37,8 @@ many grain diameters of the scene". The container is filled only up to
 ``10 d + r_s`` above the window top (the free surface, where grains are
 re-inserted, stays out of the window), and at most to ``H - 3 d``; a grain
 that would come to rest above the lid ``H - d/2`` is dropped again elsewhere
-(up to 16 times, the lowest kept).
+(up to 16 times at random, then across the whole surface every d/4, the lowest
+kept); a grain is never re-inserted outside the container.
 """
 
 from __future__ import annotations
@@ -121,6 +122,15 @@ class SpotModel(ModelBackend):
         gp.check_run_params("spot", frame_rate=cfg["frame_rate"], duration=cfg["duration"],
                             warmup=cfg["warmup"], runs=cfg["runs"], seed=cfg["seed"])
         cfg["buffer"] = _BUFFER_IN_D * d
+        width = scene.geometry.width
+        if width <= 2.0 * cfg["buffer"]:
+            # spot centres keep the wall buffer from both side walls: a container no wider
+            # than two buffers leaves no room for a spot (and holds at most one grain column)
+            msg = (f"model 'spot': the container is too narrow for a spot: its width "
+                   f"L = {width!r} m must be > 2 * wall buffer = {_BUFFER_IN_D * 2:g} d = "
+                   f"{2.0 * cfg['buffer']!r} m (a spot centre keeps {_BUFFER_IN_D:g} d from "
+                   f"each side wall)")
+            raise ParameterError(msg)
         # leave 2 d of headroom under the container top for the rough free surface
         H = scene.geometry.height
         top = gp.fill_height(scene, _MARGIN_IN_D * d + cfg["r_s"])
@@ -203,6 +213,11 @@ class SpotModel(ModelBackend):
         x, z, ids = gp.assemble_tracks([rr[0] for rr in records], [rr[1] for rr in records],
                                        [rr[2] for rr in records], [rr[3] for rr in records],
                                        window)
+        if ids.size == 0:
+            msg = (f"model 'spot': no grain entered the window {window!r} (m) in any frame; "
+                   f"the window must overlap the packing (filled to {cfg['top']!r} m, width "
+                   f"L = {scene.geometry.width!r} m)")
+            raise ParameterError(msg)
         times = np.arange(cfg["n_frames"]) / cfg["frame_rate"]
         if cfg["runs"] == 1:
             ds = granflow.tracks_dataset(x[0], z[0], times, particle=ids, scene=scene)
@@ -254,6 +269,50 @@ class SpotModel(ModelBackend):
                         reason=f"{steps:.3g} spot steps; 1/sqrt(samples per 1.6 d cell)")
 
 
+def _reinsert(
+    px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
+    rng: np.random.Generator, lid: float,
+) -> tuple[float, float]:
+    """Where a grain that left through the orifice is re-inserted: at rest under the lid.
+
+    A grain is dropped at a random ``x`` onto the free surface
+    (:func:`granflow.particles.deposit`); one that would come to rest above the lid
+    ``H - d/2`` (outside the container) is dropped again elsewhere, up to 16 times,
+    the lowest kept. If all of those rest above the lid (a rough surface of a narrow
+    container, e.g. grains stacked against a wall up to the top), the whole surface
+    is scanned (drops every d/4, the lowest kept). A grain is never placed outside
+    the container: if no drop comes to rest under the lid, the container is full and
+    a :class:`granflow.ConvergenceError` is raised.
+    """
+    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng)
+    for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
+        if z_new <= lid:
+            return x_new, z_new
+        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng)
+        if z_try < z_new:
+            x_new, z_new = x_try, z_try
+    if z_new <= lid:
+        return x_new, z_new
+    # every random drop came to rest above the lid: scan the surface (deterministic,
+    # so same seed, same result)
+    zmax = float(np.max(pz[alive])) if np.any(alive) else 0.0
+    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
+    lo, hi = float(lo), float(hi)
+    n_drop = max(int(math.ceil((hi - lo) / (0.25 * d))), 1) + 1
+    for x0 in np.linspace(lo, hi, n_drop):
+        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng, x0=float(x0))
+        if z_try < z_new:
+            x_new, z_new = x_try, z_try
+            if z_new <= lid:
+                break
+    if z_new > lid:
+        msg = (f"model 'spot': no room to re-insert a grain under the container top: the "
+               f"packing reached the lid H - d/2 = {lid!r} m everywhere (lowest rest "
+               f"{z_new!r} m); use a taller container or a lower window")
+        raise granflow.ConvergenceError(msg)
+    return x_new, z_new
+
+
 def _simulate(
     K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
     rng: np.random.Generator, progress: gp.Progress, t_offset: float,
@@ -263,6 +322,11 @@ def _simulate(
     top = cfg["top"]
     px, pz = gp.initial_packing(container, d, top, rng)
     n = px.size
+    if n == 0:
+        msg = (f"model 'spot': no grain of diameter d = {d!r} m fits in the container "
+               f"(width L = {scene.geometry.width!r} m, filled to {top!r} m); the container "
+               "must be wider and taller than a few grain diameters")
+        raise ParameterError(msg)
     alive = np.ones(n, dtype=np.bool_)
     tid = np.arange(n, dtype=np.int64)
     next_id = n
@@ -304,13 +368,7 @@ def _simulate(
                                  stats, buf_idx, buf_dx, buf_dz, mark)
             if n_exit:
                 for i in exitq[:n_exit]:
-                    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng)
-                    for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
-                        if z_new <= lid:
-                            break
-                        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng)
-                        if z_try < z_new:
-                            x_new, z_new = x_try, z_try
+                    x_new, z_new = _reinsert(px, pz, alive, container, d, rng, lid)
                     px[i] = x_new
                     pz[i] = z_new
                     alive[i] = True
