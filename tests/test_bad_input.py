@@ -3,8 +3,8 @@
 Each case must raise a granflow error (a :class:`granflow.GranflowError`, and a
 ``ValueError`` where a value is at fault) whose message names the cause: no
 bare numpy / numba / netCDF / KeyError / TypeError traceback, no hang, no NaN
-result, no partial file. Cases that currently fail are marked
-``xfail(strict=True, reason="BUG: ...")`` so the fix removes the mark.
+
+
 
 Inputs are tiny, and every test runs under a ``signal.alarm`` watchdog.
 """
@@ -53,10 +53,6 @@ def watchdog():
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
-
-
-def bug(reason: str) -> pytest.MarkDecorator:
-    return pytest.mark.xfail(strict=True, reason=f"BUG: {reason}")
 
 
 def expect(call: Callable[[], Any], match: str, *, exc: type[BaseException] = granflow.GranflowError,
