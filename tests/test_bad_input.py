@@ -3,8 +3,7 @@
 Each case must raise a granflow error (a :class:`granflow.GranflowError`, and a
 ``ValueError`` where a value is at fault) whose message names the cause: no
 bare numpy / numba / netCDF / KeyError / TypeError traceback, no hang, no NaN
-
-
+result, no partial file.
 
 Inputs are tiny, and every test runs under a ``signal.alarm`` watchdog.
 """
