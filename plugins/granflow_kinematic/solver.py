@@ -37,10 +37,22 @@ on nodes) and ``s`` times the level-1 steps (step 0.5 in the stretched
 variable ``sigma``); consecutive levels are nested in x and z, so the
 second-order error expands cleanly in ``1/s``.  After each level:
 
-* plain estimate ``E_s = |v_s - v_{s/2}| / 3`` (Richardson, order 2);
+* plain estimate ``E_s = |v_s - v_{s/2}| / (2^p - 1)`` (Richardson), trusted
+  only once two successive level pairs agree with an asymptotic expansion
+  (see ``_plain_estimate``): at level 4 the ratio of the (1, 2) and (2, 4)
+  differences must match the nominal order 2 (2^(2 +- 1/2)); later the last
+  two ratios must both show order >= 1.5, or agree with each other within
+  2^(1/2) at an order >= 1/2 (reduced order, e.g. first order in flat or
+  huge-b hoppers), ``p`` the smaller observed order capped at 2; differences
+  below ``max(1e-11, 1e-3 tol)`` in both pairs count as converged.
+  Pre-asymptotic coarse levels can agree far better than they converge (a
+  flat 11 deg hopper: ratio 7 then 2; a b = 100 L hopper: levels 1-4 carry
+  the same error above the kink), so a single pair is never trusted;
 * extrapolation ``R_s = v_s + (v_s - v_{s/2}) / 3`` (also for psi and u)
   with estimate ``|R_s - R_{s/2}| / (2^p - 1)``, ``p`` the observed order of
-  the extrapolations (from three of them, clipped to [2, 3]);
+  the extrapolations (from three of them, clipped to [2, 3]); valid only
+  while the plain levels are second order (their last two ratios within
+  2^(2 +- 1/2)) and when it is below the plain estimate;
 * the first level (>= 4) where either estimate is <= tol/2 is returned: the
   extrapolation when available (needs levels >= 8, nodal psi monotone and no
   undershoot of v beyond 1e-13 max v, the latter set to 0), else the plain
@@ -317,6 +329,71 @@ def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
     return out
 
 
+_ROUND = 1e-11    # plain differences below this (relative) are round-off: converged
+_P_WIN = 0.5      # a ratio of consecutive differences matches order p if within 2^(p +- 0.5)
+
+
+def _plain_order(dP: list) -> float:
+    """Observed order of the plain levels from the last two differences (2 if unknown)."""
+    if len(dP) >= 2 and dP[-1] > 0 and dP[-2] > 0:
+        return math.log2(dP[-2] / dP[-1])
+    return 2.0
+
+
+def _plain_estimate(dP: list, tol: float) -> tuple[float, bool]:
+    """(error estimate of the finest plain level, in the second-order regime?).
+
+    ``dP[k] = |v_{s_k} - v_{s_k/2}|`` (relative).  A single difference says
+    nothing about the order, so at least two successive level pairs must
+    agree with an asymptotic expansion before an estimate is trusted
+    (pre-asymptotic coarse levels can agree far better than they converge,
+    e.g. a flat hopper whose first ratio is 7 and later ratios 2, or a
+    huge-b hopper whose coarse levels all carry the same error above the
+    kink).  With ``p_k = log2(dP[k-1]/dP[k])``:
+
+    * both of the last two differences below ``max(1e-11, 1e-3 tol)``
+      (converged to round-off or far below tol): ``max`` of the two;
+    * the last two orders both >= 1.5: ``dP[-1] / (2^p - 1)``, ``p`` the
+      smaller, capped at the nominal 2;
+    * the last two orders agree within 1/2 and are >= 1/2 (a reduced order,
+      e.g. first order from a corner singularity): the same with the smaller;
+    * the last order within ``2 +- 1/2`` (the only test possible at level 4,
+      levels 1, 2, 4): ``dP[-1] / (2^p - 1)``, ``p`` capped at 2.
+
+    Otherwise the estimate is infinite (not asymptotic yet).  The flag is
+    true when the last two orders (the last one at level 4) are within
+    ``2 +- 1/2``, the regime where the Richardson extrapolation is valid.
+    """
+    if len(dP) < 2:
+        return math.inf, False
+    d1, d2 = dP[-2], dP[-1]
+    if max(d1, d2) <= max(_ROUND, 1e-3 * tol):
+        return max(d1, d2), False
+    if d2 <= 0 or d1 <= 0:
+        return math.inf, False
+    p2 = math.log2(d1 / d2)
+    nominal2 = abs(p2 - 2.0) <= _P_WIN
+    asym2 = nominal2
+    if len(dP) >= 3 and dP[-3] > 0:
+        p1 = math.log2(dP[-3] / d1)
+        asym2 = asym2 and abs(p1 - 2.0) <= _P_WIN
+        pm = min(p1, p2)
+        if pm >= 1.5 or (abs(p1 - p2) <= _P_WIN and pm >= 0.5):
+            return d2 / (2.0 ** min(pm, 2.0) - 1.0), asym2
+    if nominal2:
+        return d2 / (2.0 ** min(p2, 2.0) - 1.0), asym2
+    return math.inf, False
+
+
+def _best_estimate(estR: float, est_plain: float, dP: list) -> float:
+    """Error to report in a ToleranceError: the smaller finite estimate, else the
+    last plain difference (not yet asymptotic), else inf."""
+    best = min(estR, est_plain)
+    if not math.isfinite(best) and dP:
+        best = dP[-1]
+    return best
+
+
 def _pde_plan(g, p: _Problem):
     """Accuracy control by Richardson extrapolation over nested levels.
 
@@ -324,8 +401,10 @@ def _pde_plan(g, p: _Problem):
     level s >= 2 the extrapolation ``R_s = v_s + (v_s - v_{s/2})/3`` removes
     the second-order error; its error is estimated from consecutive
     extrapolations, ``|R_s - R_{s/2}| / (2^p - 1)`` with p the observed order
-    of the extrapolations (from three of them, clipped to [2, 3]).  The plain
-    level-s solution has the estimate ``|v_s - v_{s/2}| / 3``.  The first
+    of the extrapolations (from three of them, clipped to [2, 3]); it is used
+    only while the plain levels are second order and when it is below the
+    plain estimate.  The plain level-s solution has the estimate of
+    :func:`_plain_estimate` (never from one level pair alone).  The first
     level whose extrapolation (if it has no undershoot) or plain solution has
     an estimate <= tol/2 is returned.  Returns (pick, finest run, levels run).
     """
@@ -337,6 +416,7 @@ def _pde_plan(g, p: _Problem):
     runs = []
     R = []  # (psi, v, u) extrapolations, index aligned with runs[1:]
     dR = []
+    dP = []  # plain differences |v_s - v_{s/2}|, index aligned with runs[1:]
     s = 1
     levels = []
     while True:
@@ -349,7 +429,8 @@ def _pde_plan(g, p: _Problem):
             Rp = r.psi + (r.psi - c.psi) / 3.0
             Ru = r.u + (r.u - c.u) / 3.0
             R.append((Rp, Rv, Ru))
-            est_plain = _rel_diff(r.v, c.v) / 3.0
+            dP.append(_rel_diff(r.v, c.v))
+            est_plain, asym2 = _plain_estimate(dP, p.tol)
             if len(R) >= 2:
                 dR.append(_rel_diff(R[-1][1], R[-2][1]))
             if len(dR) >= 2 and dR[-1] > 0 and dR[-2] > 0:
@@ -363,7 +444,12 @@ def _pde_plan(g, p: _Problem):
             # a level is acceptable only if its nodal psi is monotone (strong
             # funnel advection can leave small wiggles on coarse grids)
             mono = r.min_delta >= -1e-12 * p.Q
-            good = mono and len(dR) >= 2 and vmin >= -1e-13 * vmax
+            # the extrapolation removes the second-order term only if the
+            # plain levels are in their second-order regime (asym2: the last
+            # two plain ratios both match 2^2); it must also beat the plain
+            # solution's own estimate
+            good = (mono and len(dR) >= 2 and vmin >= -1e-13 * vmax and asym2
+                    and estR <= est_plain)
             if good and estR <= _SAFE * p.tol:
                 # the extrapolation is not monotone by construction: remove
                 # round-off-size undershoots (|change| <= 1e-13 max v, far
@@ -373,25 +459,27 @@ def _pde_plan(g, p: _Problem):
                 return _Pick(Rp, Rv, Ru, estR, True, order), r, levels
             if mono and est_plain <= _SAFE * p.tol and len(runs) >= 3:
                 # nodal psi may dip by round-off (<= 1e-12 Q): remove it
-                return (_Pick(_monotone_rows(r.psi, p.Q), r.v, r.u, est_plain, False, 2.0),
-                        r, levels)
+                return (_Pick(_monotone_rows(r.psi, p.Q), r.v, r.u, est_plain, False,
+                              _plain_order(dP)), r, levels)
         if len(runs) >= 3:
             # predicted level needed from the current estimates (give up early
             # rather than run levels that cannot reach tol within the cap)
             cand = []
-            if dR and estR > 0:
+            if asym2 and dR and 0 < estR < math.inf:
                 cand.append(s * (estR / (_SAFE * p.tol)) ** (1.0 / 3.0))
-            if est_plain > 0:
-                cand.append(s * math.sqrt(est_plain / (_SAFE * p.tol)))
+            if 0 < est_plain < math.inf:
+                p_obs = min(2.0, max(0.5, _plain_order(dP)))
+                cand.append(s * (est_plain / (_SAFE * p.tol)) ** (1.0 / p_obs))
             if cand and min(cand) > 2 * smax:
-                best = min(estR if dR else math.inf, est_plain)
+                best = _best_estimate(estR if dR else math.inf, est_plain, dP)
                 raise ToleranceError(
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
                     f"the half channel: the estimated relative error of v is {best:.3g} with "
                     f"{r.n_cells} cells and {r.n_steps} steps, and the observed convergence "
                     f"predicts about {16 * min(cand):.3g} cells would be needed")
         if 2 * s > smax:
-            best = min(estR if len(dR) else math.inf, est_plain if len(runs) > 1 else math.inf)
+            best = _best_estimate(estR if len(dR) else math.inf,
+                                  est_plain if len(runs) > 1 else math.inf, dP)
             raise ToleranceError(
                 f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
                 f"half channel: the estimated relative error of v reached {best:.3g} "
@@ -571,9 +659,10 @@ def estimate_kinematic(**kwargs) -> tuple[str, float, float]:
     over = max(ts[0] - per * rs[0].n_cells * rs[0].n_steps, 1e-6)  # per-run overhead
     w4 = rs[2].n_cells * rs[2].n_steps
     est_plain = _rel_diff(rs[2].v, rs[1].v) / 3.0
+    est4, _ = _plain_estimate([_rel_diff(rs[1].v, rs[0].v), 3.0 * est_plain], p.tol)
     mono = rs[2].min_delta >= -1e-12 * p.Q
     secs = sum(ts) + t_cmp * 2
-    if mono and est_plain <= _SAFE * p.tol:  # the solver stops at level 4
+    if mono and est4 <= _SAFE * p.tol:  # the solver stops at level 4
         return "pde", float(secs), float(p.tol)
     # mirror the solver: the first level (8, 16, ...) whose extrapolation
     # (third order) or plain solution (second order) is estimated below tol/2

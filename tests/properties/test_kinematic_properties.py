@@ -196,11 +196,6 @@ def test_nonlinear_invariants_or_clear_error_many(case: tuple[granflow.Scene, fl
         check_invariants(ds, scene)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "BUG: granflow_kinematic/solver.py _pde_plan accepts the level-4 plain solution of a 45 deg "
-    "hopper with b = 100 L (L = 67d, W = 6d, tol = 1e-4) with error estimate 1.5e-5, but above "
-    "the kink (z = 50d > z_t = 30.5d) its v deviates from the plug flow Q/L by 1.6e-3 (the "
-    "tol = 1e-5 run: 9.8e-6), i.e. 16x tol with no ToleranceError"))
 def test_hopper_with_huge_b_is_plug_flow_above_the_kink_within_tol() -> None:
     d = 3e-3
     scene = granflow.Scene(granflow.Hopper(67 * d, 6 * d, 45.0, 51 * d), d, 3e-3,
@@ -231,20 +226,13 @@ def _accuracy_case(case: tuple[granflow.Scene, float]) -> None:
 
 _SMALL_HOPPER = (granflow.Scene(granflow.Hopper(math.exp(2) * D, D, 11.0, 2 * D), D, Q,
                                  heights=(0.0, D), tol=math.exp(-5)), math.e * D)
-_HOPPER_BUG = (
-    "BUG: granflow_kinematic/solver.py _pde_plan accepts a pre-asymptotic level-4 plain solution "
-    "whose Richardson estimate is ~3x below the true error: Hopper(L = 7.39d, W = d, 11 deg), "
-    "b = 2.72d, z = 1d, tol = 6.7e-3 -> estimate 3.0e-3, error 1.1e-2 against the tol = 6.7e-5 "
-    "run (and tol = 6.7e-4 -> estimate 3.2e-4, error 9.1e-4); no ToleranceError")
 
 
-@pytest.mark.xfail(strict=True, reason=_HOPPER_BUG)
 def test_small_flat_hopper_meets_tol() -> None:
     _accuracy_case(_SMALL_HOPPER)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=_HOPPER_BUG)
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kinematic_cases().filter(lambda c: c[0].geometry.kind == "hopper"))
 @example(_SMALL_HOPPER)
