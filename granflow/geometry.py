@@ -7,6 +7,7 @@ angles in degrees measured from the horizontal.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -30,7 +31,7 @@ def _as_z(z: ArrayLike) -> np.ndarray:
     return arr
 
 
-class Geometry:
+class Geometry(abc.ABC):
     """Common base of the container geometries (not instantiated directly)."""
 
     kind: ClassVar[str] = ""
@@ -46,17 +47,17 @@ class Geometry:
         left, right = self.walls(z)
         return right - left
 
+    @abc.abstractmethod
     def walls(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Wall positions ``(x_left, x_right)`` at heights ``z`` (m), vectorised."""
-        raise NotImplementedError  # pragma: no cover - abstract
 
+    @abc.abstractmethod
     def wall_normals(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Outward unit normals ``(n_left, n_right)``, each of shape ``z.shape + (2,)``.
 
         Components are ``(n_x, n_z)``; a velocity ``(u, -v)`` is tangent to a
         wall when ``u n_x - v n_z = 0``.
         """
-        raise NotImplementedError  # pragma: no cover - abstract
 
     def contains(self, x: ArrayLike, z: ArrayLike) -> np.ndarray:
         """True where ``(x, z)`` lies inside the container (walls included)."""
@@ -65,9 +66,9 @@ class Geometry:
         left, right = self.walls(np.clip(z, 0.0, self.height))
         return (z >= 0.0) & (z <= self.height) & (x >= left) & (x <= right)
 
+    @abc.abstractmethod
     def to_dict(self) -> dict[str, Any]:
         """The geometry as a flat dict of plain values (for attributes and TOML)."""
-        raise NotImplementedError  # pragma: no cover - abstract
 
 
 @dataclass(frozen=True)

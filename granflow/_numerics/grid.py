@@ -14,10 +14,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["Geometry", "default_params", "make_grid", "make_steps"]
+if TYPE_CHECKING:
+    from granflow.scene import Scene
+
+__all__ = ["Geometry", "default_params", "make_grid", "make_steps", "output_grid"]
 
 
 @dataclass(frozen=True)
@@ -148,3 +152,24 @@ def default_params(g: Geometry) -> tuple[float, float]:
     zs = 0.2 * ell * ell / g.b
     kappa = 1.0 if g.kind == 1 else 0.0
     return zs, kappa
+
+
+def output_grid(scene: Scene, nx: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(x, z)`` columns and rows a continuum backend reports (m).
+
+    ``x``: ``nx`` points spanning the container (default spacing ``d/4``,
+    at least 65); ``z``: the scene's heights, or every grain diameter from
+    the orifice to the top of the scene's window.
+    """
+    g = scene.geometry
+    d = scene.grain_diameter
+    if nx is None:
+        nx = max(65, int(round(g.width / (0.25 * d))) + 1)
+    x = np.linspace(-0.5 * g.width, 0.5 * g.width, nx)
+    if scene.heights is not None:
+        z = np.asarray(scene.heights, dtype=float)
+    else:
+        top = scene.window_or_container[3]
+        z = np.arange(0.0, top + 0.5 * d, d)
+        z = z[z <= top]
+    return x, z

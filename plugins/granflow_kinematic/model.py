@@ -32,6 +32,7 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
+from granflow._numerics.grid import output_grid
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -41,20 +42,6 @@ __all__ = ["KinematicModel", "output_grid"]
 _DEFAULT_B_IN_D = 1.3
 
 
-def output_grid(scene: Scene, nx: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """The ``(x, z)`` rows and columns the backend reports (m)."""
-    g = scene.geometry
-    d = scene.grain_diameter
-    if nx is None:
-        nx = max(65, int(round(g.width / (0.25 * d))) + 1)
-    x = np.linspace(-0.5 * g.width, 0.5 * g.width, nx)
-    if scene.heights is not None:
-        z = np.asarray(scene.heights, dtype=float)
-    else:
-        top = scene.window_or_container[3]
-        z = np.arange(0.0, top + 0.5 * d, d)
-        z = z[z <= top]
-    return x, z
 
 
 class KinematicModel(ModelBackend):
