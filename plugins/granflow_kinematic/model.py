@@ -122,7 +122,7 @@ class KinematicModel(ModelBackend):
 
         args = self._args(scene, b, method, nx)
         chosen, seconds, error = estimate_kinematic(**args)
-        overhead = 2e-4 + 2e-8 * args["x"].size * args["z"].size  # dataset assembly
+        overhead = 7e-4 + 2e-8 * args["x"].size * args["z"].size  # dataset assembly, validation
         return Estimate(seconds=seconds + overhead, error=error, method=chosen,
                         reason=f"kinematic {chosen}")
 
