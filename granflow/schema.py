@@ -86,20 +86,23 @@ _TRACKS_REQUIRED = ("x", "z")
 _REQUIRED_SCENE = ("kind", "width", "orifice", "height", "grain_diameter", "flow_rate")
 
 
-def _base_attrs(kind: str, scene: Scene | Mapping[str, Any]) -> dict[str, Any]:
+def _scene_of(scene: Scene | Mapping[str, Any]) -> Scene:
     if isinstance(scene, Scene):
-        scene_attrs = scene.to_attrs()
-    elif isinstance(scene, Mapping):
+        return scene
+    if isinstance(scene, Mapping):
         try:
-            scene_attrs = Scene.from_attrs(scene).to_attrs()
+            return Scene.from_attrs(scene)
         except ValueError as exc:
             raise SchemaError(str(exc)) from None
-    else:
-        msg = (
-            "scene must be a granflow.Scene (or its attributes), "
-            f"got {scene!r} of type {type(scene).__name__}"
-        )
-        raise SchemaError(msg)
+    msg = (
+        "scene must be a granflow.Scene (or its attributes), "
+        f"got {scene!r} of type {type(scene).__name__}"
+    )
+    raise SchemaError(msg)
+
+
+def _base_attrs(kind: str, scene: Scene) -> dict[str, Any]:
+    scene_attrs = scene.to_attrs()
     attrs: dict[str, Any] = {
         "Conventions": "CF-1.10",
         "title": f"granflow {kind} dataset",
@@ -188,8 +191,9 @@ def field_dataset(
     arrays = {"v": v, **({"u": u} if u is not None else {}), **extra}
     for name, value in arrays.items():
         data_vars[name] = _variable(name, value, dims, shape, FIELD_VARIABLES)
-    ds = xr.Dataset(data_vars, coords=coords, attrs=_base_attrs("field", scene))
-    return validate(ds)
+    sc = _scene_of(scene)
+    ds = xr.Dataset(data_vars, coords=coords, attrs=_base_attrs("field", sc))
+    return _validate(ds, check_sign=True, scene=sc)
 
 
 def tracks_dataset(
@@ -240,10 +244,11 @@ def tracks_dataset(
         "x": _variable("x", x_arr, dims, shape, TRACKS_VARIABLES),
         "z": _variable("z", z, dims, shape, TRACKS_VARIABLES),
     }
-    attrs = _base_attrs("tracks", scene)
+    sc = _scene_of(scene)
+    attrs = _base_attrs("tracks", sc)
     attrs["featureType"] = "trajectory"
     ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
-    return validate(ds)
+    return _validate(ds, check_sign=True, scene=sc)
 
 
 def _float_array(name: str, value: Any) -> np.ndarray:
@@ -311,6 +316,11 @@ def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
         with ``check_sign=False``, which the metrics use: a measured field
         without uncertainties may scatter below zero in stagnant cells), missing scene attributes, unknown schema version.
     """
+    return _validate(ds, check_sign=check_sign, scene=None)
+
+
+def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Dataset:
+    """:func:`validate`; ``scene``: the already validated scene the attributes came from."""
     if not isinstance(ds, xr.Dataset):
         msg = f"expected an xarray.Dataset, got {type(ds).__name__}"
         raise SchemaError(msg)
@@ -350,9 +360,9 @@ def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
             f"missing scene attribute(s) {', '.join(missing_scene)} "
             "(pass scene= to the constructor or ds.attrs.update(scene.to_attrs()))"
         )
-    else:
+    elif scene is None:
         try:
-            Scene.from_attrs(attrs)
+            scene = Scene.from_attrs(attrs)
         except ValueError as exc:
             problems.append(f"scene attributes are invalid: {exc}")
     if kind == "field":
@@ -362,7 +372,7 @@ def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
         _check_layout(
             ds, TRACKS_DIMS, ("particle", "time"), TRACKS_VARIABLES, _TRACKS_REQUIRED, problems
         )
-        _check_positions(ds, problems)
+        _check_positions(ds, problems, scene)
         if attrs.get("featureType") != "trajectory":
             problems.append(
                 f"attribute 'featureType' must be 'trajectory' for tracks, got {attrs.get('featureType')!r}"
@@ -460,7 +470,7 @@ def _check_v_sign(ds: xr.Dataset, problems: list[str], check_sign: bool = True) 
         )
 
 
-def _check_positions(ds: xr.Dataset, problems: list[str]) -> None:
+def _check_positions(ds: xr.Dataset, problems: list[str], scene: Scene | None) -> None:
     """Tracks: some finite positions, none outside the container by more than d/2."""
     if "x" not in ds.data_vars or "z" not in ds.data_vars:
         return
@@ -474,10 +484,8 @@ def _check_positions(ds: xr.Dataset, problems: list[str]) -> None:
     if x.size and not seen.any():
         problems.append("variables 'x' and 'z' hold no finite position (every particle is unseen)")
         return
-    try:
-        scene = Scene.from_attrs(ds.attrs)
-    except ValueError:
-        return  # reported with the scene attributes
+    if scene is None:
+        return  # the scene attributes are missing or invalid: reported already
     tol = 0.5 * scene.grain_diameter
     g = scene.geometry
     xs, zs = x[seen], z[seen]
