@@ -69,9 +69,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 import granflow.exceptions
-import numpy as np
+from granflow._numerics.checks import finite
 
 __all__ = [
     "KinematicError",
@@ -136,21 +139,9 @@ class KinematicSolution:
 
 
 # ------------------------------------------------------------------ checking
-def _finite(name: str, val: float, lo: float | None = None, hi: float | None = None,
+def _finite(name: str, val: Any, lo: float | None = None, hi: float | None = None,
             lo_open: bool = False) -> float:
-    try:
-        val = float(val)
-    except (TypeError, ValueError):
-        raise KinematicError(f"{name} must be a real number, got {val!r}") from None
-    if not math.isfinite(val):
-        raise KinematicError(f"{name} must be finite, got {val!r}")
-    if lo is not None and (val < lo or (lo_open and val == lo)):
-        op = ">" if lo_open else ">="
-        rng = f"{name} {op} {lo:g}" + (f" and <= {hi:g}" if hi is not None else "")
-        raise KinematicError(f"{name} = {val!r} is out of range: need {rng}")
-    if hi is not None and val > hi:
-        raise KinematicError(f"{name} = {val!r} is out of range: need {name} <= {hi:g}")
-    return val
+    return finite(name, val, lo, hi, lo_open, error=KinematicError)
 
 
 @dataclass

@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 import granflow.exceptions as gx
+from granflow._numerics.checks import finite
 from granflow.closures import Closure, resolve
 
 __all__ = [
@@ -132,18 +133,7 @@ class _Problem:
 
 def _finite(name: str, val: Any, lo: float | None = None, hi: float | None = None,
             lo_open: bool = False) -> float:
-    try:
-        val = float(val)
-    except (TypeError, ValueError):
-        raise NonlinearError(f"{name} must be a real number, got {val!r}") from None
-    if not math.isfinite(val):
-        raise NonlinearError(f"{name} must be finite, got {val!r}")
-    if lo is not None and (val < lo or (lo_open and val == lo)):
-        op = ">" if lo_open else ">="
-        raise NonlinearError(f"{name} = {val!r} is out of range: need {name} {op} {lo:g}")
-    if hi is not None and val > hi:
-        raise NonlinearError(f"{name} = {val!r} is out of range: need {name} <= {hi:g}")
-    return val
+    return finite(name, val, lo, hi, lo_open, error=NonlinearError)
 
 
 def _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start) -> _Problem:
