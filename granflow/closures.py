@@ -27,6 +27,7 @@ SciPy is imported only when a table is interpolated.
 
 from __future__ import annotations
 
+import abc
 import json
 import math
 from collections.abc import Callable, Mapping
@@ -84,7 +85,7 @@ def check_values(s: np.ndarray, values: np.ndarray, name: str) -> np.ndarray:
     return values
 
 
-class Closure:
+class Closure(abc.ABC):
     """A closure ``Phi(s)`` (dimensionless), ``s = v/v* >= 0``.
 
     Subclasses implement :meth:`_eval`, :meth:`derivative`, :meth:`to_dict` and
@@ -100,16 +101,17 @@ class Closure:
         s = np.asarray(s, dtype=float)
         return check_values(s, self._eval(np.maximum(s, 0.0)), repr(self))
 
-    def _eval(self, s: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _eval(self, s: np.ndarray) -> np.ndarray:
+        """``Phi(s)`` for ``s >= 0`` (unchecked)."""
 
+    @abc.abstractmethod
     def derivative(self, s: Any) -> np.ndarray:
         """``dPhi/ds`` (one-sided at 0)."""
-        raise NotImplementedError  # pragma: no cover
 
+    @abc.abstractmethod
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description, inverted by :func:`from_dict`."""
-        raise NotImplementedError  # pragma: no cover
 
     def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> tuple[
             int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
