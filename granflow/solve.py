@@ -19,7 +19,7 @@ from granflow.plugin_manager import get_model_registry
 from granflow.scene import Scene
 from granflow.schema import validate
 
-__all__ = ["capable_models", "models", "params_to_json", "solve"]
+__all__ = ["capable_models", "models", "params_to_json", "solve", "to_json"]
 
 
 def models() -> dict[str, ModelBackend]:
@@ -69,9 +69,19 @@ def _jsonable(value: Any) -> Any:
     return repr(value)
 
 
+def to_json(value: Any) -> str:
+    """``value`` as a JSON string for a netCDF attribute.
+
+    numpy scalars and arrays become numbers and lists, non-finite floats
+    their ``repr``, objects with ``to_dict()`` that dict, and bare callables
+    ``{"callable": name, "reproducible": false}``.
+    """
+    return json.dumps(_jsonable(value), sort_keys=True)
+
+
 def params_to_json(params: Mapping[str, Any]) -> str:
     """Model parameters as a JSON string (netCDF-safe provenance)."""
-    return json.dumps(_jsonable(dict(params)), sort_keys=True)
+    return to_json(dict(params))
 
 
 def solve(scene: Scene, model: str | None = None, **params: Any) -> xr.Dataset:

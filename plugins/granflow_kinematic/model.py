@@ -23,16 +23,14 @@ diameter ``d`` from the orifice to the top of the scene's window.
 
 from __future__ import annotations
 
-import json
-import math
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
 import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
 from granflow._numerics.grid import output_grid
+from granflow.solve import to_json
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -106,7 +104,7 @@ class KinematicModel(ModelBackend):
                 "granflow_method": sol.method,
                 "granflow_method_reason": sol.reason,
                 "granflow_error_estimate": float(sol.error_estimate),
-                "granflow_resolution": json.dumps(_plain(sol.resolution), sort_keys=True),
+                "granflow_resolution": to_json(sol.resolution),
                 "granflow_compute_s": float(sol.compute_seconds),
                 "kinematic_b": float(args["b"]),
             }
@@ -125,15 +123,3 @@ class KinematicModel(ModelBackend):
         overhead = 7e-4 + 2e-8 * args["x"].size * args["z"].size  # dataset assembly, validation
         return Estimate(seconds=seconds + overhead, error=error, method=chosen,
                         reason=f"kinematic {chosen}")
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    return value

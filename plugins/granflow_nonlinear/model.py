@@ -24,16 +24,15 @@ spacing ``d/4``).
 
 from __future__ import annotations
 
-import json
 import math
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
 import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
 from granflow._numerics.grid import output_grid
+from granflow.solve import to_json
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -116,11 +115,11 @@ class NonlinearModel(ModelBackend):
                 "granflow_method": sol.method,
                 "granflow_method_reason": sol.reason,
                 "granflow_error_estimate": float(sol.error_estimate),
-                "granflow_resolution": json.dumps(_plain(sol.resolution), sort_keys=True),
+                "granflow_resolution": to_json(sol.resolution),
                 "granflow_compute_s": float(sol.compute_seconds),
                 "nonlinear_b_star": float(args["b_star"]),
                 "nonlinear_v_star": float(sol.v_star),
-                "nonlinear_phi": json.dumps(_plain(args["phi"].to_dict()), sort_keys=True),
+                "nonlinear_phi": to_json(args["phi"].to_dict()),
             }
         )
         return ds
@@ -157,15 +156,3 @@ class NonlinearModel(ModelBackend):
         secs *= 4.0 ** extra
         return Estimate(seconds=float(secs + 2e-4), error=float(args["tol"]), method="pde",
                         reason="nonlinear pde")
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)
-    return value
