@@ -219,6 +219,9 @@ def silo_cosine(x: np.ndarray, z: float, Q: float, b: float, L: float, W: float,
 
 
 # ---------------------------------------------------------------- image form
+#: Orifices narrower than this fraction of L are point orifices (Q/W would overflow).
+_POINT_ORIFICE = 1e-14
+
 #: Mirror-image orders beyond this are never worth evaluating.
 _MAX_IMAGES = 100_000
 
@@ -329,6 +332,8 @@ def silo_exact(x: np.ndarray, z: np.ndarray, Q: float, b: float, L: float, W: fl
     """
     x = np.ascontiguousarray(x, dtype=float)
     z = np.asarray(z, dtype=float)
+    if W < _POINT_ORIFICE * L:  # narrower than round-off of x: a point orifice
+        W = 0.0
     nz, nx = z.size, x.size
     psi = np.empty((nz, nx))
     v = np.empty((nz, nx))

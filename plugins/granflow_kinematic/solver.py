@@ -163,6 +163,8 @@ class _Problem:
 def _check(L, W, xc, angle, Q, b, z, x, tol, method, max_nx) -> _Problem:
     L = _finite("L", L, 0.0, lo_open=True)
     W = _finite("W", W, 0.0, L)
+    if W < 1e-14 * L:  # below round-off of the positions: a point orifice
+        W = 0.0
     xc = _finite("xc", xc)
     lim = 0.5 * (L - W)
     if abs(xc) > lim * (1 + 1e-12):

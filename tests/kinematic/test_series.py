@@ -168,7 +168,7 @@ def test_free_wall_effect_bounds_image_correction():
 
 
 try:
-    from hypothesis import given, settings
+    from hypothesis import example, given, settings
     from hypothesis import strategies as st
 except ImportError:  # pragma: no cover
     given = None
@@ -183,6 +183,7 @@ if given is not None:
         zd=st.floats(1e-3, 1e3),
         bd=st.floats(1e-2, 10.0),
     )
+    @example(Ld=167.0, wf=5e-324, cf=0.0, zd=1.0, bd=7.0)  # a subnormal orifice width
     def test_property_exact_silo(Ld, wf, cf, zd, bd):
         """Random silos: the chosen exact form has v >= 0 (to 1e-12 Q/W scale),
         monotone psi with exact wall values, and agrees with the other form."""
