@@ -8,6 +8,13 @@ os.environ.setdefault("GRANFLOW_STRICT_PLUGINS", "1")
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# The default run is reproducible: hypothesis draws the same examples every
+# time. HYPOTHESIS_PROFILE=explore draws new ones (to hunt for edge cases).
+settings.register_profile("default", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 import granflow
 from granflow.plugin_manager import get_model_registry, refresh_models
