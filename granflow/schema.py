@@ -160,10 +160,10 @@ def field_dataset(
         Window mid-times (s) of an unsteady record; adds a ``time`` dimension.
     scene : Scene or mapping
         The scene the field belongs to (stored as ``scene_*`` attributes).
-    **extra : array_like or xarray.DataArray
+    **extra : array_like, xarray.DataArray or xarray.Variable
         Further variables: ``psi``, ``v_std``, ``u_std``, ``count``,
-        ``b_local`` (arrays of ``v``'s shape), or any DataArray on the
-        field's dims that carries a ``units`` attribute.
+        ``b_local`` (arrays of ``v``'s shape), or any DataArray (or Variable)
+        on the field's dims that carries a ``units`` attribute.
 
     Returns
     -------
@@ -266,7 +266,7 @@ def _variable(
     shape: tuple[int, ...],
     table: Mapping[str, Mapping[str, Any]],
 ) -> xr.Variable:
-    if isinstance(value, xr.DataArray):
+    if isinstance(value, (xr.DataArray, xr.Variable)):
         if "units" not in value.attrs and name not in table:
             msg = f"variable {name!r} has no 'units' attribute; give it CF units (e.g. 'm s-1')"
             raise SchemaError(msg)

@@ -359,3 +359,108 @@ def build_steps(brk, level, r0, zs, kappa, kind, W, cot, L, zt, n_be):  # pragma
 
 
 width = _width
+
+
+@numba.njit(cache=True)
+def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be):  # pragma: no cover
+    """:func:`build_steps` from the requested heights, plus the step flags.
+
+    ``zout``: sorted unique positive heights (m).  The kink ``zt`` of a
+    hopper (``kind == 1``) below the top height is added as a break point.
+    Returns ``(zsteps, be, out_at)``: step end points (m), backward-Euler flag
+    per step (the first ``n_be``), and per step the index of the requested
+    height it ends on (-1 if none).
+    """
+    nz = zout.shape[0]
+    add = kind == 1 and 0.0 < zt < zout[nz - 1]
+    if add:
+        for i in range(nz):
+            if zout[i] == zt:
+                add = False
+    brk = np.empty(nz + 1 + (1 if add else 0))
+    brk[0] = 0.0
+    k = 1
+    for i in range(nz):
+        if add and zt < zout[i]:
+            brk[k] = zt
+            k += 1
+            add = False
+        brk[k] = zout[i]
+        k += 1
+    zsteps, _ = build_steps(brk, level, r0, zs, kappa, kind, W, cot, L, zt, n_be)
+    ns = zsteps.shape[0] - 1
+    be = np.zeros(ns, dtype=np.bool_)
+    be[:n_be] = True
+    out_at = np.full(ns, -1, dtype=np.int64)
+    idx = np.searchsorted(zsteps, zout)
+    for i in range(nz):
+        out_at[idx[i] - 1] = i
+    return zsteps, be, out_at
+
+
+@numba.njit(cache=True)
+def row_widths(z, kind, L, W, cot, zt):  # pragma: no cover
+    """``(Lz, dLz)`` at heights z (m): as ``Geometry.width`` and ``Geometry.dwidth``
+    (the funnel side, ``dLz = 2 cot``, at ``z = zt``)."""
+    n = z.shape[0]
+    Lz = np.empty(n)
+    dLz = np.empty(n)
+    for i in range(n):
+        if kind == 0:
+            Lz[i] = L
+            dLz[i] = 0.0
+        else:
+            Lz[i] = min(L, W + 2.0 * z[i] * cot)
+            dLz[i] = 2.0 * cot if z[i] <= zt else 0.0
+    return Lz, dLz
+
+
+@numba.njit(cache=True)
+def rel_diff(a, b):  # pragma: no cover
+    """Max over rows of ``max|a - b| / max|b|``, NaNs ignored.
+
+    Rows where every difference is NaN, or where ``b`` is zero, are skipped;
+    0.0 if no row counts.  ``a, b``: (rows, n) arrays.
+    """
+    worst = 0.0
+    for r in range(a.shape[0]):
+        d = -1.0
+        s = 0.0
+        for i in range(a.shape[1]):
+            x = abs(a[r, i] - b[r, i])
+            if x == x and x > d:
+                d = x
+            y = abs(b[r, i])
+            if y == y and y > s:
+                s = y
+        if d >= 0.0 and s > 0.0 and d / s > worst:
+            worst = d / s
+    return worst
+
+
+@numba.njit(cache=True)
+def monotone_rows(psi, Q):  # pragma: no cover
+    """Running maximum along each row (NaNs skipped and kept), clipped to
+    ``[-Q/2, Q/2]``; returns a new array."""
+    out = psi.copy()
+    for r in range(out.shape[0]):
+        run = -math.inf
+        for i in range(out.shape[1]):
+            a = out[r, i]
+            if a != a:
+                continue
+            if a > run:
+                run = a
+            out[r, i] = min(max(run, -0.5 * Q), 0.5 * Q)
+    return out
+
+
+@numba.njit(cache=True)
+def wall_values(x, xl, xr, psi, Q):  # pragma: no cover
+    """Set psi to exactly -Q/2 (Q/2) where x equals the row's left (right) wall."""
+    for r in range(psi.shape[0]):
+        for i in range(x.shape[0]):
+            if x[i] == xl[r]:
+                psi[r, i] = -0.5 * Q
+            elif x[i] == xr[r]:
+                psi[r, i] = 0.5 * Q

@@ -128,21 +128,9 @@ def make_steps(g: Geometry, zout: np.ndarray, level: int, r0: float, zs: float,
     """
     from granflow._numerics import _kernels as K
 
-    zmax = float(zout[-1])
-    brk = zout
-    if g.kind == 1 and 0.0 < g.zt < zmax and not np.any(zout == g.zt):
-        brk = np.sort(np.append(zout, g.zt))
-    brk = np.concatenate(([0.0], brk))
-    zsteps, isend = K.build_steps(brk, int(level), float(r0), float(zs), float(kappa),
-                                  int(g.kind == 1), float(g.W), float(g.cot), float(g.L),
-                                  float(g.zt), int(n_be))
-    K_ = zsteps.size - 1
-    be = np.zeros(K_, dtype=np.bool_)
-    be[:n_be] = True
-    out_at = np.full(K_, -1, dtype=np.int64)
-    idx = np.searchsorted(zsteps, zout)
-    out_at[idx - 1] = np.arange(zout.size)
-    return zsteps, be, out_at
+    return K.step_plan(np.ascontiguousarray(zout, dtype=float), int(level), float(r0),
+                       float(zs), float(kappa), int(g.kind == 1), float(g.W), float(g.cot),
+                       float(g.L), float(g.zt), int(n_be))
 
 
 def default_params(g: Geometry) -> tuple[float, float]:

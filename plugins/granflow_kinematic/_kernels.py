@@ -25,6 +25,8 @@ from granflow._numerics._kernels import (  # noqa: F401  (re-exported)
     deriv2_weights,
     deriv_weights,
     postprocess,
+    row_widths,
+    step_plan,
     thomas,
     thomas2,
 )
@@ -268,3 +270,180 @@ def image_sum(y, lo_edges, hi_edges, Q, W, sd, b, psi, v, u):  # pragma: no cove
         u[i] = b * Q * su
 
 
+
+
+# ------------------------------------------------------------ whole silo rows
+@numba.njit(cache=True)
+def cosine_tail_nb(N, z, L, Q, b, W):  # pragma: no cover
+    """Compiled twin of ``_series.cosine_tail`` (m/s)."""
+    a = b * (math.pi / L) ** 2 * z
+    if a <= 0:
+        return math.inf
+    fac = 1.0 if W == 0 else min(1.0, 2.0 * L / (math.pi * W * (N + 1)))
+    return 2.0 * Q / L * fac * 0.5 * math.sqrt(math.pi / a) * math.erfc(N * math.sqrt(a))
+
+
+@numba.njit(cache=True)
+def cosine_terms_nb(eps, z, L, Q, b, W, n_max):  # pragma: no cover
+    """Compiled twin of ``_series.cosine_terms``: ``(N, tail bound in m/s)``."""
+    a = b * (math.pi / L) ** 2 * z
+    if a <= 0:
+        return n_max, math.inf
+    target = eps * Q / L
+    sa = math.sqrt(a)
+    pref = 2.0 * Q / L * 0.5 * math.sqrt(math.pi / a)
+    N = int(min(math.sqrt(max(math.log(max(pref / target, 1.0)), 0.0)) / sa, float(n_max)))
+    N = min(N, n_max)
+    t = cosine_tail_nb(N, z, L, Q, b, W)
+    if t <= target:
+        while N > 0:
+            t2 = cosine_tail_nb(N - 1, z, L, Q, b, W)
+            if t2 > target:
+                break
+            N -= 1
+            t = t2
+        return N, t
+    step = 1
+    while t > target and N < n_max:
+        N = min(N + step, n_max)
+        step *= 2
+        t = cosine_tail_nb(N, z, L, Q, b, W)
+    lo = N - step // 2
+    hi = N
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if cosine_tail_nb(mid, z, L, Q, b, W) <= target:
+            hi = mid
+        else:
+            lo = mid
+    return hi, cosine_tail_nb(hi, z, L, Q, b, W)
+
+
+@numba.njit(cache=True)
+def image_count_nb(eps, z, L, Q, b, max_images):  # pragma: no cover
+    """Compiled twin of ``_series.image_count``."""
+    sd = math.sqrt(4.0 * b * z)
+    M = max(0, math.floor(5.8 * sd / (2.0 * L)) - 1)
+    if M > max_images:
+        return max_images + 1
+    rs = 1.0 / math.sqrt(math.pi)
+    while True:
+        D = 2.0 * M * L
+        r = D / sd
+        vt = 8.0 * Q * rs / sd * math.exp(-r * r) if M > 0 else math.inf
+        mt = 4.0 * math.erfc(D / sd) if M > 0 else math.inf
+        if vt <= eps * Q / L and mt <= 1e-16:
+            return M
+        M += 1
+
+
+@numba.njit(cache=True)
+def silo_rows(x, z, Q, b, L, W, xc, eps, n_max, max_images, psi, v, u, form, terms,
+              bound):  # pragma: no cover
+    """The exact silo solution at every height ``z > 0`` in one compiled call.
+
+    Per row, the cheaper of the Neumann cosine series and the mirror-image erf
+    sum, each truncated by its rigorous tail bound below ``eps Q/L`` (the same
+    choices as ``_series.silo_exact``).  Fills ``psi, v, u`` (rows, len(x))
+    and per row ``form`` (1 cosine, 2 images; rows with z = 0 are left to the
+    caller with form 0), ``terms`` and ``bound`` (relative to Q/L).
+    """
+    nx = x.shape[0]
+    s = np.empty(nx)
+    for i in range(nx):
+        s[i] = x[i] + 0.5 * L
+    rsq = 1.0 / math.sqrt(math.pi)
+    sc = xc + 0.5 * L
+    for r in range(z.shape[0]):
+        zr = z[r]
+        if zr == 0.0:
+            form[r] = 0
+            terms[r] = 0
+            bound[r] = 0.0
+            continue
+        N, tail = cosine_terms_nb(eps, zr, L, Q, b, W, n_max)
+        M = image_count_nb(eps, zr, L, Q, b, max_images)
+        sd = math.sqrt(4.0 * b * zr)
+        if 4 * (2 * M + 1) * 10 < N:
+            ns = 2 * M + 1
+            lo = np.empty(2 * ns)
+            hi = np.empty(2 * ns)
+            for j in range(ns):
+                m = (j - M) * 2.0 * L
+                lo[j] = sc - 0.5 * W + m
+                hi[j] = sc + 0.5 * W + m
+                lo[ns + j] = -(sc + 0.5 * W) + m
+                hi[ns + j] = -(sc - 0.5 * W) + m
+            image_sum(s, lo, hi, Q, W, sd, b, psi[r], v[r], u[r])
+            for i in range(nx):
+                psi[r, i] -= 0.5 * Q
+            rr = 2 * M * L / sd
+            form[r] = 2
+            terms[r] = M
+            bound[r] = 8.0 * L * rsq / sd * math.exp(-rr * rr)
+            continue
+        av = np.empty((1, N))
+        ap = np.empty((1, N))
+        au = np.empty((1, N))
+        for n in range(N):
+            k = (n + 1) * (math.pi / L)
+            h = 0.5 * W * k
+            sinc = 1.0 if W == 0 else math.sin(h) / h
+            av[0, n] = 2.0 * Q / L * math.cos(k * sc) * sinc * math.exp(-b * (k * k) * zr)
+            ap[0, n] = av[0, n] / k
+            au[0, n] = -b * av[0, n] * k
+        cosine_series(s, L, Q, av, ap, au, psi[r:r + 1], v[r:r + 1], u[r:r + 1])
+        form[r] = 1
+        terms[r] = N
+        bound[r] = tail * L / Q
+
+
+@numba.njit(cache=True)
+def march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt, symmetric, eta_f,
+                 w, start, w2, Lz, dLz, Q, xq, psi, v, u):  # pragma: no cover
+    """:func:`march` to every requested height (all > 0), then the output.
+
+    ``symmetric``: ``eta`` is the half channel [0, 1/2] and psi is odd, so
+    the full-channel nodes ``eta_f`` get the mirrored values.  The rest as
+    :func:`postprocess` (constant ``b``), whose ``(flux, mind)`` is returned.
+    """
+    nz = psi.shape[0]
+    sol = march(eta, phi0, zsteps, be, out_at, nz, kind, b, L, W, cot, zt)
+    m = eta.shape[0]
+    if symmetric:
+        phi_f = np.empty((nz, 2 * m - 1))
+        for r in range(nz):
+            for j in range(m):
+                phi_f[r, m - 1 + j] = sol[r, j]
+            for j in range(1, m):
+                phi_f[r, m - 1 - j] = -sol[r, j]
+    else:
+        phi_f = sol
+    bn = np.full(phi_f.shape, b)
+    return postprocess(eta_f, phi_f, w, start, w2, Lz, dLz, bn, Q, xq, psi, v, u)
+
+
+@numba.njit(cache=True)
+def level_run(zreq, level, r0, zs, kappa, n_be, eta, phi0, kind, b, L, W, cot, zt,
+              symmetric, eta_f, w, start, w2, Q, xq, psi, v, u):  # pragma: no cover
+    """One whole resolution level for distinct positive heights ``zreq`` (m).
+
+    :func:`step_plan`, :func:`march_output` and the row widths in one call.
+    Returns ``(n_steps, max flux error, min psi increment, Lz, dLz)``.
+    """
+    zsteps, be, out_at = step_plan(zreq, level, r0, zs, kappa, kind, W, cot, L, zt, n_be)
+    Lz, dLz = row_widths(zreq, kind, L, W, cot, zt)
+    flux, mind = march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt,
+                              symmetric, eta_f, w, start, w2, Lz, dLz, Q, xq, psi, v, u)
+    return zsteps.shape[0] - 1, flux.max(), mind.min(), Lz, dLz
+
+
+@numba.njit(cache=True)
+def distinct_positive(z):  # pragma: no cover
+    """True if the sorted heights z are all > 0 and strictly increasing."""
+    if z.shape[0] == 0 or not z[0] > 0.0:
+        return False
+    for i in range(1, z.shape[0]):
+        if not z[i] > z[i - 1]:
+            return False
+    return True

@@ -99,24 +99,46 @@ def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: in
     Q, L, W = g.Q, g.L, g.W
     eta, eta_f, phi0, w, start, w2 = _setup(g, int(level), int(n0))
     nz = zreq.size
+    kind = 1 if g.kind == 1 else 0
+    if K.distinct_positive(zreq):
+        # the usual case: distinct positive heights, one compiled call
+        psi = np.empty((nz, x.size))
+        v = np.empty((nz, x.size))
+        u = np.empty((nz, x.size))
+        n_steps, flux, mind, Lz, dLz = K.level_run(
+            zreq, int(level), float(r0), float(zs), float(kappa), int(n_be), eta, phi0, kind,
+            g.b, L, W, g.cot, g.zt, g.symmetric, eta_f, w, start, w2, Q, x, psi, v, u)
+    else:
+        Lz, dLz = K.row_widths(zreq, g.kind, L, W, g.cot, g.zt)
+        psi, v, u, flux, mind, n_steps = _level_general(
+            g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi0, w, start, w2,
+            Lz, dLz)
+        flux, mind = flux.max(), mind.min()
+    return PDEResult(psi=psi, v=v, u=u, x_left=-0.5 * Lz, x_right=0.5 * Lz,
+                     n_cells=eta.size - 1, n_steps=int(n_steps),
+                     flux_rel_error=float(flux), min_delta=float(mind),
+                     extra={"zs": zs, "kappa": kappa, "r0": r0, "level": level})
+
+
+def _level_general(g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi0, w,
+                   start, w2, Lz, dLz):
+    """:func:`solve_level` with heights at z = 0 or repeated heights."""
+    from . import _kernels as K
+
+    Q = g.Q
+    nz = zreq.size
     n_steps = 0
     has0 = bool(zreq[0] == 0.0)
-    zpos = zreq[zreq > 0] if has0 else zreq
-    if zpos.size > 1 and not (zpos[1:] > zpos[:-1]).all():
-        zpos = np.unique(zpos)
+    zpos = np.unique(zreq[zreq > 0])
     if zpos.size:
         zsteps, be, out_at = make_steps(g, zpos, level, r0, zs, kappa, n_be)
         n_steps = zsteps.size - 1
-        sol = K.march(eta, phi0, zsteps, be, out_at, zpos.size, 1 if g.kind == 1 else 0,
-                      g.b, L, W, g.cot, g.zt)
-    if zpos.size == nz:
-        nrow = sol
-    else:
-        nrow = np.empty((nz, eta.size))
-        pos = np.searchsorted(zpos, zreq)
-        for i in range(nz):
-            nrow[i] = phi0 if zreq[i] == 0 else sol[pos[i]]
-    # full domain
+        sol = K.march(eta, phi0, zsteps, be, out_at, zpos.size, kind, g.b, g.L, g.W,
+                      g.cot, g.zt)
+    nrow = np.empty((nz, eta.size))
+    pos = np.searchsorted(zpos, zreq)
+    for i in range(nz):
+        nrow[i] = phi0 if zreq[i] == 0 else sol[pos[i]]
     if g.symmetric:
         m = eta.size
         phi_f = np.empty((nz, 2 * m - 1))
@@ -124,8 +146,6 @@ def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: in
         phi_f[:, :m - 1] = -nrow[:, :0:-1]
     else:
         phi_f = nrow
-    Lz = g.width(zreq)
-    dLz = g.dwidth(zreq)
     nx = x.size
     psi = np.empty((nz, nx))
     v = np.empty((nz, nx))
@@ -137,12 +157,9 @@ def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: in
         u[z0] = np.where(np.isnan(u[z0]), np.nan, 0.0)
         if g.kind == 0:
             from ._series import initial_data
-            p_, v_, u_ = initial_data(x, Q, W, g.xc)
+            p_, v_, u_ = initial_data(x, Q, g.W, g.xc)
             psi[z0], v[z0], u[z0] = p_, v_, u_
-    return PDEResult(psi=psi, v=v, u=u, x_left=-0.5 * Lz, x_right=0.5 * Lz,
-                     n_cells=int(eta.size - 1), n_steps=int(n_steps),
-                     flux_rel_error=float(flux.max()), min_delta=float(mind.min()),
-                     extra={"zs": zs, "kappa": kappa, "r0": r0, "level": level})
+    return psi, v, u, flux, mind, n_steps
 
 
 _CACHE: dict = {}

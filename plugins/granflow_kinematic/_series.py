@@ -341,6 +341,9 @@ def silo_exact(x: np.ndarray, z: np.ndarray, Q: float, b: float, L: float, W: fl
     rows: list[SeriesRow] = []
     if fast:
         from . import _kernels as K
+
+        if not free:
+            return _silo_exact_compiled(K, x, z, Q, b, L, W, xc, eps, psi, v, u)
     s = x + 0.5 * L
     cos_rows: list[int] = []
     cos_N: list[int] = []
@@ -388,4 +391,20 @@ def silo_exact(x: np.ndarray, z: np.ndarray, Q: float, b: float, L: float, W: fl
         ur = np.empty_like(pr)
         K.cosine_series(s, L, Q, av, av / k, -b * av * k, pr, vr, ur)
         psi[cos_rows], v[cos_rows], u[cos_rows] = pr, vr, ur
+    return psi, v, u, rows
+
+
+_FORMS = ("initial", "cosine", "images")
+
+
+def _silo_exact_compiled(K, x, z, Q, b, L, W, xc, eps, psi, v, u):
+    """:func:`silo_exact` with the per-row choice and evaluation in one numba call."""
+    info = np.empty((3, z.size))  # form (0 initial, 1 cosine, 2 images), terms, bound
+    K.silo_rows(x, z, Q, b, L, W, xc, eps, 10**7, _MAX_IMAGES, psi, v, u, info[0], info[1],
+                info[2])
+    rows = []
+    for i, (f, t, c) in enumerate(zip(*info.tolist())):
+        if f == 0:  # z = 0: the orifice data
+            psi[i], v[i], u[i] = initial_data(x, Q, W, xc)
+        rows.append(SeriesRow(_FORMS[int(f)], int(t), c))
     return psi, v, u, rows

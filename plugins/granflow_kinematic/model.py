@@ -93,7 +93,7 @@ class KinematicModel(ModelBackend):
         args = self._args(scene, b, method, nx)
         sol = solve_kinematic(**args)
         walls = {
-            name: xr.DataArray(values, dims=("z",), attrs={"units": "m", "long_name": f"{side} wall position"})
+            name: xr.Variable(("z",), values, attrs={"units": "m", "long_name": f"{side} wall position"})
             for name, side, values in (("x_left", "left", sol.x_left), ("x_right", "right", sol.x_right))
         }
         ds = granflow.field_dataset(

@@ -32,8 +32,9 @@ Accuracy control (PDE)
 ----------------------
 The error measure is ``max over rows of max_x |v - v_exact| / max_x v`` at
 the requested heights and abscissae.  Resolution level ``s`` = 1, 2, 4, 8,
-...: ``16 s`` cells across the half channel (smoothly graded, orifice edges
-on nodes) and ``s`` times the level-1 steps (step 0.5 in the stretched
+...: ``n0 s`` cells across the half channel (smoothly graded, orifice edges
+on nodes; ``n0 = 16``, or 8 for ``tol >= 5e-3``, where the three levels the
+control needs at least would otherwise all be far finer than tol asks) and ``s`` times the level-1 steps (step 0.5 in the stretched
 variable ``sigma``); consecutive levels are nested in x and z, so the
 second-order error expands cleanly in ``1/s``.  After each level:
 
@@ -85,7 +86,9 @@ __all__ = [
 ]
 
 _METHODS = ("auto", "series", "erf", "pde")
-_N0 = 16          # cells across the half channel at level s = 1
+_N0 = 16          # cells across the half channel at level s = 1 ...
+_N0_LOOSE = 8     # ... and when tol >= _LOOSE_TOL, where the three levels the error
+_LOOSE_TOL = 5e-3  # control needs at least are already finer than tol asks
 _R0 = 0.5         # step in sigma at level s = 1
 _N_BE = 4         # Rannacher: backward-Euler sub-steps replacing the first step
 #                   (4 quarter steps: with 2 half steps u = b psi_xx kept a visible
@@ -239,17 +242,27 @@ def _free_ok(p: _Problem) -> tuple[bool, float]:
     return True, worst
 
 
-def _walls_nan(p: _Problem, psi, v, u, xl, xr) -> None:
-    """NaN outside the walls, exact wall values of psi on the walls (x sorted)."""
+def _walls_nan(p: _Problem, psi, v, u, xl: float, xr: float) -> None:
+    """NaN outside walls fixed at ``xl, xr`` (m), exact wall values of psi on them (x sorted)."""
     x = p.x
-    if x[0] < xl.max() or x[-1] > xr.min():
-        out = (x[None, :] < xl[:, None]) | (x[None, :] > xr[:, None])
-        psi[out] = np.nan
-        v[out] = np.nan
-        u[out] = np.nan
-    if x[0] <= xl.max() or x[-1] >= xr.min():
-        psi[x[None, :] == xl[:, None]] = -0.5 * p.Q
-        psi[x[None, :] == xr[:, None]] = 0.5 * p.Q
+    first, last = float(x[0]), float(x[-1])
+    if first > xl and last < xr:
+        return
+    if x.size > 1 and first >= xl and last <= xr and x[1] > xl and x[-2] < xr:
+        # the usual grid from wall to wall: only its end points are on the walls
+        if first == xl:
+            psi[:, 0] = -0.5 * p.Q
+        if last == xr:
+            psi[:, -1] = 0.5 * p.Q
+        return
+    # x is sorted: [0, i0) left of the wall, [i0, i1) on it; likewise right
+    i0, i1 = np.searchsorted(x, xl, "left"), np.searchsorted(x, xl, "right")
+    j0, j1 = np.searchsorted(x, xr, "left"), np.searchsorted(x, xr, "right")
+    for a in (psi, v, u):
+        a[:, :i0] = np.nan
+        a[:, j1:] = np.nan
+    psi[:, i0:i1] = -0.5 * p.Q
+    psi[:, j0:j1] = 0.5 * p.Q
 
 
 def _solve_series(p: _Problem, free: bool, reason: str) -> KinematicSolution:
@@ -262,7 +275,7 @@ def _solve_series(p: _Problem, free: bool, reason: str) -> KinematicSolution:
     nz = p.z.size
     xl = np.full(nz, -0.5 * p.L)
     xr = np.full(nz, 0.5 * p.L)
-    _walls_nan(p, psi, v, u, xl, xr)
+    _walls_nan(p, psi, v, u, -0.5 * p.L, 0.5 * p.L)
     if free:
         est = _free_ok(p)[1]
         method = "erf"
@@ -280,7 +293,7 @@ def _solve_channel(p: _Problem) -> KinematicSolution:
     psi = np.broadcast_to(p.Q * p.x / p.W, (nz, nx)).copy()
     v = np.full((nz, nx), p.Q / p.W)
     u = np.zeros((nz, nx))
-    _walls_nan(p, psi, v, u, xl, xr)
+    _walls_nan(p, psi, v, u, -0.5 * p.W, 0.5 * p.W)
     reason = (f"angle = {p.angle:g} deg with W = {p.W:g} m: a vertical channel of width W, "
               "whose exact solution is plug flow v = Q/W")
     return KinematicSolution(psi, v, u, xl, xr, p.z, p.x, "series", reason, 0.0,
@@ -288,18 +301,21 @@ def _solve_channel(p: _Problem) -> KinematicSolution:
 
 
 def _rel_diff(a: np.ndarray, b: np.ndarray) -> float:
-    """max over rows of max|a - b| / max b (rows at z=0 and NaNs ignored)."""
-    with np.errstate(invalid="ignore"):
-        d = np.nanmax(np.abs(a - b), axis=1)
-        s = np.nanmax(np.abs(b), axis=1)
-    ok = np.isfinite(d) & (s > 0)
-    return float(np.max(d[ok] / s[ok])) if np.any(ok) else 0.0
+    """max over rows of max|a - b| / max|b| (NaNs, and rows where b is 0, ignored)."""
+    from granflow._numerics._kernels import rel_diff
+
+    return float(rel_diff(a, b))
+
+
+def _base_cells(tol: float) -> int:
+    """Cells across the half channel at level 1 for this tolerance."""
+    return _N0_LOOSE if tol >= _LOOSE_TOL else _N0
 
 
 def _run(g, p: _Problem, s: int):
     from ._pde import solve_level
 
-    return solve_level(g, p.z, p.x, int(s), n0=_N0, r0=_R0, n_be=_N_BE)
+    return solve_level(g, p.z, p.x, int(s), n0=_base_cells(p.tol), r0=_R0, n_be=_N_BE)
 
 
 @dataclass
@@ -314,12 +330,9 @@ class _Pick:
 
 def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
     """Running maximum along x (NaN outside the walls kept), clipped to +-Q/2."""
-    out = psi.copy()
-    for i in range(out.shape[0]):
-        ok = np.isfinite(out[i])
-        if ok.any():
-            out[i, ok] = np.clip(np.maximum.accumulate(out[i, ok]), -0.5 * Q, 0.5 * Q)
-    return out
+    from granflow._numerics._kernels import monotone_rows
+
+    return monotone_rows(psi, Q)
 
 
 _ROUND = 1e-11    # plain differences below this (relative) are round-off: converged
@@ -405,9 +418,10 @@ def _pde_plan(g, p: _Problem):
     if zpos.size == 0:
         r = _run(g, p, 1)
         return _Pick(r.psi, r.v, r.u, 0.0, False, 2.0), r, [1]
-    smax = max(1, p.max_nx // _N0)
+    n0 = _base_cells(p.tol)
+    smax = max(1, p.max_nx // n0)
     runs = []
-    R = []  # (psi, v, u) extrapolations, index aligned with runs[1:]
+    R = []  # extrapolations of v, index aligned with runs[1:]
     dR = []
     dP = []  # plain differences |v_s - v_{s/2}|, index aligned with runs[1:]
     s = 1
@@ -419,36 +433,34 @@ def _pde_plan(g, p: _Problem):
         if len(runs) >= 2:
             c = runs[-2]
             Rv = r.v + (r.v - c.v) / 3.0
-            Rp = r.psi + (r.psi - c.psi) / 3.0
-            Ru = r.u + (r.u - c.u) / 3.0
-            R.append((Rp, Rv, Ru))
+            R.append(Rv)
             dP.append(_rel_diff(r.v, c.v))
             est_plain, asym2 = _plain_estimate(dP, p.tol)
             if len(R) >= 2:
-                dR.append(_rel_diff(R[-1][1], R[-2][1]))
+                dR.append(_rel_diff(R[-1], R[-2]))
             if len(dR) >= 2 and dR[-1] > 0 and dR[-2] > 0:
                 order = min(3.0, max(2.0, math.log2(dR[-2] / dR[-1])))
             else:
                 order = 2.0
             estR = dR[-1] / (2.0 ** order - 1.0) if dR else math.inf
-            with np.errstate(invalid="ignore"):
-                vmax = np.nanmax(Rv)
-                vmin = np.nanmin(Rv)
             # a level is acceptable only if its nodal psi is monotone (strong
             # funnel advection can leave small wiggles on coarse grids)
             mono = r.min_delta >= -1e-12 * p.Q
             # the extrapolation removes the second-order term only if the
             # plain levels are in their second-order regime (asym2: the last
             # two plain ratios both match 2^2); it must also beat the plain
-            # solution's own estimate
-            good = (mono and len(dR) >= 2 and vmin >= -1e-13 * vmax and asym2
-                    and estR <= est_plain)
+            # solution's own estimate, and have no undershoot
+            good = mono and len(dR) >= 2 and asym2 and estR <= est_plain
+            if good and estR <= _SAFE * p.tol:
+                with np.errstate(invalid="ignore"):
+                    good = np.nanmin(Rv) >= -1e-13 * np.nanmax(Rv)
             if good and estR <= _SAFE * p.tol:
                 # the extrapolation is not monotone by construction: remove
                 # round-off-size undershoots (|change| <= 1e-13 max v, far
                 # below the error estimate) so v >= 0 and psi is monotone
                 Rv = np.where(Rv < 0, 0.0, Rv)
-                Rp = _monotone_rows(Rp, p.Q)
+                Rp = _monotone_rows(r.psi + (r.psi - c.psi) / 3.0, p.Q)
+                Ru = r.u + (r.u - c.u) / 3.0
                 return _Pick(Rp, Rv, Ru, estR, True, order), r, levels
             if mono and est_plain <= _SAFE * p.tol and len(runs) >= 3:
                 # nodal psi may dip by round-off (<= 1e-12 Q): remove it
@@ -469,7 +481,7 @@ def _pde_plan(g, p: _Problem):
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
                     f"the half channel: the estimated relative error of v is {best:.3g} with "
                     f"{r.n_cells} cells and {r.n_steps} steps, and the observed convergence "
-                    f"predicts about {16 * min(cand):.3g} cells would be needed")
+                    f"predicts about {n0 * min(cand):.3g} cells would be needed")
         if 2 * s > smax:
             best = _best_estimate(estR if len(dR) else math.inf,
                                   est_plain if len(runs) > 1 else math.inf, dP)
@@ -487,13 +499,14 @@ def _solve_pde(p: _Problem, reason: str) -> KinematicSolution:
            "level": levels[-1], "levels": levels, "extrapolated": pick.extrapolated,
            "observed_order": pick.order, "symmetric": g.symmetric,
            "flux_rel_error": r.flux_rel_error, "z_s": r.extra["zs"],
-           "kappa": r.extra["kappa"], "r0": _R0, "n0": _N0}
+           "kappa": r.extra["kappa"], "r0": _R0, "n0": _base_cells(p.tol)}
     if g.kind == 1:
         res["z_t"] = g.zt
     psi, v, u = pick.psi, pick.v, pick.u
     xl, xr = r.x_left, r.x_right
-    psi[p.x[None, :] == xl[:, None]] = -0.5 * p.Q
-    psi[p.x[None, :] == xr[:, None]] = 0.5 * p.Q
+    from granflow._numerics._kernels import wall_values
+
+    wall_values(p.x, xl, xr, psi, p.Q)
     return KinematicSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(pick.est), res)
 
 
@@ -660,7 +673,7 @@ def estimate_kinematic(**kwargs) -> tuple[str, float, float]:
     # mirror the solver: the first level (8, 16, ...) whose extrapolation
     # (third order) or plain solution (second order) is estimated below tol/2
     s, eR, eP = 4, estR, est_plain
-    smax = p.max_nx // _N0
+    smax = p.max_nx // _base_cells(p.tol)
     while True:
         s *= 2
         eR /= 8.0

@@ -196,3 +196,39 @@ def test_tall_integration_plug_and_conservation():
     ref = S.silo_exact(x, zq, Q, b, L, 0.016, 0.0, eps=1e-15)[1]
     assert rel(r.v, ref) < 1e-4
     assert r.flux_rel_error < 1e-12
+
+
+def test_compiled_helpers_match_numpy():
+    from granflow._numerics import _kernels as NK
+
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(3, 40))
+    c = rng.normal(size=(3, 40))
+    a[1, :5] = np.nan
+    c[2] = np.nan  # a row with no data is skipped
+    d_ = np.nanmax(np.abs(a - c)[:2], axis=1) / np.nanmax(np.abs(c)[:2], axis=1)
+    assert NK.rel_diff(a, c) == pytest.approx(np.max(d_), rel=1e-15)
+    assert NK.rel_diff(np.full((1, 3), np.nan), np.ones((1, 3))) == 0.0
+    psi = np.cumsum(rng.normal(0.1, 1.0, size=(2, 30)), axis=1)
+    psi[0, 3] = np.nan
+    ref = psi.copy()
+    for r in range(2):
+        ok = np.isfinite(ref[r])
+        ref[r, ok] = np.clip(np.maximum.accumulate(ref[r, ok]), -1.0, 1.0)
+    out = NK.monotone_rows(psi, 2.0)
+    np.testing.assert_array_equal(out, ref)
+    assert np.isnan(out[0, 3])
+
+
+@pytest.mark.parametrize("angle", [30.0, 60.0])
+def test_step_plan_lands_on_heights_and_kink_and_flags_outputs(angle):
+    g = hopper(angle)
+    z = np.array([0.2 * g.zt, g.zt * 1.5, 2.5 * g.zt])
+    zs, kappa = P.default_params(g)
+    zsteps, be, out_at = P.make_steps(g, z, 2, 0.5, zs, kappa, 4)
+    assert zsteps[0] == 0.0 and np.all(np.diff(zsteps) > 0)
+    assert g.zt in zsteps and all(zi in zsteps for zi in z)
+    assert be[:4].all() and not be[4:].any()
+    ends = np.flatnonzero(out_at >= 0)
+    np.testing.assert_array_equal(out_at[ends], np.arange(z.size))
+    np.testing.assert_array_equal(zsteps[ends + 1], z)

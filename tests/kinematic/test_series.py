@@ -143,6 +143,10 @@ def test_fast_path_matches_numpy(xc, w):
     for f1, f2 in zip(a[:3], c[:3]):
         assert np.allclose(f1, f2, rtol=1e-10, atol=1e-14 * np.nanmax(np.abs(f2)))
     assert [r.form for r in a[3]][0] == "initial"
+    # the compiled per-row choice (form, term count, bound) is the Python one's
+    assert [(r.form, r.terms) for r in a[3]] == [(r.form, r.terms) for r in c[3]]
+    assert {r.form for r in a[3]} >= {"cosine", "images"}
+    np.testing.assert_allclose([r.bound for r in a[3]], [r.bound for r in c[3]], rtol=1e-12)
 
 
 def test_initial_data_and_small_z_limit():
