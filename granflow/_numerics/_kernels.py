@@ -362,14 +362,19 @@ width = _width
 
 
 @numba.njit(cache=True)
-def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be):  # pragma: no cover
+def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
+              kink_be=0):  # pragma: no cover
     """:func:`build_steps` from the requested heights, plus the step flags.
 
     ``zout``: sorted unique positive heights (m).  The kink ``zt`` of a
     hopper (``kind == 1``) below the top height is added as a break point.
-    Returns ``(zsteps, be, out_at)``: step end points (m), backward-Euler flag
-    per step (the first ``n_be``), and per step the index of the requested
-    height it ends on (-1 if none).
+    With ``kink_be > 0`` the first step above the kink is also split into
+    ``kink_be`` backward-Euler sub-steps (a second Rannacher start: the wall's
+    corner at the kink is a new non-smooth datum that Crank-Nicolson's large
+    steps would otherwise not damp).  Returns ``(zsteps, be, out_at)``: step
+    end points (m), backward-Euler flag per step (the first ``n_be``, and the
+    kink's sub-steps), and per step the index of the requested height it
+    ends on (-1 if none).
     """
     nz = zout.shape[0]
     add = kind == 1 and 0.0 < zt < zout[nz - 1]
@@ -389,8 +394,26 @@ def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be):  # pragma:
         k += 1
     zsteps, _ = build_steps(brk, level, r0, zs, kappa, kind, W, cot, L, zt, n_be)
     ns = zsteps.shape[0] - 1
+    kk = -1  # index of the step starting at the kink
+    if kind == 1 and kink_be > 1 and zt < zout[nz - 1]:
+        for j in range(n_be, ns):
+            if zsteps[j] == zt:
+                kk = j
+                break
+    if kk >= 0:
+        za = zsteps[kk]
+        zb = zsteps[kk + 1]
+        zn = np.empty(ns + kink_be)
+        zn[:kk + 1] = zsteps[:kk + 1]
+        for q in range(1, kink_be):
+            zn[kk + q] = za + (zb - za) * q / kink_be
+        zn[kk + kink_be:] = zsteps[kk + 1:]
+        zsteps = zn
+        ns = zsteps.shape[0] - 1
     be = np.zeros(ns, dtype=np.bool_)
     be[:n_be] = True
+    if kk >= 0:
+        be[kk:kk + kink_be] = True
     out_at = np.full(ns, -1, dtype=np.int64)
     idx = np.searchsorted(zsteps, zout)
     for i in range(nz):

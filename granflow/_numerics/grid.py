@@ -117,20 +117,22 @@ def make_grid(g: Geometry, level: int, n0: int = 16) -> np.ndarray:
 
 
 def make_steps(g: Geometry, zout: np.ndarray, level: int, r0: float, zs: float,
-               kappa: float, n_be: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               kappa: float, n_be: int = 4, kink_be: int = 0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step end points (m), backward-Euler flags and output map.
 
     ``zout``: sorted unique positive heights.  Steps are uniform in sigma on
     each segment between consecutive break points (requested heights and the
     kink): ``ceil(dsigma / r0)`` steps at level 1, ``level`` times as many at
     higher levels (nested).  The first step is replaced by ``n_be``
-    backward-Euler sub-steps (Rannacher start-up).
+    backward-Euler sub-steps (Rannacher start-up); with ``kink_be > 1`` so is
+    the first step above a hopper's kink.
     """
     from granflow._numerics import _kernels as K
 
     return K.step_plan(np.ascontiguousarray(zout, dtype=float), int(level), float(r0),
                        float(zs), float(kappa), int(g.kind == 1), float(g.W), float(g.cot),
-                       float(g.L), float(g.zt), int(n_be))
+                       float(g.L), float(g.zt), int(n_be), int(kink_be))
 
 
 def default_params(g: Geometry) -> tuple[float, float]:

@@ -428,10 +428,12 @@ def level_run(zreq, level, r0, zs, kappa, n_be, eta, phi0, kind, b, L, W, cot, z
               symmetric, eta_f, w, start, w2, Q, xq, psi, v, u):  # pragma: no cover
     """One whole resolution level for distinct positive heights ``zreq`` (m).
 
-    :func:`step_plan`, :func:`march_output` and the row widths in one call.
+    :func:`step_plan` (Rannacher sub-steps at the start and above a hopper's
+    kink), :func:`march_output` and the row widths in one call.
     Returns ``(n_steps, max flux error, min psi increment, Lz, dLz)``.
     """
-    zsteps, be, out_at = step_plan(zreq, level, r0, zs, kappa, kind, W, cot, L, zt, n_be)
+    zsteps, be, out_at = step_plan(zreq, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
+                                   n_be)
     Lz, dLz = row_widths(zreq, kind, L, W, cot, zt)
     flux, mind = march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt,
                               symmetric, eta_f, w, start, w2, Lz, dLz, Q, xq, psi, v, u)

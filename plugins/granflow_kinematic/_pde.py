@@ -131,7 +131,7 @@ def _level_general(g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi
     has0 = bool(zreq[0] == 0.0)
     zpos = np.unique(zreq[zreq > 0])
     if zpos.size:
-        zsteps, be, out_at = make_steps(g, zpos, level, r0, zs, kappa, n_be)
+        zsteps, be, out_at = make_steps(g, zpos, level, r0, zs, kappa, n_be, kink_be=n_be)
         n_steps = zsteps.size - 1
         sol = K.march(eta, phi0, zsteps, be, out_at, zpos.size, kind, g.b, g.L, g.W,
                       g.cot, g.zt)

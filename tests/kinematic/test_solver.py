@@ -142,6 +142,37 @@ def test_kink_straddled_hopper_meets_tol():
     assert s.resolution["z_t"] == pytest.approx(zt)
 
 
+@pytest.mark.parametrize("tol", [1e-3, 1e-5])
+def test_narrow_hopper_above_the_kink_meets_tol(tol):
+    """A 5d hopper whose heights lie far above its kink (z_t = 1.75d): plug
+    flow v = Q/L at 50d (the slowest transient has decayed by exp(-26)), a
+    much finer run at 5d.  Before the kink got its own Rannacher start,
+    Crank-Nicolson's large steps left the wall corner's high-frequency error
+    undamped: first-order convergence, and tol 1e-4 was out of reach."""
+    Ln, Wn = 5 * d, 1.5 * d
+    z = np.array([0.5 * d, 5 * d, 50 * d])
+    x = np.linspace(-Ln / 2, Ln / 2, 129)
+    s = solve_kinematic(L=Ln, W=Wn, angle=45, Q=Q, b=b, z=z, x=x, tol=tol)
+    g = P.Geometry(1, Ln, Wn, 0.0, b, Q, 1.0, 0.5 * (Ln - Wn))
+    a = P.solve_level(g, z[:2], x, 64).v
+    c = P.solve_level(g, z[:2], x, 128).v
+    ref = np.vstack([c + (c - a) / 3.0, np.full((1, x.size), Q / Ln)])
+    err = rel_rows(s.v, ref)
+    assert err <= tol
+    assert 0.1 <= s.error_estimate / err <= 10.0, (err, s.error_estimate)
+    assert rel_rows(s.v[2:], ref[2:]) <= tol
+
+
+def test_second_order_above_the_kink():
+    Ln, Wn = 5 * d, 1.5 * d
+    g = P.Geometry(1, Ln, Wn, 0.0, b, Q, 1.0, 0.5 * (Ln - Wn))
+    x = np.linspace(-Ln / 2, Ln / 2, 129)
+    errs = [rel_rows(P.solve_level(g, np.array([50 * d]), x, s).v, np.full((1, x.size), Q / Ln))
+            for s in (4, 8, 16)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders >= 1.7), (errs, orders)
+
+
 def test_tolerance_error_when_cap_too_small():
     with pytest.raises(ToleranceError, match="max_nx") as e:
         solve_kinematic(L=L, W=0.016, Q=Q, b=b, z=ZP, x=XP, tol=1e-6, method="pde", max_nx=64)
