@@ -8,10 +8,14 @@ Usage::
    silo (L = 0.4 m, walls far from the fronts), Q = 1e-4 m^2/s, b* = 1.3d
    (d = 3 mm), started from the exact profile at the height z0 where the
    front is at 0.02 L, heights where it is at 0.1 L and 0.3 L, 801 output
-   abscissae.  For each requested tol: the true max-norm error of v (relative
-   to max v per row), granflow's estimate, the compute time (best of N after
-   JIT warm-up) and the resolution; "ToleranceError" where granflow reports
-   that it cannot reach tol (degenerate fronts limit the max-norm order).
+   abscissae plus abscissae 10^-2 .. 10^-13 relative on either side of each
+   exact front (so the true error is the max-norm error over all x: near a
+   front of order 1/n it sits within the front's own error of it).  For each
+   requested tol: the true max-norm error of v (relative to max v per row),
+   granflow's estimate, the compute time (best of N after JIT warm-up), the
+   resolution, the coordinate used ("mass" there) and the computed fronts'
+   relative error; "ToleranceError" where granflow reports that it cannot
+   reach tol within its cap (the fronts' conditioning), with what it reached.
 2. The cost ratio nonlinear / linear at equal tol on the paper's silo
    (L = 0.2 m, W = 16 mm, heights 9.1d and 29.1d, 201 abscissae): the
    nonlinear backend with several closures against the kinematic backend's
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -49,7 +54,7 @@ Q = 1e-4
 B = 1.3 * D
 
 
-def best_time(f, reps: int, min_total: float = 0.05) -> float:
+def best_time(f, reps: int, min_total: float = 0.3) -> float:
     """Best wall time (s) of f() over at least ``reps`` calls and ``min_total`` seconds."""
     f()
     best = math.inf
@@ -69,6 +74,18 @@ def rel_rows(a: np.ndarray, r: np.ndarray) -> float:
     return float(np.max(np.nanmax(np.abs(a - r), axis=1) / np.nanmax(np.abs(r), axis=1)))
 
 
+def near_front_abscissae(x: np.ndarray, fronts) -> np.ndarray:
+    """``x`` with abscissae 10^-j (j = 2..13) relative on either side of each front.
+
+    Near a front of order 1/n the max-norm error of v sits within the front's
+    own error of it; sampled there, the max over these abscissae is the
+    max-norm error of v over all x (not only over a uniform grid).
+    """
+    eps = 10.0 ** -np.arange(2, 14)
+    extra = [sg * f * (1.0 + side * eps) for f in fronts for sg in (-1, 1) for side in (-1, 1)]
+    return np.unique(np.concatenate([x, *extra]))
+
+
 def barenblatt_case(n: float):
     from scipy.optimize import brentq
 
@@ -78,7 +95,7 @@ def barenblatt_case(n: float):
     zf = lambda frac: brentq(lambda z: xf(z) - frac * L, 1e-14, 1e8)  # noqa: E731
     z0 = zf(0.02)
     Z = np.array([zf(0.1), zf(0.3)])
-    X = np.linspace(-L / 2, L / 2, 801)
+    X = near_front_abscissae(np.linspace(-L / 2, L / 2, 801), [xf(z) for z in Z])
     ref = np.array([barenblatt(X, z, Q, B, vs, n)[1] for z in Z])
     kw = dict(L=L, W=0.0, Q=Q, b_star=B, phi=C.power(n), z=Z, x=X,
               start=(z0, lambda x: barenblatt(x, z0, Q, B, vs, n)[0]))
@@ -86,28 +103,35 @@ def barenblatt_case(n: float):
 
 
 def part1(quick: bool) -> list[tuple]:
-    tols = [1e-1, 3e-2, 1e-2, 3e-3, 1e-3] if quick else [1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4]
+    tols = ([1e-1, 1e-2, 1e-3, 1e-4] if quick
+            else [1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6])
     rows = []
     print("Barenblatt (Phi = s**n, point source, wide silo): true max-norm error of v")
     print(f"{'n':>4} {'tol':>8} {'true err':>10} {'estimate':>10} {'time':>10} "
-          f"{'cells':>7} {'steps':>6} {'it/step':>7}")
-    print("-" * 70)
+          f"{'cells':>7} {'steps':>6} {'it/step':>7} {'coord':>6} {'front err':>9}")
+    print("-" * 90)
     for n in (0.5, 1.0, 2.0, 3.0):
         kw, ref = barenblatt_case(n)
         for tol in tols:
             try:
                 sol = solve_nonlinear(tol=tol, **kw)
             except granflow.ToleranceError as exc:
-                msg = str(exc).split(":")[1].split(";")[0].strip() if ":" in str(exc) else ""
-                print(f"{n:>4} {tol:>8.0e}  ToleranceError ({msg[:60]})")
+                m = re.search(r"reached ([0-9.e+-]+)", str(exc))
+                print(f"{n:>4} {tol:>8.0e}  ToleranceError (estimate reached "
+                      f"{m.group(1) if m else '?'} at the cap)")
                 rows.append((n, tol, math.nan, math.nan, math.nan))
-                continue
+                break
             err = rel_rows(sol.v, ref)
             t = best_time(lambda: solve_nonlinear(tol=tol, **kw), 2 if quick else 3)  # noqa: B023
             r = sol.resolution
-            it = r["newton_iterations"] / max(r["n_steps"], 1)
+            # Newton updates per step (all levels for the mass path, the last for x)
+            it = r["newton_iterations"] / max(r.get("n_steps_total", r["n_steps"]), 1)
+            xf = np.array([barenblatt_front(z, Q, B, Q / kw["L"], n) for z in kw["z"]])
+            fe = (float(np.max(np.abs(np.array(r["fronts"])[:, 1] - xf) / xf))
+                  if "fronts" in r else math.nan)
             print(f"{n:>4} {tol:>8.0e} {err:>10.2e} {sol.error_estimate:>10.2e} "
-                  f"{t * 1e3:>8.2f}ms {r['n_cells']:>7} {r['n_steps']:>6} {it:>7.2f}")
+                  f"{t * 1e3:>8.2f}ms {r['n_cells']:>7} {r['n_steps']:>6} {it:>7.2f} "
+                  f"{r.get('coordinate', 'x'):>6} {fe:>9.1e}")
             rows.append((n, tol, err, sol.error_estimate, t))
     return rows
 
@@ -199,6 +223,7 @@ def main(argv: list[str] | None = None) -> None:
     solve_nonlinear(L=0.2, W=0.016, Q=Q, b_star=B, phi="rise_fall", z=[0.03], x=[0.0])
     solve_nonlinear(L=0.2, W=0.018, angle=45, Q=Q, b_star=B, phi="linear", z=[0.03], x=[0.0],
                     tol=1e-1)
+    solve_nonlinear(L=0.2, W=0.016, Q=Q, b_star=B, phi="linear", z=[0.03], x=[0.0], tol=1e-1)
     print(f"JIT warm-up (cache load or compile): {time.perf_counter() - t:.2f} s")
     rows1 = part1(args.quick)
     rows2 = part2(args.quick)

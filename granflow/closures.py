@@ -70,11 +70,19 @@ def _real(name: str, value: Any, *, low: float | None = None, strict: bool = Fal
     return out
 
 
-def check_values(s: np.ndarray, values: np.ndarray, name: str) -> np.ndarray:
-    """Raise :class:`ParameterError` unless ``values = Phi(s)`` are finite and >= 0."""
+def check_values(s: np.ndarray, values: np.ndarray, name: str | Callable[[], str],
+                 ) -> np.ndarray:
+    """Raise :class:`ParameterError` unless ``values = Phi(s)`` are finite and >= 0.
+
+    ``name`` names the closure in the message (a callable is called only then).
+    """
     values = np.asarray(values, dtype=float)
+    if np.isfinite(values).all() and not (values < 0).any():
+        return values
     bad = ~np.isfinite(values) | (values < 0)
     if np.any(bad):
+        if callable(name):
+            name = name()
         i = int(np.flatnonzero(bad.ravel())[0])
         sv = float(np.broadcast_to(s, values.shape).ravel()[i])
         msg = (
@@ -99,7 +107,7 @@ class Closure(abc.ABC):
     def __call__(self, s: Any) -> np.ndarray:
         """``Phi(s)`` (checked: finite and non-negative)."""
         s = np.asarray(s, dtype=float)
-        return check_values(s, self._eval(np.maximum(s, 0.0)), repr(self))
+        return check_values(s, self._eval(np.maximum(s, 0.0)), self.__repr__)
 
     @abc.abstractmethod
     def _eval(self, s: np.ndarray) -> np.ndarray:

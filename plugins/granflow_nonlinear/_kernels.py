@@ -241,6 +241,13 @@ def _step(eta, W, y0, y1, dz, th, Lz, dLz, bstar, vstar, code, p, xb, cb, gb, ep
             return 0  # Phi constant: the step is linear, one Newton update is exact
         if dmax <= epsQ:
             return 0
+        if it == 0 and stats[4] > 0.0 and 4.0 * stats[4] * dmax * dmax <= epsQ:
+            # quadratic convergence with the constant C = d1 / d0^2 measured on the
+            # last step that took two updates (stats[4]): the next update would be
+            # below epsQ / 4, so this one is accepted without a second solve
+            return 0
+        if it == 1 and dprev > 0.0:
+            stats[4] = dmax / (dprev * dprev)
         if it >= 1 and dmax < 0.5 * dprev and dmax * dmax / dprev <= epsQ:
             return 0  # quadratic convergence: the next update would be below epsQ
         dprev = dmax
@@ -261,7 +268,7 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
     -------
     out : (n_out, n+1) phi at the output steps
     status : 0 ok, 1 no convergence, 2 invalid Phi
-    stats : [iterations, refined steps, s at fault, Phi there, (unused),
+    stats : [iterations, refined steps, s at fault, Phi there, Newton constant C,
              z at fault, dz at fault, max sub-steps]
     """
     n = eta.shape[0] - 1
@@ -284,6 +291,8 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
     ihv = np.ascontiguousarray(Wt[3])
     phi = phi0.copy()
     prev = phi0.copy()
+    prev2 = phi0.copy()
+    dzprev2 = 0.0
     y1 = phi0.copy()
     start = phi0.copy()
     K = zsteps.shape[0] - 1
@@ -309,8 +318,20 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
                 Lz = funnel_Lz
                 if dLz != 0.0:
                     Lz = W + ze * dLz
-                # predictor: linear extrapolation of the last step (first try only)
-                if nsub == 1 and dzprev > 0.0:
+                # predictor (first try only): quadratic extrapolation through the
+                # last three states when the last two steps were midpoint steps,
+                # else linear through the last two (the first Newton update then
+                # measures only the predictor's O(dz^3) or O(dz^2) error)
+                if nsub == 1 and dzprev > 0.0 and dzprev2 > 0.0 and not be[k]:
+                    t0 = -(dzprev + dzprev2)
+                    t1 = -dzprev
+                    l0 = (h - t1) * h / ((t0 - t1) * t0)
+                    l1 = (h - t0) * h / ((t1 - t0) * t1)
+                    l2 = 1.0 - l0 - l1
+                    for j in range(1, n):
+                        g = l0 * prev2[j] + l1 * prev[j] + l2 * phi[j]
+                        y1[j] = min(max(g, left), right)
+                elif nsub == 1 and dzprev > 0.0:
                     r = h / dzprev
                     for j in range(1, n):
                         g = phi[j] + r * (phi[j] - prev[j])
@@ -326,8 +347,11 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
                 if status != 0:
                     break
                 for j in range(n + 1):
+                    prev2[j] = prev[j]
                     prev[j] = phi[j]
                     phi[j] = y1[j]
+                # a backward-Euler step does not continue a midpoint trajectory
+                dzprev2 = dzprev if not be[k] else 0.0
                 dzprev = h
             if status == 0:
                 break
@@ -339,6 +363,7 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
                 phi[j] = start[j]
                 prev[j] = start[j]
             dzprev = 0.0
+            dzprev2 = 0.0
             nsub *= 2
             stats[1] += 1.0
         if nsub > stats[7]:

@@ -11,8 +11,11 @@ Method ``pde`` (the only one; ``auto`` selects it): Newton-implicit midpoint
 rule with a Rannacher start, growing steps landing on the requested heights
 and the hopper kink, in coordinates mapped onto the moving walls, with
 Richardson error control between nested levels (see
-:mod:`granflow_nonlinear.solver`).  A vertical channel (angle 90, or W = L)
-is plug flow for every closure.
+:mod:`granflow_nonlinear.solver`).  A degenerate power closure in a silo is
+solved in the mass coordinate while its fronts stay inside the walls
+(:mod:`granflow_nonlinear._mass`; ``granflow_resolution`` then records
+``"coordinate": "mass"`` and the fronts).  A vertical channel (angle 90, or
+W = L) is plug flow for every closure.
 
 Output exactly like the kinematic backend: ``psi``, ``v``,
 ``u = b dv/dx`` (with the local ``b = b* Phi(v/v*)``), ``x_left``/``x_right``,
@@ -132,8 +135,8 @@ class NonlinearModel(ModelBackend):
 
         A pilot solve at ``tol = max(scene.tol, 1e-2)`` measures the cost per
         level; the levels the requested tol needs are extrapolated at second
-        order (first for a degenerate closure) with the cost growing 4x per
-        level.  The error returned is ``tol`` (the solve meets it or raises).
+        order (first for a degenerate closure on the grid in x) with the cost
+        growing 4x per level.  The error returned is ``tol`` (the solve meets it or raises).
         """
         import time
 
@@ -151,7 +154,10 @@ class NonlinearModel(ModelBackend):
                             reason="the pilot solve failed")
         secs = time.perf_counter() - t
         est = max(sol.error_estimate, 1e-16)
-        order = 1.0 if args["phi"].degenerate else 2.0
+        if sol.resolution.get("coordinate") == "mass":
+            order = 2.0  # extrapolated fronts: about 4/n in v; 2 is a middle value
+        else:
+            order = 1.0 if args["phi"].degenerate else 2.0
         extra = max(0.0, math.log2(max(est / (0.5 * args["tol"]), 1.0)) / order)
         secs *= 4.0 ** extra
         return Estimate(seconds=float(secs + 2e-4), error=float(args["tol"]), method="pde",

@@ -37,16 +37,37 @@ start, the Thomas solves and the monotone Hermite output):
 
 Accuracy control (Richardson between nested levels, as in the kinematic
 backend, but with the observed order): at level ``s`` (``16 s`` cells across
-the half channel, ``s`` times the level-1 steps) the difference
+the half channel, ``s`` times the level-1 steps, ``_R0`` = 0.25 in the
+stretched height: half the kinematic backend's, since the z-error dominates
+for non-constant closures) the difference
 ``d_s = max_rows max|v_s - v_{s/2}| / max v`` and the observed order
-``p = log2(d_{s/2} / d_s)`` (clipped to [0.5, 2]; to [0.5, 1] for a
-degenerate closure, ``Phi(0) = 0``, whose fronts limit the max-norm
-convergence) give the estimate ``d_s / (2^p - 1)`` of the level-s error.  Where the observed order is near 2
-(smooth Phi) the extrapolation ``v_s + (v_s - v_{s/2})/3`` is used with its
-own estimate, exactly as the kinematic backend does.  Degenerate closures
-converge at a lower order near their fronts; the estimate then follows the
-observed order, and :class:`NonlinearToleranceError` is raised when the
-observed convergence predicts that ``max_nx`` cannot reach ``tol``.
+``p = log2(d_{s/2} / d_s)`` (clipped to [0.5, 2]; to [0.2, min(1, 1/n)]
+for a degenerate closure, ``Phi(0) = 0`` with ``Phi ~ s**n`` at small s,
+whose fronts limit the max-norm convergence to order ``min(1, 1/n)``) give
+the estimate ``d_s / (2^p - 1)`` of the level-s error.  For a non-constant
+smooth closure that estimate is used only once two successive observed
+orders agree within 0.3 (strongly varying closures converge erratically on
+coarse levels, where a single observed order underestimated the error up
+to 3x).  Where the observed order is near 2 the extrapolation
+``v_s + (v_s - v_{s/2})/3`` is used with its own estimate, exactly as the
+kinematic backend does.  :class:`NonlinearToleranceError` is raised when
+the observed convergence predicts that ``max_nx`` cannot reach ``tol`` (even
+at the best order the method allows: 3 for the extrapolated smooth case,
+``min(1, 1/n)`` for fronts) or when the cap is reached.  Newton stops when
+its update is below ``_NEWTON_REL tol / cells`` of Q (so about
+``1e-2 tol`` in v), or after one update when the quadratic-convergence
+constant measured on the previous steps predicts the next one below that;
+the predictor extrapolates the last three states (quadratic in z).
+
+Degenerate power closures ``Phi = c s**n`` in a silo (n a ratio of small
+integers, a start profile or an orifice of width W > 0) are solved instead in
+the mass coordinate, ``X(psi, z)``, where the fronts are fixed
+(:mod:`granflow_nonlinear._mass`), while both fronts stay inside the walls;
+when a front reaches a wall the grid in x takes over.  Cap: ``_MASS_MAX_N``
+= 4096 cells across the stream-function range; measured reachable tol for the
+Barenblatt benchmark (walls far; the max-norm error over all x): 1e-6 for
+n = 0.5 and 1, 1e-5 for n = 2, 3e-4 for n = 3 (the conditioning limit: a
+front known to ``e`` relative gives ``v`` to about ``e**(1/n)``).
 """
 from __future__ import annotations
 
@@ -71,12 +92,21 @@ __all__ = [
 ]
 
 _N0 = 16
-_R0 = 0.5
+#: level-1 step in the stretched height sigma (grid in x).  Half the kinematic
+#: backend's: for non-constant closures the z-error dominates there (measured on
+#: the paper's silo: rise_fall at tol 1e-5 needs 256 cells instead of 1024)
+_R0 = 0.25
+#: the same for the mass coordinate (its space error dominates)
+_R0_MASS = 0.5
 _N_BE = 4
 _SAFE = 0.5
 _MAX_NX = 16384
 _MAXIT = 60
+#: Newton tolerance on psi: _NEWTON_REL * tol / cells, Q (so about _NEWTON_REL * tol in v)
+_NEWTON_REL = 1e-2
 _MAX_SPLIT = 64
+#: cap on the cells (across the whole stream-function range) of the mass-coordinate path
+_MASS_MAX_N = 4096
 
 
 class NonlinearError(gx.ParameterError):
@@ -197,11 +227,27 @@ def _s_top(p: _Problem) -> float:
     return 2.0 * p.L / w
 
 
+_PHI_MAX: dict = {}
+
+
 def _b_eff(p: _Problem) -> float:
     """Diffusion length scale (m) for the step stretching: b* max Phi on [1, L/W]."""
-    s = np.geomspace(1.0, max(2.0, min(_s_top(p), 1e4)), 33)
-    ph = float(np.max(p.closure(s)))
-    return p.b_star * max(ph, 1e-3)
+    top = max(2.0, min(_s_top(p), 1e4))
+    d = p.closure.to_dict()
+    key = None
+    if d.get("family") != "callable":
+        import json
+
+        key = (json.dumps(d, sort_keys=True), top)
+        got = _PHI_MAX.get(key)
+        if got is not None:
+            return p.b_star * got
+    ph = max(float(np.max(p.closure(np.geomspace(1.0, top, 33)))), 1e-3)
+    if key is not None:
+        if len(_PHI_MAX) > 64:
+            _PHI_MAX.clear()
+        _PHI_MAX[key] = ph
+    return p.b_star * ph
 
 
 @dataclass
@@ -248,7 +294,7 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
     if zpos.size:
         zsteps, be, out_at = make_steps(g, zpos, level, _R0, zs, kappa, _N_BE)
         n_steps = zsteps.size - 1
-        eps = max(1e-14, min(1e-10, 1e-3 * p.tol / (_N0 * level)))
+        eps = max(1e-14, min(1e-7, _NEWTON_REL * p.tol / (_N0 * level)))
         sol, status, stats = K.march_nl(eta, phi0, zsteps, be, out_at, zpos.size,
                                         1 if g.kind == 1 else 0, p.b_star, p.v_star, L, W,
                                         g.cot, g.zt, code, prm, xb, cb, gb, eps * Q, _MAXIT,
@@ -368,6 +414,21 @@ def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
     return out
 
 
+def _front_order(closure: Closure) -> float:
+    """Max-norm order of v on a grid in x at a front: ``min(1, 1/n)``, ``Phi ~ s**n`` at 0.
+
+    A front placed to O(h) moves ``v ~ (x_f - x)**(1/n)`` by O(h**(1/n)); the
+    exponent n is read off the closure at small s (a power law: exactly).
+    """
+    d = closure.to_dict()
+    if d.get("family") == "power":
+        n = float(d["params"]["n"])
+    else:
+        a, b = closure(np.array([1e-4, 2e-4]))
+        n = math.log2(b / a) if a > 0 and b > 0 else 1.0
+    return min(1.0, 1.0 / max(n, 1e-3))
+
+
 def _plan(p: _Problem, g, spec):
     """Levels 1, 2, 4, ... until an estimate is <= tol/2; see the module docstring."""
     z0 = p.start[0] if p.start is not None else 0.0
@@ -377,10 +438,11 @@ def _plan(p: _Problem, g, spec):
         return r, r.psi, r.v, r.u, 0.0, False, 2.0, [1]
     smax = max(1, p.max_nx // _N0)
     # degenerate closures (Phi(0) = 0): fronts limit the max-norm convergence
-    pmax = 1.0 if p.closure.degenerate else 2.0
+    pmax = _front_order(p.closure) if p.closure.degenerate else 2.0
     runs: list[_Level] = []
     levels: list[int] = []
     dv: list[float] = []
+    orders: list[float] = []
     R: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     dR: list[float] = []
     s = 1
@@ -393,7 +455,10 @@ def _plan(p: _Problem, g, spec):
             c = runs[-2]
             dv.append(_rel_diff(r.v, c.v, rows))
             if len(dv) >= 2 and dv[-1] > 0 and dv[-2] > 0:
-                order = min(pmax, max(0.5, math.log2(dv[-2] / dv[-1])))
+                # degenerate fronts: max-norm order about 1/n, observed down to 0.2
+                order = min(pmax, max(0.2 if pmax < 2.0 else 0.5,
+                                      math.log2(dv[-2] / dv[-1])))
+                orders.append(order)
             elif pmax < 2.0:
                 order = pmax
             est = dv[-1] / (2.0 ** order - 1.0)
@@ -413,23 +478,126 @@ def _plan(p: _Problem, g, spec):
                 if mono and ok and estR <= _SAFE * p.tol and estR < est:
                     Rv = np.where(Rv < 0, 0.0, Rv)
                     return r, _monotone_rows(Rp, p.Q), Rv, Ru, estR, True, qo, levels
-            if mono and len(runs) >= 3 and est <= _SAFE * p.tol:
+            # a non-constant smooth closure's raw estimate needs the asymptotic
+            # regime: two successive observed orders that agree (three differences;
+            # strongly varying closures converge erratically on coarse levels).  A
+            # constant closure is the linear model: as in the kinematic backend
+            settled = (pmax < 2.0 or spec[0] == 0
+                       or (len(orders) >= 2 and abs(orders[-1] - orders[-2]) <= 0.3))
+            if mono and len(runs) >= 3 and settled and est <= _SAFE * p.tol:
                 return r, _monotone_rows(r.psi, p.Q), r.v, r.u, est, False, order, levels
         if len(runs) >= 3 and est > 0:
-            # optimistic: the best order the closure allows (coarse levels are
-            # often pre-asymptotic, with a lower observed order)
-            need = s * (est / (_SAFE * p.tol)) ** (1.0 / pmax)
+            # optimistic: the best order the method allows (coarse levels are
+            # often pre-asymptotic, with a lower observed order); a smooth closure
+            # is extrapolated, whose error converges at order 3
+            pbest = 3.0 if pmax == 2.0 else pmax
+            need = s * (est / (_SAFE * p.tol)) ** (1.0 / pbest)
             if need > 2 * smax:
                 raise NonlinearToleranceError(
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
                     f"the half channel: the estimated relative error of v is {est:.3g} with "
                     f"{r.n_cells} cells and {r.n_steps} steps (observed order {order:.2f}); "
-                    f"even at order {pmax:g} about {_N0 * need:.3g} cells would be needed")
+                    f"even at order {pbest:g} about {_N0 * need:.3g} cells would be needed")
         if 2 * s > smax:
             raise NonlinearToleranceError(
                 f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
                 f"half channel: the estimated relative error of v reached {est:.3g}")
         s *= 2
+
+
+def _mass_grading(p: _Problem) -> float | None:
+    """Grading exponent of the mass-coordinate path, or None where it does not apply."""
+    from granflow_nonlinear._mass import grading_exponent
+
+    d = p.closure.to_dict()
+    if p.kind != "silo" or d.get("family") != "power":
+        return None
+    if p.start is None and p.W <= 0.0:
+        return None  # a point orifice has no finite start in the mass coordinate
+    return grading_exponent(float(d["params"]["n"]))
+
+
+def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
+    """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable).
+
+    Used while both fronts stay inside the walls at the highest requested
+    height (the march reports a front meeting a wall, and the grid in x
+    takes over); see :mod:`granflow_nonlinear._mass`.
+    """
+    from granflow._numerics.grid import default_params, make_steps
+    from granflow_nonlinear._mass import plan_mass
+
+    k = _mass_grading(p)
+    if k is None:
+        return None
+    d = p.closure.to_dict()["params"]
+    z0 = p.start[0] if p.start is not None else 0.0
+    rows = p.z > z0
+    if not rows.any():
+        return None
+    zpos = p.z[rows] - z0
+    zs, kappa = default_params(g)
+
+    def steps(level: int):
+        return make_steps(g, zpos, level, _R0_MASS, zs, kappa, _N_BE)
+
+    max_n = min(_MASS_MAX_N, 2 * p.max_nx)
+    res = plan_mass(L=p.L, W=p.W, xc=p.xc, Q=p.Q, b_star=p.b_star, v_star=p.v_star,
+                    c=float(d["scale"]), n=float(d["n"]), k=k, z0=z0,
+                    psi0=None if p.start is None else p.start[1], x=p.x, tol=p.tol,
+                    steps=steps, n0=_N0, max_n=max_n, maxit=_MAXIT, max_split=_MAX_SPLIT,
+                    closure=p.closure)
+    if res is None:
+        return None
+    if res.get("converge_fail"):
+        st = res["stats"]
+        raise NonlinearConvergenceError(
+            f"Newton iteration did not converge at z = {st[5] + z0:.6g} m even with the step "
+            f"split into {_MAX_SPLIT} sub-steps of {st[6]:.3g} m (mass coordinate, "
+            f"{res['n_cells']} cells); closure {p.closure!r}")
+    if res.get("failed"):
+        raise NonlinearToleranceError(
+            f"tol = {p.tol:g} cannot be met within the mass-coordinate cap of {max_n} cells "
+            f"(Phi = s**{d['n']:g}, fronts inside the walls): the estimated relative error of v "
+            f"reached {res['reached']:.3g} (levels {res['levels']}); near a front "
+            f"v ~ (x_f - x)**(1/n), so an error e in v needs the front to about e**n")
+    nz, nx = p.z.size, p.x.size
+    psi = np.empty((nz, nx))
+    v = np.empty((nz, nx))
+    u = np.empty((nz, nx))
+    psi[rows], v[rows], u[rows] = res["psi"], res["v"], res["u"]
+    if not rows.all():  # z = 0: the orifice profile
+        y = p.x - p.xc
+        psi[~rows] = np.clip(p.Q * y / p.W, -0.5 * p.Q, 0.5 * p.Q)
+        v[~rows] = np.where(np.abs(y) < 0.5 * p.W, p.Q / p.W,
+                            np.where(np.abs(y) == 0.5 * p.W, 0.5 * p.Q / p.W, 0.0))
+        u[~rows] = 0.0
+    xl = np.full(nz, -0.5 * p.L)
+    xr = np.full(nz, 0.5 * p.L)
+    psi[p.x[None, :] <= xl[:, None]] = -0.5 * p.Q
+    psi[p.x[None, :] >= xr[:, None]] = 0.5 * p.Q
+    fronts = np.full((nz, 2), np.nan)
+    fronts[rows] = res["X"][:, [0, -1]]
+    if not rows.all():
+        fronts[~rows] = [p.xc - 0.5 * p.W, p.xc + 0.5 * p.W]
+    st = res["stats"]
+    reason = ("silo, degenerate power closure with the fronts inside the walls: "
+              "X(psi, z) in the mass coordinate (fronts at fixed psi = +-Q/2), "
+              "Newton-implicit midpoint rule with a Rannacher start, Richardson-extrapolated")
+    resd = {"n_cells": int(res["n_cells"]), "n_steps": int(res["n_steps"]),
+            "n_rannacher": _N_BE, "coordinate": "mass", "grading_k": k,
+            "level": res["levels"][-3], "levels": res["levels"], "extrapolated": True,
+            "front_term": float(res["front_term"]),
+            "front_error_estimate": float(res["front_estimate"]),
+            "fronts": fronts.tolist(),
+            "newton_iterations": int(st[0]), "n_steps_total": int(res["n_steps_total"]),
+            "refined_steps": int(st[1]),
+            "max_substeps": int(max(st[7], 1)), "closure": p.closure.to_dict(),
+            "r0": _R0_MASS, "n0": _N0, "symmetric": False}
+    if p.start is not None:
+        resd["start_z0"] = p.start[0]
+    return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),
+                             p.v_star, resd, time.perf_counter() - t0)
 
 
 def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None = 0.0,
@@ -486,6 +654,9 @@ def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None 
                                  0.0, p.v_star, {"forms": ["plug"] * nz},
                                  time.perf_counter() - t0)
     g = _geometry(p, _b_eff(p))
+    got = _try_mass(p, g, t0)
+    if got is not None:
+        return got
     spec = _kernel_spec(p.closure, _s_top(p))
     r, psi, v, u, est, extrap, order, levels = _plan(p, g, spec)
     xl, xr = r.x_left, r.x_right

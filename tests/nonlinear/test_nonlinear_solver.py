@@ -102,22 +102,52 @@ def test_barenblatt_satisfies_the_pde(n) -> None:
     assert barenblatt(np.array([1.0001 * xf]), z, Q, b, vs, n)[1][0] == 0.0
 
 
-@pytest.mark.parametrize("n, tol", [(0.5, 1e-2), (0.5, 1e-3), (1.0, 1e-2), (2.0, 5e-2),
-                                    (3.0, 1e-1)])
-def test_barenblatt(n, tol) -> None:
-    """Started from the Barenblatt profile at z0 (front at 0.02 L: a point source is
-    singular); max-norm error of v and the front position within tol."""
+# tolerances the backend accepts for the Barenblatt case (walls far; mass coordinate,
+# cap _MASS_MAX_N cells): every one must be met, with an estimate within 10x
+BB_TOLS = {0.5: (1e-2, 1e-4, 1e-6), 1.0: (1e-2, 1e-4, 1e-6), 2.0: (1e-1, 1e-3, 1e-4, 1e-5),
+           3.0: (1e-1, 1e-2, 1e-3, 3e-4)}
+BB_SLOW = {(0.5, 1e-6), (1.0, 1e-6), (2.0, 1e-5), (3.0, 3e-4)}
+
+
+def _near_fronts(x, fronts):
+    """x plus abscissae 10^-2 .. 10^-13 relative on either side of each front: near a
+    front of order 1/n the error of v sits within the front's own error of it, so the
+    max over these is the max-norm error over all x."""
+    eps = 10.0 ** -np.arange(2, 14)
+    extra = [sg * f * (1.0 + side * eps) for f in fronts for sg in (-1, 1) for side in (-1, 1)]
+    return np.unique(np.concatenate([x, *extra]))
+
+
+def _bb_solve(n, tol, nx=801):
     vs = Q / LB
     z0, Z, xf = _bb_heights(n)
-    X = np.linspace(-LB / 2, LB / 2, 801)
+    X = _near_fronts(np.linspace(-LB / 2, LB / 2, nx), [xf(z) for z in Z])
     s = solve_nonlinear(L=LB, W=0.0, Q=Q, b_star=b, phi=C.power(n), z=Z, x=X, tol=tol,
                         start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, n)[0]))
     ref = np.array([barenblatt(X, z, Q, b, vs, n)[1] for z in Z])
-    assert rel_rows(s.v, ref) <= tol
+    return s, ref, X, Z, xf
+
+
+@pytest.mark.parametrize("n, tol", [
+    pytest.param(n, t, marks=[pytest.mark.slow] if (n, t) in BB_SLOW else [])
+    for n, ts in BB_TOLS.items() for t in ts])
+def test_barenblatt(n, tol) -> None:
+    """Started from the Barenblatt profile at z0 (front at 0.02 L: a point source is
+    singular); max-norm error of v and the front position within tol, estimate within
+    10x of the true error.  The top height puts the front exactly on an abscissa of
+    the output (the worst case of the conditioning limit)."""
+    s, ref, X, Z, xf = _bb_solve(n, tol)
+    err = rel_rows(s.v, ref)
+    assert err <= tol
     assert s.error_estimate <= tol
-    dx = X[1] - X[0]
+    assert err / 10 <= s.error_estimate <= 10 * err
+    assert s.resolution["coordinate"] == "mass"
+    dx = LB / 800
     for i, z in enumerate(Z):
-        # front: the outermost abscissa where v exceeds tol * max v (exact: xf scaled)
+        # the computed fronts (the ends of the mass coordinate)
+        left, right = s.resolution["fronts"][i]
+        assert abs(right - xf(z)) <= tol * xf(z) and abs(left + xf(z)) <= tol * xf(z)
+        # front seen in v: the outermost abscissa where v exceeds tol * max v
         wet = X[s.v[i] > tol * s.v[i].max()]
         xt = xf(z) * math.sqrt(1.0 - tol ** n)  # exact: [1 - (x/xf)^2]^(1/n) = tol
         assert abs(wet[-1] - xt) <= tol * xf(z) + dx
@@ -125,13 +155,72 @@ def test_barenblatt(n, tol) -> None:
     invariants(s)
 
 
-def test_barenblatt_tight_tol_is_a_clear_error() -> None:
-    vs = Q / LB
-    z0, Z, _ = _bb_heights(3.0)
-    with pytest.raises(granflow.ToleranceError, match="cannot be met"):
-        solve_nonlinear(L=LB, W=0.0, Q=Q, b_star=b, phi=C.power(3.0), z=Z,
-                        x=np.linspace(-LB / 2, LB / 2, 201), tol=1e-4,
-                        start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, 3.0)[0]))
+@pytest.mark.parametrize("n, tol", [(3.0, 1e-4), pytest.param(2.0, 1e-6, marks=pytest.mark.slow)])
+def test_barenblatt_tight_tol_is_a_clear_error(n, tol) -> None:
+    """Beyond the reachable tol (the fronts' conditioning) the error says what it reached."""
+    with pytest.raises(granflow.ToleranceError, match=r"cannot be met.*reached \d"):
+        _bb_solve(n, tol, nx=201)
+
+
+def test_barenblatt_grid_in_x_estimate_is_not_optimistic(monkeypatch) -> None:
+    """Without the mass coordinate (grid in x, max-norm order min(1, 1/n) at the
+    fronts) the estimate uses that order: it does not fall below the true error, and
+    n = 3 (order 1/3) says at once that it cannot reach 0.1 within the cap."""
+    monkeypatch.setattr(S, "_mass_grading", lambda p: None)
+    s, ref, *_ = _bb_solve(2.0, 1e-1)
+    assert s.resolution.get("coordinate") is None
+    assert s.resolution["observed_order"] == pytest.approx(0.5)
+    err = rel_rows(s.v, ref)
+    assert err <= 1e-1 and err <= s.error_estimate <= 10 * err
+    with pytest.raises(NonlinearToleranceError, match="order 0.33"):
+        _bb_solve(3.0, 1e-1)
+
+
+@pytest.mark.parametrize("n", [0.5, 1.0])
+def test_mass_coordinate_agrees_with_the_grid_in_x(n, monkeypatch) -> None:
+    """The paper's silo, orifice start, fronts inside the walls: the two methods of the
+    backend (mass coordinate, grid in x) agree within their tolerances."""
+    kw = dict(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(n), z=ZP, x=XP, tol=1e-3)
+    m = solve_nonlinear(**kw)
+    assert m.resolution["coordinate"] == "mass"
+    invariants(m)
+    monkeypatch.setattr(S, "_mass_grading", lambda p: None)
+    g = solve_nonlinear(**kw)
+    assert g.resolution.get("coordinate") is None
+    assert rel_rows(m.v, g.v) <= 2e-3
+
+
+def test_mass_coordinate_hands_over_when_a_front_reaches_a_wall() -> None:
+    """Tall heights: the fronts reach the walls, the grid in x answers."""
+    s = solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(1.0),
+                        z=np.array([9.1 * d, 300 * d]), x=XP, tol=1e-2)
+    assert s.resolution.get("coordinate") is None
+    invariants(s)
+
+
+def test_mass_coordinate_scale_q_and_the_orifice_row() -> None:
+    """Mass coordinate: Phi = c s**n is b* -> c b*; v/Q is invariant under rescaling
+    Q; a row at z = 0 is the orifice profile."""
+    z = np.array([0.0, 9.1 * d, 29.1 * d])
+    kw = dict(L=L, W=0.016, z=z, x=XP, tol=1e-4)
+    a = solve_nonlinear(Q=Q, b_star=b, phi=C.power(2.0, scale=3.0), **kw)
+    c = solve_nonlinear(Q=Q, b_star=3.0 * b, phi=C.power(2.0), **kw)
+    q = solve_nonlinear(Q=37.0 * Q, b_star=b, phi=C.power(2.0, scale=3.0), **kw)
+    for s in (a, c, q):
+        assert s.resolution["coordinate"] == "mass"
+    invariants(a)
+    assert np.allclose(a.v, c.v, rtol=1e-9, atol=1e-12 * np.max(a.v))
+    assert np.allclose(q.v / (37.0 * Q), a.v / Q, rtol=1e-9, atol=1e-12 * np.max(a.v / Q))
+    inside = np.abs(XP) < 0.008
+    assert np.allclose(a.v[0, inside], Q / 0.016) and np.all(a.v[0, np.abs(XP) > 0.008] == 0)
+    assert a.resolution["fronts"][0] == pytest.approx([-0.008, 0.008])
+
+
+def test_mass_grading_exponents() -> None:
+    from granflow_nonlinear._mass import grading_exponent
+
+    assert [grading_exponent(n) for n in (0.5, 1.0, 2.0, 3.0)] == [3.0, 2.0, 3.0, 4.0]
+    assert grading_exponent(math.pi) is None and grading_exponent(0.0) is None
 
 
 # ------------------------------------------------------------------ other closures

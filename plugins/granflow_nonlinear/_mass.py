@@ -1,0 +1,297 @@
+"""Mass-coordinate solver of the degenerate model ``Phi(s) = c s**n`` (walls far).
+
+Units: lengths in m, ``Q`` in m^2/s, speeds in m/s.
+
+Where ``Phi(0) = 0`` the flow has sharp fronts: ``v = 0`` beyond them and,
+near a front, ``v ~ (x_f - x)**(1/n)``.  On a grid in ``x`` the max-norm
+error of ``v`` then converges at order about ``1/n`` at best, and erratically
+(it depends on where the front falls between nodes).  Solved instead for the
+abscissa ``X(psi, z)`` of each streamline (see
+:mod:`granflow_nonlinear._mass_kernels`), the fronts are the fixed ends
+``psi = +-Q/2``, and with the grading
+
+    psi = (Q/2) g(sigma),  g(sigma) = 2 I_{(1+sigma)/2}(k, k) - 1
+
+(``I`` the regularised incomplete beta function, ``g' ~ (1 - sigma**2)**(k-1)``,
+``k`` the integer of :func:`grading_exponent`: ``k = p + q`` for ``n = p/q``)
+near a front ``Q/2 - psi ~ (1 - sigma)**k`` and ``x_f - X ~ (1 -
+sigma)**(k n/(n+1))``, integer powers: ``X`` and the flux are smooth in
+``sigma`` up to the fronts.  The scheme is second order in ``h = 1/N``;
+Richardson extrapolation between nested levels removes the ``h**2`` term
+(measured on the Barenblatt solution: extrapolated fronts converge at about
+fourth order for n = 2 and 3, second for n = 0.5 and 1).  The speed at an
+abscissa ``x`` is ``v = Psi'(sigma) / X_sigma(sigma)`` at the ``sigma`` with
+``X(sigma) = x`` (cubic Hermite in sigma through the nodal values and
+fourth-order slopes), which keeps the front's ``(x_f - x)**(1/n)`` shape.
+
+The conditioning limit stays: an error ``e`` in the front position moves
+``v`` near the front by about ``(e / x_f)**(1/n)`` relative to max v, so a
+max-norm tolerance ``tol`` needs the front to about ``tol**n`` relative.
+Valid while both fronts are inside the walls (the stagnant zone between a
+front and a wall then has ``u = v = 0``, so the walls do not act): the march
+reports a front reaching a wall, and the caller falls back to the grid in
+``x``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MassLevel", "grading_exponent", "mass_level", "mass_output", "plan_mass",
+           "richardson", "slopes", "start_nodes"]
+
+
+def grading_exponent(n: float) -> float | None:
+    """Integer ``k`` with ``k n / (n + 1)`` an integer (``n = p/q``: ``k = p + q``), or None.
+
+    Near a front ``Q/2 - psi ~ (1 - sigma)**k``, the flux ``F ~ (1 - sigma)**k``
+    and ``x_f - X ~ (1 - sigma)**(k n/(n+1))``: both smooth in sigma.  None
+    for an exponent that is not a ratio of small integers (q <= 4, k <= 8).
+    """
+    from fractions import Fraction
+
+    if not n > 0:
+        return None
+    fr = Fraction(n).limit_denominator(4)
+    if abs(float(fr) - n) > 1e-12 * n:
+        return None
+    k = fr.numerator + fr.denominator
+    return float(k) if k <= 8 else None
+
+
+@dataclass
+class MassLevel:
+    """Nodal ``X`` (m) at the requested rows of one level, and its cost."""
+
+    X: np.ndarray  # (n_rows, N + 1)
+    n_cells: int
+    n_steps: int
+    stats: np.ndarray
+
+
+#: use the cell-mean speed instead of the midpoint speed (for experiments)
+_CELL_MEAN = False
+_GRIDS: dict = {}
+
+
+def _grid(N: int, k: float, Q: float):
+    """sigma nodes, psi nodes and control-volume masses (cached)."""
+    key = (N, k, Q)
+    got = _GRIDS.get(key)
+    if got is None:
+        from scipy.special import betainc
+
+        sig = np.linspace(-1.0, 1.0, N + 1)
+        g = lambda s: 2.0 * betainc(k, k, 0.5 * (1.0 + np.clip(s, -1.0, 1.0))) - 1.0  # noqa: E731
+        ps = 0.5 * Q * g(sig)
+        ps[0], ps[-1] = -0.5 * Q, 0.5 * Q
+        h = 2.0 / N
+        edges = 0.5 * Q * g(np.concatenate(([-1.0], 0.5 * (sig[1:] + sig[:-1]), [1.0])))
+        mass = np.diff(edges)
+        from scipy.special import beta
+
+        sm = 0.5 * (sig[1:] + sig[:-1])
+        wmid = h * 0.5 * Q * (1.0 - sm * sm) ** (k - 1.0) / (2.0 ** (2.0 * k - 2.0) * beta(k, k))
+        got = (sig, ps, mass, h, np.diff(ps), wmid)
+        if len(_GRIDS) > 64:
+            _GRIDS.clear()
+        _GRIDS[key] = got
+    return got
+
+
+def start_nodes(ps: np.ndarray, L: float, Q: float, W: float, xc: float, psi0) -> np.ndarray:
+    """``X0`` with ``psi0(X0) = ps`` (bisection on the start profile; exact for an orifice)."""
+    if psi0 is None:
+        return xc + W * ps / Q
+    lo = np.full(ps.shape, -0.5 * L)
+    hi = np.full(ps.shape, 0.5 * L)
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        pm = np.asarray(psi0(mid), dtype=float)
+        # left half: the last x with psi0 <= target; right: the first with >=
+        below = np.where(ps <= 0.0, pm <= ps, pm < ps)
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, Q: float,
+               b_star: float, v_star: float, c: float, n: float, z0: float,
+               psi0, zsteps: np.ndarray, be: np.ndarray, out_at: np.ndarray, n_out: int,
+               eps: float, maxit: int, max_split: int) -> tuple[MassLevel | None, int, np.ndarray]:
+    """March one level; returns (level, status, stats) (status 3: a front met a wall)."""
+    from granflow_nonlinear import _mass_kernels as K
+
+    N = 2 * n0 * level
+    _, ps, mass, _, wmean, wmid = _grid(N, k, Q)
+    X0 = start_nodes(ps, L, Q, W, xc, psi0)
+    # the speed at the cell's midpoint in sigma (measured: its Richardson-extrapolated
+    # fronts converge at about fourth order for n = 2 and 3, the cell mean's at second)
+    wv = wmean if _CELL_MEAN else wmid
+    out, status, stats = K.march_mass(wv, mass, X0, zsteps, be, out_at, n_out, b_star,
+                                      v_star, c, n, eps * L, maxit, max_split,
+                                      -0.5 * L, 0.5 * L)
+    if status != 0:
+        return None, status, stats
+    return MassLevel(out, N, zsteps.size - 1, stats), 0, stats
+
+
+def slopes(X: np.ndarray, h: float) -> np.ndarray:
+    """``X_sigma`` at the nodes, fourth order (5-point central, one-sided at the ends).
+
+    Fourth order matters at a front where ``X_sigma`` vanishes like
+    ``(1 - sigma)**e`` (``e = k n/(n+1) - 1 >= 1`` for n > 1): there the
+    slope error relative to ``X_sigma`` is ``O(h**(4 - e))``.
+    """
+    D = np.empty_like(X)
+    D[..., 2:-2] = (X[..., :-4] - 8.0 * X[..., 1:-3] + 8.0 * X[..., 3:-1] - X[..., 4:]) / 12.0
+    a = X[..., :5]
+    D[..., 0] = -25 * a[..., 0] + 48 * a[..., 1] - 36 * a[..., 2] + 16 * a[..., 3] - 3 * a[..., 4]
+    D[..., 1] = -3 * a[..., 0] - 10 * a[..., 1] + 18 * a[..., 2] - 6 * a[..., 3] + a[..., 4]
+    b = X[..., -1:-6:-1]
+    D[..., -1] = 25 * b[..., 0] - 48 * b[..., 1] + 36 * b[..., 2] - 16 * b[..., 3] + 3 * b[..., 4]
+    D[..., -2] = 3 * b[..., 0] + 10 * b[..., 1] - 18 * b[..., 2] + 6 * b[..., 3] - b[..., 4]
+    D[..., 0] /= 12.0
+    D[..., 1] /= 12.0
+    D[..., -1] /= 12.0
+    D[..., -2] /= 12.0
+    return D / h
+
+
+def richardson(fine: np.ndarray, coarse: np.ndarray) -> np.ndarray:
+    """Extrapolated ``X`` on the coarse nodes from nested levels (error O(h^2) -> O(h^4))."""
+    Xf = fine[..., ::2]
+    return Xf + (Xf - coarse) / 3.0
+
+
+def mass_output(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray,
+                b_star: float, v_star: float, closure, need_psi: bool = True,
+                ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray | None]:
+    """``(psi, v, u)`` at the abscissae ``x`` from nodal ``X`` and ``X_sigma`` per row.
+
+    ``v = Psi'(sigma) / X_sigma`` and ``u = b* Phi(v/v*) dv/dx`` at the sigma
+    where the cubic Hermite ``X(sigma)`` equals ``x``; ``psi = Psi(sigma)``.
+    ``closure`` None (or ``need_psi`` False) skips u (psi).
+    """
+    from scipy.special import beta, betainc
+
+    from granflow_nonlinear._mass_kernels import invert_hermite
+
+    nr, n1 = X.shape
+    N = n1 - 1
+    h = 2.0 / N
+    B = 2.0 ** (2.0 * k - 2.0) * beta(k, k)  # g' = (1 - s^2)^(k-1) / B
+    x = np.ascontiguousarray(x, dtype=float)
+    sig = np.empty((nr, x.size))
+    Xs = np.empty((nr, x.size))
+    Xss = np.empty((nr, x.size))
+    for r in range(nr):
+        invert_hermite(np.ascontiguousarray(X[r]), np.ascontiguousarray(D[r]), h, x,
+                       sig[r], Xs[r], Xss[r])
+    w = np.maximum(1.0 - sig * sig, 0.0)
+    gp = 0.5 * Q * w ** (k - 1.0) / B  # dpsi/dsigma
+    ok = Xs > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(ok, gp / Xs, 0.0)
+    v = np.maximum(v, 0.0)
+    psi = u = None
+    if need_psi:
+        psi = 0.5 * Q * (2.0 * betainc(k, k, 0.5 * (1.0 + sig)) - 1.0)
+    if closure is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gpp = np.where(w > 0, 0.5 * Q * (k - 1.0) * w ** (k - 2.0) * (-2.0 * sig) / B, 0.0)
+            dv = np.where(ok, (gpp * Xs - gp * Xss) / Xs ** 3, 0.0)
+            u = b_star * closure(v / v_star) * dv
+        u = np.where(np.isfinite(u), u, 0.0)
+    return psi, v, u
+
+
+def front_term(X: np.ndarray, D: np.ndarray, dX: np.ndarray, k: float, Q: float,
+               vmax: np.ndarray) -> float:
+    """Largest ``v`` within ``dX`` (m) of either front, relative to max v (per row, max).
+
+    A front known to ``+-dX`` leaves ``v`` uncertain by about this much next
+    to it (the conditioning limit ``(dX/x_f)**(1/n)``), wherever the
+    abscissae of the output fall.
+    """
+    out = 0.0
+    for r in range(X.shape[0]):
+        xs = np.array([X[r, 0] + dX[r, 0], X[r, -1] - dX[r, 1]])
+        _, v, _ = mass_output(X[r:r + 1], D[r:r + 1], k, Q, xs, 0.0, 1.0, None, False)
+        out = max(out, float(np.max(v)) / float(vmax[r]))
+    return out
+
+
+def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star: float,
+              c: float, n: float, k: float, z0: float, psi0, x: np.ndarray, tol: float,
+              steps, n0: int, max_n: int, maxit: int, max_split: int, closure,
+              ) -> dict | None:
+    """Levels 1, 2, 4, ... with Richardson in the mass coordinate; None if a front meets a wall.
+
+    The answer is the extrapolated solution ``R_s`` (from levels s/2 and s,
+    on the level-s/2 nodes); its error estimate is ``max(|v(R_2s) - v(R_s)|
+    / max v, front term)``, the difference to the next extrapolated solution
+    (within a factor 2 of the error of ``R_s`` whenever ``R_2s`` is at least
+    twice as accurate) and the front term of :func:`front_term` with the
+    front's change between the two, doubled (a bound on the front's error
+    when ``R_2s`` is at least twice as accurate; the conditioning amplifies
+    a front error ``e`` to about ``e**(1/n)`` in v).  The
+    fronts' change relative to the half-width of the wet zone must also be
+    <= ``tol/2`` (front positions within tol).  Accepted when the estimate is
+    <= ``tol/2``.  Returns a dict with ``failed`` (the caller raises) when
+    ``max_n`` cells are reached, with the estimate reached.
+    """
+    levels: list[int] = []
+    raws: list[np.ndarray] = []
+    Rs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (X, D, v)
+    ests: list[float] = []
+    stats_tot = np.zeros(8)
+    steps_tot = 0
+    s = 1
+    while True:
+        N = 2 * n0 * s
+        if N > max_n:
+            return {"reached": ests[-1] if ests else np.inf, "levels": levels,
+                    "n_cells": N // 2, "failed": True}
+        zsteps, be, out_at = steps(s)
+        lev, status, stats = mass_level(s, n0, k, L=L, W=W, xc=xc, Q=Q, b_star=b_star,
+                                        v_star=v_star, c=c, n=n, z0=z0, psi0=psi0,
+                                        zsteps=zsteps, be=be, out_at=out_at,
+                                        n_out=out_at.max() + 1, eps=1e-13, maxit=maxit,
+                                        max_split=max_split)
+        if status == 3:
+            return None
+        if status != 0:
+            return {"converge_fail": True, "stats": stats, "level": s, "n_cells": N}
+        stats_tot += stats
+        steps_tot += zsteps.size - 1
+        levels.append(s)
+        raws.append(lev.X)
+        if len(raws) >= 2:
+            hc = 2.0 / (raws[-2].shape[1] - 1)
+            XR = richardson(raws[-1], raws[-2])
+            DR = slopes(XR, hc)
+            _, vR, _ = mass_output(XR, DR, k, Q, x, 0.0, 1.0, None, False)
+            Rs.append((XR, DR, vR))
+            if len(Rs) >= 2:
+                Xa, Da, va = Rs[-2]
+                vmax = np.max(va, axis=1)
+                d = float(np.max(np.max(np.abs(vR - va), axis=1) / vmax))
+                # twice the front's change bounds its error when R_2s is at least twice
+                # as accurate (v amplifies a front error e to about e**(1/n))
+                dX = 2.0 * np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
+                ft = front_term(Xa, Da, dX, k, Q, vmax)
+                est = max(d, ft)
+                # the front positions too, relative to the half-width of the wet zone
+                fe = float(np.max(np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
+                                  / (0.5 * (Xa[:, [-1]] - Xa[:, [0]]))))
+                ests.append(max(est, fe))
+                if est <= 0.5 * tol and fe <= 0.5 * tol:
+                    psi, v, u = mass_output(Xa, Da, k, Q, x, b_star, v_star, closure)
+                    return {"psi": psi, "v": v, "u": u, "est": est, "levels": levels,
+                            "n_cells": Xa.shape[1] - 1,
+                            "n_steps": int(steps(levels[-3])[0].size - 1),
+                            "front_term": ft, "front_estimate": fe, "stats": stats_tot, "X": Xa,
+                            "n_steps_total": steps_tot}
+        s *= 2

@@ -1,0 +1,249 @@
+"""Numba kernels of the mass-coordinate (Lagrangian) solver of the degenerate model.
+
+For ``Phi(s) = c s**n`` (``Phi(0) = 0``) the stream function ``psi`` is
+constant (``+-Q/2``) outside the fronts, so its inverse ``X(psi, z)`` (the
+abscissa, m, of the streamline ``psi``) is single valued on
+``psi in [-Q/2, Q/2]`` and the fronts are the fixed ends ``psi = +-Q/2``.
+With ``v = 1/X_psi`` and ``F(v) = b* v* c (v/v*)**(n+1) / (n+1)`` (so that
+``F'(v) = b* Phi(v/v*)``) the model ``psi_z = d/dx F(psi_x)`` becomes
+
+    X_z = -d/dpsi F(1/X_psi),
+
+a conservation law in ``psi`` whose flux vanishes at the fronts.  Nodes
+``psi_j = Psi(sigma_j)`` on a uniform ``sigma`` grid; control volumes of
+exact mass ``M_j = Psi(sigma_j + h/2) - Psi(sigma_j - h/2)`` (clipped at
+the ends, where the outer flux is ``F(0) = 0``); cell speeds
+``v = w_j / (X_{j+1} - X_j)`` with ``w_j = h Psi'(sigma_{j+1/2})`` (the
+speed at the cell's midpoint in sigma; the cell mass ``psi_{j+1} - psi_j``,
+the mean speed, is the alternative).  One z-step is the theta-scheme
+(backward Euler for the Rannacher start, then the implicit midpoint rule)
+solved by Newton's method on the tridiagonal Jacobian, an M-matrix with
+off-diagonals ``-dz th b* Phi(v/v*) v / (dX M_j)``.  A step whose Newton
+iteration does not converge, or makes ``X`` non-monotone, is split into 2,
+4, ... sub-steps.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from granflow._numerics._kernels import thomas2
+
+__all__ = ["march_mass"]
+
+
+@numba.njit(cache=True)
+def _flux(wv, y, bstar, vstar, c, en, F, A):  # pragma: no cover - compiled
+    """Cell fluxes ``F`` and Jacobian weights ``A = b* Phi(v/v*) v / dX``; False if dX <= 0.
+
+    The cell speed is ``v = wv[j] / (y[j+1] - y[j])`` (see :func:`march_mass`).
+    """
+    n = F.shape[0]
+    m1 = en + 1.0
+    for j in range(n):
+        dx = y[j + 1] - y[j]
+        if not dx > 0.0:
+            return False
+        v = wv[j] / dx
+        s = v / vstar
+        if en == 1.0:
+            P = c * s
+        elif en == 2.0:
+            P = c * s * s
+        elif en == 3.0:
+            P = c * s * s * s
+        else:
+            P = c * math.exp(en * math.log(s)) if s > 0.0 else 0.0
+        F[j] = bstar * vstar * P * s / m1
+        A[j] = bstar * P * v / dx
+    return True
+
+
+@numba.njit(cache=True)
+def _step(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, epsX, maxit,
+          lo, di, up, rhs, w1, w2, w3, w4, dl, F, A, y, stats):  # pragma: no cover
+    """One theta-step by Newton; ``x1`` holds the guess.  0 ok, 1 failure."""
+    N = x0.shape[0]
+    tdz = th * dz
+    dprev = math.inf
+    for it in range(maxit):
+        for j in range(N):
+            y[j] = th * x1[j] + (1.0 - th) * x0[j]
+        if not _flux(wv, y, bstar, vstar, c, en, F, A):
+            return 1
+        for j in range(N):
+            fr = F[j] if j < N - 1 else 0.0
+            fl = F[j - 1] if j > 0 else 0.0
+            ar = A[j] if j < N - 1 else 0.0
+            al = A[j - 1] if j > 0 else 0.0
+            q = tdz / mass[j]
+            lo[j] = -q * al
+            up[j] = -q * ar
+            di[j] = 1.0 + q * (al + ar)
+            rhs[j] = -(x1[j] - x0[j]) - dz * (fr - fl) / mass[j]
+        thomas2(lo, di, up, rhs, w1, w2, w3, w4, dl)
+        dmax = 0.0
+        for j in range(N):
+            a = abs(dl[j])
+            if not (a < math.inf):
+                return 1
+            if a > dmax:
+                dmax = a
+            x1[j] += dl[j]
+        stats[0] += 1.0
+        if dmax <= epsX:
+            break
+        if it >= 1 and dmax < 0.5 * dprev and dmax * dmax / dprev <= epsX:
+            break
+        dprev = dmax
+    else:
+        return 1
+    for j in range(N - 1):
+        if not x1[j + 1] > x1[j]:
+            return 1
+    return 0
+
+
+@numba.njit(cache=True)
+def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, epsX, maxit,
+               max_split, xlo, xhi):  # pragma: no cover
+    """March ``X`` (m) over the steps ``zsteps`` (m).
+
+    ``wv`` the cell weights (m^2/s) with cell speed ``v = wv[j] / (X[j+1] -
+    X[j])``: the cell mass ``psi[j+1] - psi[j]`` (the mean speed) or ``h
+    Psi'(sigma_{j+1/2})`` (the speed at the cell's midpoint in sigma), ``mass``
+    control-volume masses
+    (m^2/s), ``X0`` the start, ``be`` backward-Euler flags, ``out_at`` the
+    output row of each step (-1: none), ``(c, en)`` the closure
+    ``Phi = c s**en``, ``epsX`` the Newton tolerance (m), ``[xlo, xhi]`` the
+    walls (m): the march stops with status 3 when a front reaches one.
+
+    Returns ``(out, status, stats)``: status 0 ok, 1 no convergence even with
+    ``max_split`` sub-steps, 3 a front reached a wall; ``stats`` =
+    [Newton iterations, refined steps, (unused), (unused), (unused),
+    z at fault, dz at fault, max sub-steps].
+    """
+    N = X0.shape[0]
+    out = np.zeros((n_out, N))
+    stats = np.zeros(8)
+    lo = np.empty(N)
+    di = np.empty(N)
+    up = np.empty(N)
+    rhs = np.empty(N)
+    w1 = np.empty(N)
+    w2 = np.empty(N)
+    w3 = np.empty(N)
+    w4 = np.empty(N)
+    dl = np.empty(N)
+    F = np.empty(N - 1)
+    A = np.empty(N - 1)
+    y = np.empty(N)
+    X = X0.copy()
+    prev = X0.copy()
+    x1 = X0.copy()
+    start = X0.copy()
+    dzprev = 0.0
+    K = zsteps.shape[0] - 1
+    for k in range(K):
+        z0 = zsteps[k]
+        dz = zsteps[k + 1] - z0
+        th = 1.0 if be[k] else 0.5
+        for j in range(N):
+            start[j] = X[j]
+        nsub = 1
+        while True:
+            status = 0
+            for q in range(nsub):
+                h = dz / nsub
+                if nsub == 1 and dzprev > 0.0:
+                    r = h / dzprev
+                    for j in range(N):
+                        x1[j] = X[j] + r * (X[j] - prev[j])
+                    ok = True
+                    for j in range(N - 1):
+                        if not x1[j + 1] > x1[j]:
+                            ok = False
+                    if not ok:
+                        for j in range(N):
+                            x1[j] = X[j]
+                else:
+                    for j in range(N):
+                        x1[j] = X[j]
+                status = _step(wv, mass, X, x1, h, th, bstar, vstar, c, en, epsX, maxit,
+                               lo, di, up, rhs, w1, w2, w3, w4, dl, F, A, y, stats)
+                if status != 0:
+                    break
+                for j in range(N):
+                    prev[j] = X[j]
+                    X[j] = x1[j]
+                dzprev = h
+            if status == 0:
+                break
+            if nsub >= max_split:
+                stats[5] = z0
+                stats[6] = dz / nsub
+                return out, 1, stats
+            for j in range(N):
+                X[j] = start[j]
+                prev[j] = start[j]
+            dzprev = 0.0
+            nsub *= 2
+            stats[1] += 1.0
+        if nsub > stats[7]:
+            stats[7] = nsub
+        if X[0] <= xlo or X[N - 1] >= xhi:
+            stats[5] = zsteps[k + 1]
+            return out, 3, stats
+        if out_at[k] >= 0:
+            out[out_at[k], :] = X
+    return out, 0, stats
+
+
+@numba.njit(cache=True)
+def invert_hermite(X, D, h, x, sig, Xs, Xss):  # pragma: no cover - compiled
+    """Invert the cubic Hermite ``X(sigma)`` (nodes ``X``, slopes ``D``, spacing ``h``).
+
+    For each abscissa ``x[i]`` strictly between the ends: ``sig[i]`` with
+    ``X(sig) = x[i]`` (bisection in the cell found by binary search; 52
+    halvings, to rounding), and ``Xs[i]``, ``Xss[i]`` the first and second
+    derivatives of the cubic there.  Outside: ``sig = -+1``, ``Xs = Xss = 0``.
+    """
+    N = X.shape[0] - 1
+    for q in range(x.shape[0]):
+        xq = x[q]
+        if xq <= X[0] or xq >= X[N]:
+            sig[q] = -1.0 if xq <= X[0] else 1.0
+            Xs[q] = 0.0
+            Xss[q] = 0.0
+            continue
+        lo_i = 0
+        hi_i = N
+        while hi_i - lo_i > 1:
+            mid = (lo_i + hi_i) >> 1
+            if X[mid] <= xq:
+                lo_i = mid
+            else:
+                hi_i = mid
+        i = lo_i
+        x0 = X[i]
+        x1 = X[i + 1]
+        d0 = D[i] * h
+        d1 = D[i + 1] * h
+        a = 0.0
+        b = 1.0
+        for _ in range(52):
+            t = 0.5 * (a + b)
+            Ht = ((1 + 2 * t) * (1 - t) ** 2 * x0 + t * (1 - t) ** 2 * d0
+                  + t * t * (3 - 2 * t) * x1 + t * t * (t - 1) * d1)
+            if Ht < xq:
+                a = t
+            else:
+                b = t
+        t = 0.5 * (a + b)
+        Xs[q] = ((6 * t * t - 6 * t) * x0 + (3 * t * t - 4 * t + 1) * d0
+                 + (6 * t - 6 * t * t) * x1 + (3 * t * t - 2 * t) * d1) / h
+        Xss[q] = ((12 * t - 6) * x0 + (6 * t - 4) * d0 + (6 - 12 * t) * x1
+                  + (6 * t - 2) * d1) / (h * h)
+        sig[q] = -1.0 + (i + t) * h
