@@ -292,7 +292,7 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
     stats = np.zeros(8)
     nrow = np.empty((nz, eta.size))
     if zpos.size:
-        zsteps, be, out_at = make_steps(g, zpos, level, _R0, zs, kappa, _N_BE)
+        zsteps, be, out_at = make_steps(g, zpos, level, _R0, zs, kappa, _N_BE, kink_be=_N_BE)
         n_steps = zsteps.size - 1
         eps = max(1e-14, min(1e-7, _NEWTON_REL * p.tol / (_N0 * level)))
         sol, status, stats = K.march_nl(eta, phi0, zsteps, be, out_at, zpos.size,

@@ -91,3 +91,18 @@ def test_bad_phi_parameter_is_a_parameter_error() -> None:
         granflow.solve(scene, model="nonlinear", phi="no-such-closure")
     with pytest.raises(granflow.ParameterError, match="b_star"):
         granflow.solve(scene, model="nonlinear", b_star=-1.0)
+
+
+@pytest.mark.parametrize("phi", ["constant", C.rise_fall()], ids=["constant", "rise_fall"])
+def test_narrow_hopper_above_the_kink_meets_tol(phi) -> None:
+    # 5d hopper, kink at 1.75d: plug flow v = Q/L at 50d (transients decayed by
+    # exp(-26)).  Without a Rannacher restart at the kink the wall corner's
+    # error rang on under Crank-Nicolson and tol 1e-4 was out of reach.
+    d = 3e-3
+    scene = granflow.Scene(granflow.Hopper(5 * d, 1.5 * d, 45.0, 100 * d), d, 3e-3,
+                           heights=(0.5 * d, 5 * d, 50 * d), tol=1e-4)
+    ds = granflow.solve(scene, model="nonlinear", b_star=1.3 * d, phi=phi)
+    plug = 3e-3 / (5 * d)
+    top = ds.v.isel(z=-1)
+    assert float(np.abs(top - plug).max()) <= 1e-4 * plug
+    assert ds.attrs["granflow_error_estimate"] <= 1e-4
