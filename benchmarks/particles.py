@@ -1,6 +1,7 @@
 """Benchmark of the particle backends (run on demand, not a test).
 
-    python benchmarks/particles.py [--quick]
+    python benchmarks/particles.py [--quick] [--experiment-only | --no-experiment]
+                                   [--window band|paper] [--duration S] [--warmup S]
 
 Prints, on one core (numba kernels are single-threaded; each timing is the
 best of several repeats, since the machine may be shared):
@@ -8,14 +9,38 @@ best of several repeats, since the machine may be shared):
 * compile (or cache-load) time of the kernels, separately;
 * spot moves per second and grain updates per second, without relaxation
   and with a relaxation sweep after every move, in the paper's 2-D silo
-  (L = 67 d, W = 5.33 d, filled to 177 d: about 12,000 disks), against the
+  (L = 67 d, W = 5.33 d, filled to 179 d: about 12,000 disks), against the
   published cost of the original 3-D C++ code (Rycroft et al.: 7.15 us per
   spot move, 115 us per relaxation) and the 2-D targets (0.7 us, 10 us);
 * the void model's steps per second (both variants);
-* a synthetic paper-silo experiment: ``granflow.solve`` with 3 runs
-  (spot with its defaults -- 0.1 s recorded after 0.02 s, relax=10 -- and
-  with relax=1; void lattice over 2 s) -- wall time, and the wall time per
-  simulated second.
+* the synthetic paper-silo experiment of issue #5: the Spot Model (default
+  parameters, relax=10) in the paper's silo, 3 runs simulated in parallel
+  on 2 threads (``workers=2``; the kernels release the GIL), mean-flow
+  fields on the paper's 1.6 d cells, and their statistical noise in the
+  flowing region of the cell row containing z = 29.1 d; target: at most 3 %
+  relative noise within 3 minutes of wall time on the 2-core machine.
+
+Warm-up 0.5 s: under relaxation the packing at z = 29 d compacts from its
+initial area fraction 0.79 to about 0.88 within 0.5 s, then stays (measured
+over 3 s in 0.25 s blocks: block means of the flowing cells within +-2.5 %,
+no trend). The experiment simulates only what the measurement needs: its
+window is the full width and the three 1.6 d cell rows around z = 29.1 d (27.2-32.0 d), so
+the packing is filled to 44 d instead of the camera window's 179 d (the flow
+below a height does not depend on the grains above it in the Spot Model; the
+free surface stays 12.5 d above the window). ``--window paper`` uses the
+camera window (20 x 50 cm) instead: four times the work (measured: 173 CPU s
+for the 3 runs, so at least about 115 s of wall time on two free cores, the
+third run alone on one; 207-268 s while other jobs shared the cores).
+
+Noise estimate (stated, not tuned): batch means. Each run's record is cut
+into ``--blocks`` equal time blocks; the mean downward speed of a cell is
+the mean of its ``3 x blocks`` block means, and its standard error is their
+standard deviation (ddof=1) over ``sqrt(3 x blocks)``. Spot passages are
+independent events, so blocks of 0.3 s (500-1,000 spot passages over each
+flowing cell) are independent to a good approximation; the run-to-run standard error (2
+degrees of freedom only) is printed alongside as a check. The flowing region
+is the cells of that row whose mean speed is at least the plug speed
+``v* = Q / L``. The criterion is on the largest relative noise there.
 """
 
 from __future__ import annotations
@@ -59,7 +84,8 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
     pcell = np.full(n, -1, dtype=np.int64)
     K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
     return {
-        "px": px, "pz": pz, "alive": alive, "grid": grid, "head": head, "nxt": nxt, "prv": prv,
+        "px": px, "pz": pz, "rad": np.full(n, 0.5 * d), "alive": alive, "grid": grid,
+        "head": head, "nxt": nxt, "prv": prv,
         "pcell": pcell, "geo": container.array, "d": d, "top": top, "rng": rng,
         "exitq": np.zeros(n, np.int64), "buf_idx": np.zeros(n, np.int64),
         "buf_dx": np.zeros(n), "buf_dz": np.zeros(n), "mark": np.zeros(n, np.bool_),
@@ -82,7 +108,7 @@ def _run_once(K, s, n_spots: int, relax: int) -> tuple[float, float, float]:
     d = s["d"]
     s["stats"][:] = 0.0
     t0 = time.perf_counter()
-    K.run_spots(s["px"], s["pz"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
+    K.run_spots(s["px"], s["pz"], s["rad"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
                 s["pcell"], s["geo"], d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8,
                 s["top"], s["top"] - 6.5 * d, n_spots, np.inf, s["rng"], s["exitq"], 0,
                 s["stats"], s["buf_idx"], s["buf_dx"], s["buf_dz"], s["mark"])
@@ -98,11 +124,91 @@ def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
     return float(inside)
 
 
+def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
+    """The 3-run paper-silo synthetic experiment; prints its figures, returns pass/fail."""
+    from granflow.tracks import to_field
+
+    d = scene.grain_diameter
+    L = scene.geometry.width
+    if args.window == "band":
+        scene = scene.replace(window=(-0.5 * L, 0.5 * L, 17 * 1.6 * d, 20 * 1.6 * d))
+    params = {"duration": args.duration, "warmup": args.warmup, "relax": args.relax,
+              "polydispersity": args.polydispersity}
+    # compile (or load from the cache) outside the timing
+    granflow.solve(scene, model="spot", duration=0.008, warmup=0.0, seed=1)
+    t = time.perf_counter()
+    cpu0 = os.times()
+    ds = granflow.solve(scene, model="spot", runs=args.runs, workers=args.workers, seed=2005,
+                        **params)
+    wall = time.perf_counter() - t
+    cpu1 = os.times()
+    cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
+    sim = args.runs * (args.duration + args.warmup)
+    a = ds.attrs
+    print(f"paper silo, spot, {args.runs} runs on {args.workers} threads, window "
+          f"{args.window} (filled to {a['spot_fill_height'] / d:.0f} d), {params}:")
+    print(f"  wall {wall:.1f} s (target 180 s), CPU {cpu:.1f} s (CPU / wall = {cpu / wall:.2f} "
+          f"cores busy); {cpu / sim:.3g} CPU s per simulated second of one run; "
+          f"{a['spot_moves']:.3g} moves, {a['spot_relaxations']:.3g} relaxations "
+          f"({cpu / a['spot_moves'] * 1e6:.2f} CPU us per move, everything included); "
+          f"{ds.sizes['particle']} trajectories x {ds.sizes['time']} frames; "
+          f"flux check {a['spot_flux_check']:.3f}")
+    # the fields of the three cell rows 27.2-32.0 d only (positions outside masked):
+    # the same cells in either window, and no stagnant cells elsewhere
+    band = (ds["z"] >= 17 * 1.6 * d) & (ds["z"] <= 20 * 1.6 * d)
+    ds = ds.assign(x=ds["x"].where(band), z=ds["z"].where(band))
+    field = to_field(ds)
+    row = int(np.argmin(np.abs(field["z"].values - 29.1 * d)))
+    zr = float(field["z"].values[row])
+    n_t = ds.sizes["time"]
+    edges = np.linspace(0, n_t - 1, args.blocks + 1).round().astype(int)
+    blocks = []
+    for k in range(args.blocks):
+        part = to_field(ds.isel(time=slice(int(edges[k]), int(edges[k + 1]) + 1)))
+        blocks.append(np.atleast_2d(part["v"].values[..., row, :]))
+    bv = np.concatenate(blocks, axis=0)  # (runs x blocks, x)
+    n_b = bv.shape[0]
+    v = np.nanmean(bv, axis=0)
+    se = np.nanstd(bv, axis=0, ddof=1) / np.sqrt(n_b)
+    v_star = scene.flow_rate / L
+    flowing = v >= v_star
+    rel = se[flowing] / v[flowing]
+    runs_sem = field["v_sem"].values[row][flowing] / field["v_mean"].values[row][flowing]
+    half = n_b // 2  # stationarity: first against second half of the blocks
+    first = np.nanmean(bv[: n_b // 2], axis=0)[flowing]
+    second = np.nanmean(bv[half:], axis=0)[flowing]
+    drift = float(np.sum(second - first) / np.sum(v[flowing]))
+    ok = bool(rel.size and np.max(rel) <= 0.03)
+    print(f"  row z = {zr / d:.1f} d (contains 29.1 d), 1.6 d cells: {flowing.sum()} flowing "
+          f"cells (v >= v* = Q/L), |x| <= {np.max(np.abs(field['x'].values[flowing])) / d:.1f} d")
+    print(f"  relative noise (batch means, {n_b} blocks): max {np.max(rel):.4f}, rms "
+          f"{np.sqrt(np.mean(rel ** 2)):.4f}; run-to-run rms {np.sqrt(np.mean(runs_sem ** 2)):.4f}"
+          f"; drift second-first half {drift:+.3f} of v")
+    print(f"  criterion (max <= 3 %, wall <= 180 s): "
+          f"{'met' if ok and wall <= 180.0 else 'NOT met'}")
+    return ok and wall <= 180.0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer spots, 1 run experiment")
+    ap.add_argument("--quick", action="store_true", help="fewer spots in the kernel timings")
+    ap.add_argument("--experiment-only", action="store_true",
+                    help="skip the kernel and void timings")
+    ap.add_argument("--no-experiment", action="store_true",
+                    help="only the kernel and void timings")
+    ap.add_argument("--window", choices=("band", "paper"), default="band",
+                    help="experiment window: the cell rows at 29.1 d, or the camera window")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=1.5, help="recorded s per run")
+    ap.add_argument("--warmup", type=float, default=0.5, help="warm-up s per run")
+    ap.add_argument("--polydispersity", type=float, default=0.0)
+    ap.add_argument("--relax", type=int, default=10)
+    ap.add_argument("--blocks", type=int, default=5, help="time blocks per run (noise)")
     args = ap.parse_args(argv)
     scene = granflow.scenes.choi2005("silo", observables=("tracks",))
+    if args.experiment_only:
+        return 0 if _experiment(scene, args) else 1
     t0 = time.perf_counter()
     from granflow_spot import _kernels as K
 
@@ -151,20 +257,10 @@ def main(argv: list[str] | None = None) -> int:
               f"({voids / dt:.3g} voids/s, whole solve incl. packing and tracks)")
 
     # synthetic paper-silo experiment
+    if args.no_experiment:
+        return 0
     print()
-    runs = 1 if args.quick else 3
-    for model, params in (("spot", {"duration": 0.1, "warmup": 0.02, "relax": 10}),
-                          ("spot", {"duration": 0.1, "warmup": 0.02, "relax": 1}),
-                          ("void", {"duration": 2.0, "warmup": 0.2})):
-        t = time.perf_counter()
-        ds = granflow.solve(scene, model=model, runs=runs, seed=2005, **params)
-        dt = time.perf_counter() - t
-        sim = runs * (params["duration"] + params["warmup"])
-        print(f"paper silo, {model}, {runs} runs, {params}: {dt:.2f} s wall "
-              f"({dt / sim:.3g} s per simulated s), "
-              f"{ds.sizes['particle']} trajectories x {ds.sizes['time']} frames, "
-              f"error estimate {ds.attrs['granflow_error_estimate']:.3g}")
-    return 0
+    return 0 if _experiment(scene, args) else 1
 
 
 if __name__ == "__main__":

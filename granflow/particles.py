@@ -11,8 +11,13 @@ plugins' own ``_kernels.py``):
 * :func:`deposit` -- re-insertion of a grain at the free surface (drop and roll);
 * :func:`particle_rate` -- the flux conversion from the scene's ``Q``;
 * :func:`spawn_generators` -- ``runs`` independent streams from one seed;
-* :func:`assemble_tracks` -- frames recorded in preallocated arrays to the
-  tracks layout (only trajectories seen inside the window; NaN elsewhere);
+* :class:`FrameRecorder` -- the in-window positions of every frame, kept in
+  fixed-size numpy chunks (memory grows with what the window sees, not with
+  the container), and :func:`assemble_recorded` -- those to the tracks layout;
+* :func:`assemble_tracks` -- dense frames to the tracks layout (only
+  trajectories seen inside the window; NaN elsewhere);
+* :func:`run_parallel` -- the independent runs on a thread pool (the
+  kernels release the GIL);
 * :func:`velocity_error_estimate` -- the statistical-error attribute;
 * :class:`Progress` -- a progress line on stderr, only on a terminal.
 
@@ -28,7 +33,10 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -44,7 +52,9 @@ __all__ = [
     "PACKING_FRACTION",
     "TRIANGULAR_FRACTION",
     "Container",
+    "FrameRecorder",
     "Progress",
+    "assemble_recorded",
     "assemble_tracks",
     "check_run_params",
     "deposit",
@@ -54,8 +64,10 @@ __all__ = [
     "lattice_sites",
     "particle_rate",
     "plain",
+    "run_parallel",
     "spawn_generators",
     "velocity_error_estimate",
+    "workers_parameter",
 ]
 
 #: Nominal area fraction of a dense random packing of disks (PHYSICS.md).
@@ -426,7 +438,11 @@ def velocity_error_estimate(
 
 
 class Progress:
-    """A one-line progress report on stderr, shown only when stderr is a terminal."""
+    """A one-line progress report on stderr, shown only when stderr is a terminal.
+
+    Thread-safe: runs simulated in parallel report their own part with
+    :meth:`update_part`; :meth:`update` reports the total directly.
+    """
 
     def __init__(self, label: str, total: float, *, enabled: bool | None = None) -> None:
         self.label = label
@@ -434,18 +450,30 @@ class Progress:
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self._last = 0.0
         self._t0 = time.perf_counter()
+        self._parts: dict[int, float] = {}
+        self._lock = threading.Lock()
 
     def update(self, done: float) -> None:
         """Report ``done`` out of ``total`` (at most every 0.25 s)."""
         if not self.enabled:
             return
-        now = time.perf_counter()
-        if now - self._last < 0.25 and done < self.total:
+        with self._lock:
+            now = time.perf_counter()
+            if now - self._last < 0.25 and done < self.total:
+                return
+            self._last = now
+            frac = min(done / self.total, 1.0)
+            sys.stderr.write(f"\r{self.label}: {100 * frac:5.1f}% ({now - self._t0:.1f} s)")
+            sys.stderr.flush()
+
+    def update_part(self, part: int, done: float) -> None:
+        """Report that part ``part`` (a run) has done ``done``; shows the sum of the parts."""
+        if not self.enabled:
             return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        sys.stderr.write(f"\r{self.label}: {100 * frac:5.1f}% ({now - self._t0:.1f} s)")
-        sys.stderr.flush()
+        with self._lock:
+            self._parts[part] = float(done)
+            total = sum(self._parts.values())
+        self.update(total)
 
     def close(self) -> None:
         """End the progress line."""
@@ -454,11 +482,123 @@ class Progress:
             sys.stderr.flush()
 
 
+def run_parallel(func: Callable[[int], Any], n: int, workers: int) -> list[Any]:
+    """``[func(0), ..., func(n - 1)]``, on ``min(workers, n)`` threads.
+
+    The particle kernels release the GIL (numba ``nogil=True``), so independent
+    runs proceed in parallel in one process, sharing nothing but the progress
+    line. Each run owns its generator and arrays, so the results do not depend
+    on ``workers``. ``workers = 1`` runs them one after the other in this thread.
+    The first exception raised by a run is re-raised.
+    """
+    workers = max(1, min(int(workers), n))
+    if workers == 1:
+        return [func(i) for i in range(n)]
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="granflow-run") as pool:
+        futures = [pool.submit(func, i) for i in range(n)]
+        return [f.result() for f in futures]
+
+
+class FrameRecorder:
+    """The positions of the grains inside the window, frame after frame, in chunks.
+
+    Each :meth:`add` appends the grains inside ``window`` to fixed-size numpy
+    chunks (``chunk`` entries each: frame index, trajectory id, ``x``, ``z``);
+    a chunk, once full, is never copied again. Memory therefore grows with the
+    number of (grain, frame) samples the window sees, about the size of the
+    tracks that are returned, and not with the container's grain count.
+    """
+
+    def __init__(self, window: tuple[float, float, float, float], chunk: int = 1 << 18) -> None:
+        self.window = window
+        self.chunk = int(chunk)
+        self._chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._fill = self.chunk  # no open chunk yet
+        self.n_frames = 0
+
+    def _open(self) -> None:
+        c = self.chunk
+        self._chunks.append((np.empty(c, np.int32), np.empty(c, np.int64), np.empty(c),
+                             np.empty(c)))
+        self._fill = 0
+
+    def add(self, x: np.ndarray, z: np.ndarray, ids: np.ndarray, alive: np.ndarray) -> None:
+        """Record one frame: grains with ``alive`` and their centre inside the window."""
+        x0, x1, z0, z1 = self.window
+        sel = np.flatnonzero(alive & (x >= x0) & (x <= x1) & (z >= z0) & (z <= z1))
+        k = self.n_frames
+        self.n_frames += 1
+        start = 0
+        while start < sel.size:
+            if self._fill >= self.chunk:
+                self._open()
+            f, t, cx, cz = self._chunks[-1]
+            m = min(sel.size - start, self.chunk - self._fill)
+            part = sel[start:start + m]
+            a, b = self._fill, self._fill + m
+            f[a:b] = k
+            t[a:b] = ids[part]
+            cx[a:b] = x[part]
+            cz[a:b] = z[part]
+            self._fill = b
+            start += m
+
+    @property
+    def samples(self) -> int:
+        """Number of (grain, frame) samples recorded."""
+        if not self._chunks:
+            return 0
+        return (len(self._chunks) - 1) * self.chunk + self._fill
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All samples: ``(frame, id, x, z)`` (one concatenation, at assembly)."""
+        if not self._chunks:
+            return (np.zeros(0, np.int32), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+        parts = [tuple(a[: self.chunk] for a in c) for c in self._chunks[:-1]]
+        parts.append(tuple(a[: self._fill] for a in self._chunks[-1]))
+        out = tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
+        return out  # type: ignore[return-value]
+
+
+def assemble_recorded(
+    recorders: Sequence[FrameRecorder], n_frames: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Recorded window samples (one :class:`FrameRecorder` per run) to the tracks layout.
+
+    Returns
+    -------
+    x, z : numpy.ndarray
+        Shape ``(runs, n_trajectories, n_frames)`` (m), NaN where a trajectory
+        is not inside the window.
+    ids : numpy.ndarray
+        Sorted trajectory identifiers (the ``particle`` coordinate): every
+        trajectory seen inside the window in some frame of some run.
+    """
+    data = [r.arrays() for r in recorders]
+    ids = (np.unique(np.concatenate([d[1] for d in data])) if data
+           else np.zeros(0, np.int64))
+    x_out = np.full((len(data), ids.size, n_frames), np.nan)
+    z_out = np.full((len(data), ids.size, n_frames), np.nan)
+    for r, (f, t, x, z) in enumerate(data):
+        rows = np.searchsorted(ids, t)
+        x_out[r, rows, f] = x
+        z_out[r, rows, f] = z
+    return x_out, z_out, ids.astype(np.int64)
+
+
 def plain(value: Any) -> Any:
     """A value made JSON/netCDF friendly (numpy scalars to Python)."""
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def workers_parameter() -> ParameterSpec:
+    """The ``workers`` parameter of the particle backends (threads for the runs)."""
+    return ParameterSpec(
+        name="workers", type=int, units="1", default=1, bounds=(1, 256),
+        description="threads simulating the runs in parallel (the result does not depend "
+                    "on it; 1: one after the other)")
 
 
 def recording_parameters(*, duration: float, warmup: float) -> tuple[ParameterSpec, ...]:

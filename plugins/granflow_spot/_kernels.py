@@ -1,7 +1,10 @@
 """numba kernels of the ``spot`` backend (imported lazily, inside ``solve``).
 
-State: grain centres ``px, pz`` (m), ``alive`` flags, and a cell list of
-square cells of side ``h >= d`` kept up to date as grains move (doubly linked
+State: grain centres ``px, pz`` (m), radii ``rad`` (m; all ``d/2`` unless
+the grains are polydisperse), ``alive`` flags, and a cell list of square
+cells of side ``h`` (at least the largest contact distance
+``max(rad_i + rad_j)``, so a 3x3 block of cells holds every contact) kept up
+to date as grains move (doubly linked
 lists: ``head[cell]``, ``nxt[i]``, ``prv[i]``, ``pcell[i]``). The grid array
 is ``[x0, z0, h, ncx, ncz]``; indices are clamped to the grid, so grains
 outside it stay findable (queries always test distances). The walls are the
@@ -11,7 +14,8 @@ Spots are processed one at a time, from birth at the orifice until they
 leave the top of the packing (their transit is instantaneous on the frame
 scale). Every kernel is a pure function over arrays; randomness comes from
 the ``numpy.random.Generator`` passed in (numba shares its bit generator, so
-runs are reproducible from the seed).
+runs are reproducible from the seed). The kernels release the GIL
+(``nogil=True``), so independent runs proceed in parallel on threads.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ _L2, _W2, _XC, _COT, _SIN, _COS, _HOP = 0, 1, 2, 3, 4, 5, 6
 ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS = 0, 1, 2, 3, 4
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cell_of(x: float, z: float, grid: np.ndarray) -> int:
     """Flat cell index of the point ``(x, z)`` (clamped to the grid)."""
     h = grid[2]
@@ -40,7 +44,7 @@ def cell_of(x: float, z: float, grid: np.ndarray) -> int:
     return iz * ncx + ix
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def build_cells(px, pz, alive, grid, head, nxt, prv, pcell):  # type: ignore[no-untyped-def]
     """Fill the cell list from scratch."""
     head[:] = -1
@@ -52,7 +56,7 @@ def build_cells(px, pz, alive, grid, head, nxt, prv, pcell):  # type: ignore[no-
             _insert(i, cell_of(px[i], pz[i], grid), head, nxt, prv, pcell)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _insert(i, c, head, nxt, prv, pcell):  # type: ignore[no-untyped-def]
     first = head[c]
     nxt[i] = first
@@ -63,7 +67,7 @@ def _insert(i, c, head, nxt, prv, pcell):  # type: ignore[no-untyped-def]
     pcell[i] = c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _remove(i, head, nxt, prv, pcell):  # type: ignore[no-untyped-def]
     c = pcell[i]
     if c < 0:
@@ -79,7 +83,7 @@ def _remove(i, head, nxt, prv, pcell):  # type: ignore[no-untyped-def]
     pcell[i] = -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def clamp_inside(x: float, z: float, geo: np.ndarray, m: float):  # type: ignore[no-untyped-def]
     """Project a centre to keep ``m`` from every wall (hard walls); ``z < 0`` is left alone."""
     if geo[_HOP] > 0.5:
@@ -119,7 +123,7 @@ def clamp_inside(x: float, z: float, geo: np.ndarray, m: float):  # type: ignore
     return x, z
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def spot_x_range(z: float, geo: np.ndarray, buf: float):  # type: ignore[no-untyped-def]
     """Allowed range of a spot centre at height ``z`` keeping ``buf`` from the walls."""
     if geo[_HOP] > 0.5:
@@ -139,12 +143,13 @@ def spot_x_range(z: float, geo: np.ndarray, buf: float):  # type: ignore[no-unty
     return lo, hi
 
 
-@njit(cache=True)
-def spot_move(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, w, rs,
+@njit(cache=True, nogil=True)
+def spot_move(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, w, rs,
               mx, mz, dx, dz, z_meas, exitq, n_exit, stats, buf_idx):
     """Move every grain within ``rs`` of ``(mx, mz)`` by ``-w (dx, dz)``; returns the exit count.
 
-    Grains are kept ``d/2`` from the walls; a grain whose centre goes below
+    Grain ``i`` (radius ``rad[i]``) is kept ``rad[i]`` from the walls; a grain
+    whose centre goes below
     ``z = 0`` leaves through the orifice (``alive`` cleared, appended to
     ``exitq``).
     """
@@ -180,14 +185,13 @@ def spot_move(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, w, rs,
                     buf_idx[n] = j
                     n += 1
                 j = nxt[j]
-    half = 0.5 * d
     disp = 0.0
     mdx = w * dx
     mdz = w * dz
     for k in range(n):
         i = buf_idx[k]
         z_old = pz[i]
-        x_new, z_new = clamp_inside(px[i] - mdx, z_old - mdz, geo, half)
+        x_new, z_new = clamp_inside(px[i] - mdx, z_old - mdz, geo, rad[i])
         if 0.0 <= z_old <= z_meas:
             disp += z_old - z_new
         if z_new < 0.0:
@@ -210,13 +214,13 @@ def spot_move(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, w, rs,
     return n_exit
 
 
-@njit(cache=True)
-def relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
+@njit(cache=True, nogil=True)
+def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
                cx, cz, radius, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark):
     """One relaxation sweep about ``(cx, cz)``; returns the exit count.
 
     Every grain within ``radius`` of the centre is movable; each overlapping
-    pair (centres closer than ``d``) is pushed apart along the line of
+    pair (centres closer than ``rad[i] + rad[j]``) is pushed apart along the line of
     centres by ``alpha * overlap`` -- half each when both are movable, all of
     it on the movable one against a fixed grain outside -- and a movable
     grain overlapping a wall by ``alpha`` times that overlap. All
@@ -243,12 +247,11 @@ def relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
                     mark[j] = True
                     n += 1
                 j = nxt[j]
-    d2 = d * d
-    half = 0.5 * d
     for k in range(n):
         i = buf_idx[k]
         xi = px[i]
         zi = pz[i]
+        ri = rad[i]
         sx = 0.0
         sz = 0.0
         c = pcell[i]
@@ -262,15 +265,17 @@ def relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
                         ddx = xi - px[j]
                         ddz = zi - pz[j]
                         r2 = ddx * ddx + ddz * ddz
-                        if r2 < d2 and r2 > 1e-30 * d2:
+                        cij = ri + rad[j]
+                        c2 = cij * cij
+                        if r2 < c2 and r2 > 1e-30 * c2:
                             r = math.sqrt(r2)
-                            f = alpha * (d - r) / r
+                            f = alpha * (cij - r) / r
                             if mark[j]:
                                 f *= 0.5
                             sx += f * ddx
                             sz += f * ddz
                     j = nxt[j]
-        wx, wz = clamp_inside(xi, zi, geo, half)
+        wx, wz = clamp_inside(xi, zi, geo, ri)
         sx += alpha * (wx - xi)
         sz += alpha * (wz - zi)
         buf_dx[k] = sx
@@ -279,7 +284,7 @@ def relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
         i = buf_idx[k]
         mark[i] = False
         z_old = pz[i]
-        x_new, z_new = clamp_inside(px[i] + buf_dx[k], z_old + buf_dz[k], geo, half)
+        x_new, z_new = clamp_inside(px[i] + buf_dx[k], z_old + buf_dz[k], geo, rad[i])
         if 0.0 <= z_old <= z_meas:
             stats[ST_DISP] += z_old - z_new
         px[i] = x_new
@@ -299,8 +304,8 @@ def relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
     return n_exit
 
 
-@njit(cache=True)
-def run_spots(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs, dzs,
+@njit(cache=True, nogil=True)
+def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs, dzs,
               buf, relax, alpha, z_delete, z_meas, n_spots, disp_target, rng, exitq, n_exit,
               stats, buf_idx, buf_dx, buf_dz, mark):
     """Run ``n_spots`` spots, one after the other; returns the exit count.
@@ -332,26 +337,25 @@ def run_spots(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs, dzs,
             lo, hi = spot_x_range(nz, geo, buf)
             nx = min(max(nx, lo), hi)
             ddx = nx - sx
-            n_exit = spot_move(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, w, rs,
+            n_exit = spot_move(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, w, rs,
                                sx + 0.5 * ddx, sz + 0.5 * dzs, ddx, dzs, z_meas, exitq,
                                n_exit, stats, buf_idx)
             sx = nx
             sz = nz
             k += 1
             if relax > 0 and k % relax == 0:
-                n_exit = relax_step(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, alpha,
+                n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
                                     sx, sz, radius, z_meas, exitq, n_exit, stats, buf_idx,
                                     buf_dx, buf_dz, mark)
     return n_exit
 
 
-@njit(cache=True)
-def max_overlap(px, pz, alive, grid, head, nxt, d):  # type: ignore[no-untyped-def]
-    """Largest pair overlap ``d - |r_i - r_j|`` among live grains (m; <= 0 when none)."""
+@njit(cache=True, nogil=True)
+def max_overlap(px, pz, rad, alive, grid, head, nxt):  # type: ignore[no-untyped-def]
+    """Largest pair overlap ``rad_i + rad_j - |r_i - r_j|`` of live grains (m; <= 0: none)."""
     ncx = int(grid[3])
     ncz = int(grid[4])
-    worst = -d
-    d2 = d * d
+    worst = -grid[2]
     for i in range(px.size):
         if not alive[i]:
             continue
@@ -366,8 +370,9 @@ def max_overlap(px, pz, alive, grid, head, nxt, d):  # type: ignore[no-untyped-d
                         ddx = px[i] - px[j]
                         ddz = pz[i] - pz[j]
                         r2 = ddx * ddx + ddz * ddz
-                        if r2 < d2:
-                            ov = d - math.sqrt(r2)
+                        cij = rad[i] + rad[j]
+                        if r2 < cij * cij:
+                            ov = cij - math.sqrt(r2)
                             if ov > worst:
                                 worst = ov
                     j = nxt[j]

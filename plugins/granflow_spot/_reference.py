@@ -16,9 +16,9 @@ __all__ = ["clamp_inside_np", "relax_np", "spot_move_np"]
 
 
 def clamp_inside_np(
-    x: np.ndarray, z: np.ndarray, geo: np.ndarray, m: float
+    x: np.ndarray, z: np.ndarray, geo: np.ndarray, m: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised twin of ``_kernels.clamp_inside``."""
+    """Vectorised twin of ``_kernels.clamp_inside`` (``m`` a scalar or one per centre)."""
     x = np.array(x, dtype=float, copy=True)
     z = np.array(z, dtype=float, copy=True)
     if geo[GEO_HOPPER] > 0.5:
@@ -53,15 +53,16 @@ def clamp_inside_np(
 
 
 def spot_move_np(
-    x: np.ndarray, z: np.ndarray, alive: np.ndarray, geo: np.ndarray, d: float, w: float,
-    rs: float, mx: float, mz: float, dx: float, dz: float,
+    x: np.ndarray, z: np.ndarray, rad: np.ndarray, alive: np.ndarray, geo: np.ndarray,
+    w: float, rs: float, mx: float, mz: float, dx: float, dz: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One block move: grains within ``rs`` of ``(mx, mz)`` move by ``-w (dx, dz)``.
 
-    Returns new ``(x, z, alive)``; grains below ``z = 0`` have left.
+    Grain ``i`` has radius ``rad[i]`` (kept that far from the walls). Returns new
+    ``(x, z, alive)``; grains below ``z = 0`` have left.
     """
     inside = alive & ((x - mx) ** 2 + (z - mz) ** 2 < rs * rs)
-    nx, nz = clamp_inside_np(x - w * dx, z - w * dz, geo, 0.5 * d)
+    nx, nz = clamp_inside_np(x - w * dx, z - w * dz, geo, rad)
     x_out = np.where(inside, nx, x)
     z_out = np.where(inside, nz, z)
     alive_out = alive & ~(inside & (z_out < 0.0))
@@ -69,25 +70,29 @@ def spot_move_np(
 
 
 def relax_np(
-    x: np.ndarray, z: np.ndarray, alive: np.ndarray, geo: np.ndarray, d: float, alpha: float,
-    cx: float, cz: float, radius: float,
+    x: np.ndarray, z: np.ndarray, rad: np.ndarray, alive: np.ndarray, geo: np.ndarray,
+    alpha: float, cx: float, cz: float, radius: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One relaxation sweep about ``(cx, cz)`` (see ``_kernels.relax_step``)."""
+    """One relaxation sweep about ``(cx, cz)`` (see ``_kernels.relax_step``).
+
+    A pair overlaps when its centres are closer than ``rad[i] + rad[j]``.
+    """
     movable = alive & ((x - cx) ** 2 + (z - cz) ** 2 < radius * radius)
     idx = np.flatnonzero(movable)
     others = np.flatnonzero(alive)
     ddx = x[idx, None] - x[None, others]
     ddz = z[idx, None] - z[None, others]
     r = np.hypot(ddx, ddz)
-    over = (r < d) & (r > 1e-15 * d) & (idx[:, None] != others[None, :])
+    c = rad[idx, None] + rad[None, others]
+    over = (r < c) & (r > 1e-15 * c) & (idx[:, None] != others[None, :])
     weight = np.where(movable[others][None, :], 0.5, 1.0)
-    f = np.where(over, alpha * weight * (d - r) / np.where(r > 0, r, 1.0), 0.0)
+    f = np.where(over, alpha * weight * (c - r) / np.where(r > 0, r, 1.0), 0.0)
     sx = np.sum(f * ddx, axis=1)
     sz = np.sum(f * ddz, axis=1)
-    wx, wz = clamp_inside_np(x[idx], z[idx], geo, 0.5 * d)
+    wx, wz = clamp_inside_np(x[idx], z[idx], geo, rad[idx])
     sx += alpha * (wx - x[idx])
     sz += alpha * (wz - z[idx])
-    nx, nz = clamp_inside_np(x[idx] + sx, z[idx] + sz, geo, 0.5 * d)
+    nx, nz = clamp_inside_np(x[idx] + sx, z[idx] + sz, geo, rad[idx])
     x_out = x.copy()
     z_out = z.copy()
     x_out[idx] = nx

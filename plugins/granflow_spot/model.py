@@ -11,17 +11,52 @@ relaxation sweep (grains within ``r_s + d`` of the spot movable, overlapping
 pairs pushed apart by ``alpha`` times the overlap, half each when both are
 movable and all on the movable one against a fixed grain; walls push
 likewise; all displacements applied at once). Walls are hard: no move takes
-a grain centre closer than ``d/2`` to a wall. A spot is deleted when its
+a grain centre closer than its radius to a wall. A spot is deleted when its
 centre is ``r_s`` above the highest grain.
 
+Grains are disks of diameter ``d`` by default. ``polydispersity = p > 0``
+draws each diameter uniformly in ``d (1 +- p)`` (the DEM convention, 0.1,
+frustrates crystallisation); the initial packing is then relaxed over the
+whole container until no pair overlaps by more than 0.1 %, and re-inserted
+grains are deposited as if they were all of the largest size (no overlap).
+
+Mean flow with relaxation (measured; see ``tests/particles/test_spot.py``):
+block moves alone give the Kinematic Model's profile with the same ``b``
+(relative L2 0.036-0.038 at z = 20 d in a 30 d silo, 3 runs x 1.5 s, 3 seeds).
+With relaxation the profile there is flatter (L2 0.106-0.111 with
+``relax=10``; 0.12-0.15 in shorter runs and with ``relax=1``; centre about
+0.83-0.88 of the kinematic speed), and no single ``b`` fits it (best-fit ``b``
+1.2 d at z = 5 d rising to 1.65 d at 20 d, still L2 0.09-0.12 there):
+monodisperse disks crystallise in the fast centre under relaxation (bond order
+|psi_6| 0.77-0.88 against 0.4-0.6 with block moves), the packing is denser
+there (area fraction 0.84-0.87 against 0.71-0.79 at the sides), and relaxation
+gives back part of each block move (12 % of a spot's downward displacement
+with ``relax=10``, 31 % with ``relax=1``, measured on a relaxed packing), the
+likely mechanism being that it gives back more where the packing is denser, so
+each spot carries less flux in the centre. The spot's displacement kernel
+itself is not wider (lateral standard deviation 1.27 d against 1.26 d without
+relaxation). ``polydispersity = 0.2`` reduces the order (|psi_6| 0.5-0.65) and
+the error (L2 0.071-0.079 with ``relax=10``, 3 seeds) but leaves a centre
+deficit of about 9 %.
+
 Spots are simulated one after the other (their transit through the packing
-is instantaneous on the 8 ms frame scale). Grains leaving through the
-orifice are re-inserted at the free surface by steepest-descent deposition
-(:func:`granflow.particles.deposit`), so the flow is steady.
+is instantaneous on the 8 ms frame scale). Independent runs can be simulated
+on ``workers`` threads; the result does not depend on ``workers``. Only the
+grains inside the scene's window are recorded, frame by frame, in fixed-size
+chunks (:class:`granflow.particles.FrameRecorder`), so memory grows with the
+tracks returned, not with the container. Grains leaving through the
+orifice are re-inserted over the lowest column of the free surface by
+steepest-descent deposition (:func:`granflow.particles.deposit`), which keeps
+the surface level, so the flow is steady.
 
 Time: the scene's bulk flux ``Q`` means a grain flux
 ``J = Q phi / (pi d^2/4)`` (``phi`` the area fraction of the simulated
-packing, :func:`granflow.particles.particle_rate`). The simulation clock is
+packing, :func:`granflow.particles.particle_rate`; measured on the initial
+packing for the warm-up, then again at the end of the warm-up below ``z_m``,
+since under relaxation the packing compacts from its initial 0.79 to about
+0.85-0.9 in the flowing region within about 0.5 s; both are reported,
+``spot_initial_packing_fraction`` and ``spot_packing_fraction``). The
+simulation clock is
 driven by the measured grain flux: time advances by the grain flux each spot
 carries (the summed downward displacement of the grains below a measurement
 height ``z_m`` -- 4 d + r_s under the fill height -- divided by ``z_m``,
@@ -65,9 +100,11 @@ _DZS_IN_D = 0.1
 _BUFFER_IN_D = 1.0
 _MARGIN_IN_D = 10.0
 _CELL_IN_D = 1.25
-#: Measured cost on one core of the development machine (s), for :meth:`estimate`.
-_SECONDS_PER_MOVE = 4.5e-7
-_SECONDS_PER_RELAX = 3.0e-6
+#: Measured cost on one core of the development machine (s), for :meth:`estimate`: whole
+#: runs of the paper's silo, everything included (1.0-1.2 us per move with a sweep every
+#: 10th move, 2.8 us with one every move; kernels alone 0.55 us and 2.4 us).
+_SECONDS_PER_MOVE = 1.0e-6
+_SECONDS_PER_RELAX = 1.8e-6
 
 
 class SpotModel(ModelBackend):
@@ -97,7 +134,10 @@ class SpotModel(ModelBackend):
                       description="relaxation sweep after every relax-th spot step (0: none)"),
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
+        ParameterSpec(name="polydispersity", units="1", default=0.0, bounds=(0.0, 0.2),
+                      description="grain diameters uniform in d (1 +- polydispersity); 0: all d"),
         *gp.recording_parameters(duration=0.1, warmup=0.02),
+        gp.workers_parameter(),
     )
 
     # -- parameters ----------------------------------------------------------
@@ -142,8 +182,9 @@ class SpotModel(ModelBackend):
     def solve(
         self, scene: Scene, /, *, b: float | None = None, w: float = 0.0024,
         r_s: float | None = None, dz_s: float | None = None, relax: int = 10,
-        alpha: float = 0.8, frame_rate: float = 125.0, duration: float = 0.1,
-        warmup: float = 0.02, runs: int = 1, seed: int | None = None,
+        alpha: float = 0.8, polydispersity: float = 0.0, frame_rate: float = 125.0,
+        duration: float = 0.1, warmup: float = 0.02, runs: int = 1, seed: int | None = None,
+        workers: int = 1,
     ) -> xr.Dataset:
         """Simulate the Spot Model in ``scene``'s container; return tracks in its window.
 
@@ -166,19 +207,29 @@ class SpotModel(ModelBackend):
             faithful model); 0 for block moves only (the simple spot model).
         alpha : float
             Fraction of an overlap removed per sweep, in ``(0, 1]``; default 0.8.
+        polydispersity : float
+            Diameters uniform in ``d (1 +- polydispersity)``, in ``[0, 0.2]``;
+            default 0 (all grains of diameter ``d``).
         frame_rate : float
             Frames per second (s-1); default 125 (the paper's camera).
         duration : float
             Recorded physical time (s) after the warm-up; the default 0.1 s keeps a
-            default run of the paper's silo to seconds (it costs about 10-30 s of
-            wall time per simulated second there, see ``benchmarks/particles.py``).
+            default run of the paper's silo to seconds (with its camera window,
+            filled to 179 d, a run costs about 30 s of CPU time per simulated
+            second; a window of the cell rows near z = 29 d, filled to 44 d, about
+            8 s; see ``benchmarks/particles.py``).
         warmup : float
-            Physical time (s) simulated before the first frame (default 0.02 s; a
-            statistically steady packing needs about ``H / v*`` seconds).
+            Physical time (s) simulated before the first frame (default 0.02 s).
+            With relaxation the packing in the flowing region compacts from its
+            initial area fraction (about 0.79) within about 0.5 s: use
+            ``warmup >= 0.5`` for measurements.
         runs : int
             Independent runs along the ``run`` dimension (present when ``runs > 1``).
         seed : int, optional
             Seed of ``numpy.random.SeedSequence``; same seed, same result, bit for bit.
+        workers : int
+            Threads simulating the runs in parallel (default 1); the result does not
+            depend on it.
 
         Returns
         -------
@@ -191,8 +242,9 @@ class SpotModel(ModelBackend):
         """
         params = self.check_params({
             "b": b, "w": w, "r_s": r_s, "dz_s": dz_s, "relax": relax, "alpha": alpha,
-            "frame_rate": frame_rate, "duration": duration, "warmup": warmup, "runs": runs,
-            "seed": seed,
+            "polydispersity": polydispersity, "frame_rate": frame_rate, "duration": duration,
+            "warmup": warmup, "runs": runs,
+            "seed": seed, "workers": workers,
         })
         cfg = self._config(scene, params)
         from granflow_spot import _kernels as K  # noqa: N812 - lazy numba import
@@ -201,18 +253,13 @@ class SpotModel(ModelBackend):
         used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
         progress = gp.Progress("spot", cfg["runs"] * (cfg["warmup"] + cfg["duration"]))
         t0 = time.perf_counter()
-        records = []
-        diags = []
-        for r, rng in enumerate(rngs):
-            rec, diag = _simulate(K, scene, container, cfg, rng, progress,
-                                  r * (cfg["warmup"] + cfg["duration"]))
-            records.append(rec)
-            diags.append(diag)
-        progress.close()
         window = scene.window_or_container
-        x, z, ids = gp.assemble_tracks([rr[0] for rr in records], [rr[1] for rr in records],
-                                       [rr[2] for rr in records], [rr[3] for rr in records],
-                                       window)
+        results = gp.run_parallel(
+            lambda r: _simulate(K, scene, container, cfg, rngs[r], progress, r, window),
+            cfg["runs"], cfg["workers"])
+        progress.close()
+        diags = [res[1] for res in results]
+        x, z, ids = gp.assemble_recorded([res[0] for res in results], cfg["n_frames"])
         if ids.size == 0:
             msg = (f"model 'spot': no grain entered the window {window!r} (m) in any frame; "
                    f"the window must overlap the packing (filled to {cfg['top']!r} m, width "
@@ -235,9 +282,11 @@ class SpotModel(ModelBackend):
             "granflow_compute_s": time.perf_counter() - t0,
             "spot_b": cfg["b"], "spot_w": cfg["w"], "spot_r_s": cfg["r_s"],
             "spot_dz_s": cfg["dz_s"], "spot_relax": cfg["relax"], "spot_alpha": cfg["alpha"],
+            "spot_polydispersity": cfg["polydispersity"],
             "spot_wall_buffer": cfg["buffer"],
             "spot_fill_height": cfg["top"],
             "spot_packing_fraction": float(np.mean([g["phi"] for g in diags])),
+            "spot_initial_packing_fraction": float(np.mean([g["phi_initial"] for g in diags])),
             "spot_grain_rate": float(np.mean([g["J"] for g in diags])),
             "spot_seconds_per_spot": float(np.mean([g["tau"] for g in diags])),
             "spot_moves": float(np.sum([g["moves"] for g in diags])),
@@ -260,6 +309,7 @@ class SpotModel(ModelBackend):
         steps = spots * (cfg["top"] + cfg["r_s"]) / cfg["dz_s"]
         relax_per = 0.0 if cfg["relax"] == 0 else 1.0 / cfg["relax"]
         seconds = steps * (_SECONDS_PER_MOVE + relax_per * _SECONDS_PER_RELAX) + 0.05
+        seconds /= min(cfg["workers"], cfg["runs"])
         x0, x1, z0, z1 = scene.window_or_container
         cells = max((x1 - x0) * (z1 - z0) / (1.6 * d) ** 2, 1.0)
         n_in = phi * container.area(min(z1, cfg["top"])) / (0.25 * math.pi * d * d)
@@ -269,14 +319,40 @@ class SpotModel(ModelBackend):
                         reason=f"{steps:.3g} spot steps; 1/sqrt(samples per 1.6 d cell)")
 
 
+def _lowest_column(
+    px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
+    rng: np.random.Generator,
+) -> float:
+    """A drop point over the lowest column (``d`` wide) of the free surface (m)."""
+    zmax = float(np.max(pz[alive])) if np.any(alive) else 0.0
+    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
+    lo, hi = float(lo), float(hi)
+    if hi <= lo:
+        return 0.5 * (lo + hi)
+    n_col = max(int((hi - lo) / d), 1)
+    width = (hi - lo) / n_col
+    near = alive & (pz > zmax - 30.0 * d)
+    col = np.clip(((px[near] - lo) / width).astype(np.int64), 0, n_col - 1)
+    surface = np.full(n_col, -np.inf)
+    np.maximum.at(surface, col, pz[near])
+    low = np.flatnonzero(surface <= surface.min() + 1e-9 * d)
+    k = int(low[rng.integers(low.size)]) if low.size > 1 else int(low[0])
+    return lo + (k + rng.random()) * width
+
+
 def _reinsert(
     px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
     rng: np.random.Generator, lid: float,
 ) -> tuple[float, float]:
     """Where a grain that left through the orifice is re-inserted: at rest under the lid.
 
-    A grain is dropped at a random ``x`` onto the free surface
-    (:func:`granflow.particles.deposit`); one that would come to rest above the lid
+    A grain is dropped over the lowest column of the free surface (columns ``d``
+    wide; ties broken at random; the drop point uniform in the column) and comes
+    to rest there by steepest descent (:func:`granflow.particles.deposit`). Filling
+    the lowest column first keeps the surface level: the flow drains the centre
+    far faster than the sides, and grains dropped at random ``x`` would let a
+    crater grow down into the window (in the paper's silo filled to 44 d it
+    reached z = 29 d after about 1.7 s). One that would come to rest above the lid
     ``H - d/2`` (outside the container) is dropped again elsewhere, up to 16 times,
     the lowest kept. If all of those rest above the lid (a rough surface of a narrow
     container, e.g. grains stacked against a wall up to the top), the whole surface
@@ -284,7 +360,8 @@ def _reinsert(
     the container: if no drop comes to rest under the lid, the container is full and
     a :class:`granflow.ConvergenceError` is raised.
     """
-    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng)
+    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng,
+                              x0=_lowest_column(px, pz, alive, container, d, rng))
     for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
         if z_new <= lid:
             return x_new, z_new
@@ -313,11 +390,40 @@ def _reinsert(
     return x_new, z_new
 
 
+def _unjam(
+    K: Any, px: np.ndarray, pz: np.ndarray, rad: np.ndarray, alive: np.ndarray,
+    grid: np.ndarray, head: np.ndarray, nxt: np.ndarray, prv: np.ndarray, pcell: np.ndarray,
+    geo: np.ndarray, container: gp.Container, d_contact: float, rng: np.random.Generator,
+    lid: float, exitq: np.ndarray, buf_idx: np.ndarray, buf_dx: np.ndarray,
+    buf_dz: np.ndarray, mark: np.ndarray,
+) -> None:
+    """Remove the overlaps of a polydisperse initial packing (grains placed on the lattice of d).
+
+    Relaxation sweeps over the whole packing (every grain movable, ``alpha = 0.8``)
+    until no pair overlaps by more than 0.1 % of its contact distance (at most 400
+    sweeps); a grain pushed out through the orifice is re-inserted at the surface.
+    """
+    scratch = np.zeros(5)
+    big = 1e3 * (float(np.max(pz)) + 2.0 * float(geo[gp.GEO_L2]) + 1.0)
+    tol = 1e-3 * float(np.min(rad))
+    for _ in range(400):
+        if float(K.max_overlap(px, pz, rad, alive, grid, head, nxt)) <= tol:
+            break
+        n_exit = K.relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, 0.8, 0.0,
+                              0.0, big, -1.0, exitq, 0, scratch, buf_idx, buf_dx, buf_dz, mark)
+        if n_exit:
+            for i in exitq[:n_exit]:
+                px[i], pz[i] = _reinsert(px, pz, alive, container, d_contact, rng, lid)
+                alive[i] = True
+            K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+
+
 def _simulate(
     K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
-    rng: np.random.Generator, progress: gp.Progress, t_offset: float,
-) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float]]:
-    """One run: pack, calibrate, warm up, record. Returns the frames and diagnostics."""
+    rng: np.random.Generator, progress: gp.Progress, part: int,
+    window: tuple[float, float, float, float],
+) -> tuple[gp.FrameRecorder, dict[str, float]]:
+    """One run: pack, warm up, record the window. Returns the recording and diagnostics."""
     d = scene.grain_diameter
     top = cfg["top"]
     px, pz = gp.initial_packing(container, d, top, rng)
@@ -330,11 +436,17 @@ def _simulate(
     alive = np.ones(n, dtype=np.bool_)
     tid = np.arange(n, dtype=np.int64)
     next_id = n
-    phi = n * 0.25 * math.pi * d * d / container.area(top)
-    J = gp.particle_rate(scene.flow_rate, phi, d)
+    poly = cfg["polydispersity"]
+    if poly > 0.0:
+        rad = 0.5 * d * (1.0 + poly * (2.0 * rng.random(n) - 1.0))
+    else:
+        rad = np.full(n, 0.5 * d)
+    # deposition treats every grain as the largest one (conservative: no overlap)
+    d_contact = 2.0 * float(np.max(rad))
     geo = container.array
-    # cell list: square cells of side 1.25 d (>= d, so a 3x3 block holds every contact;
-    # a little above d is measurably faster for the spot queries)
+    # cell list: square cells of side 1.25 d (>= the largest contact distance, 1.2 d at
+    # polydispersity 0.2, so a 3x3 block holds every contact; a little above d is also
+    # measurably faster for the spot queries)
     h = _CELL_IN_D * d
     L2 = geo[gp.GEO_L2]
     ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
@@ -351,24 +463,32 @@ def _simulate(
     buf_dz = np.zeros(n)
     mark = np.zeros(n, dtype=np.bool_)
     stats = np.zeros(5)
+    lid = scene.geometry.height - 0.5 * d_contact
+    if poly > 0.0:
+        _unjam(K, px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, container, d_contact, rng,
+               lid, exitq, buf_idx, buf_dx, buf_dz, mark)
+    phi = float(np.sum(np.pi * rad * rad)) / container.area(top)
+    d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
+    J = gp.particle_rate(scene.flow_rate, phi, d_eff)
     z_meas = max(top - cfg["r_s"] - 4.0 * d, 0.5 * top)
     # The clock: t = (grain flux carried so far) / J, the grain flux measured as the
-    # summed downward displacement of grains below z_meas divided by z_meas.
-    disp_per_second = J * z_meas
-    lid = scene.geometry.height - 0.5 * d
+    # summed downward displacement of grains below z_meas divided by z_meas. J is
+    # re-measured after the warm-up from the packing's area fraction then (below
+    # z_meas), so that the bulk flux integral v dx is Q for the packing recorded.
+    clock = {"t0": 0.0, "disp0": 0.0, "rate": J * z_meas}
 
     def advance(t_target: float) -> None:
         nonlocal next_id
-        target = t_target * disp_per_second
+        target = clock["disp0"] + (t_target - clock["t0"]) * clock["rate"]
         while stats[2] < target:
             z_delete = float(np.max(pz[alive])) + cfg["r_s"]
-            n_exit = K.run_spots(px, pz, alive, grid, head, nxt, prv, pcell, geo, d, cfg["b"],
+            n_exit = K.run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, cfg["b"],
                                  cfg["w"], cfg["r_s"], cfg["dz_s"], cfg["buffer"], cfg["relax"],
                                  cfg["alpha"], z_delete, z_meas, 256, target, rng, exitq, 0,
                                  stats, buf_idx, buf_dx, buf_dz, mark)
             if n_exit:
                 for i in exitq[:n_exit]:
-                    x_new, z_new = _reinsert(px, pz, alive, container, d, rng, lid)
+                    x_new, z_new = _reinsert(px, pz, alive, container, d_contact, rng, lid)
                     px[i] = x_new
                     pz[i] = z_new
                     alive[i] = True
@@ -384,28 +504,29 @@ def _simulate(
     while t < t_warm:
         t = min(t + 0.02, t_warm)
         advance(t)
-        progress.update(t_offset + t)
+        progress.update_part(part, t)
+    phi_initial = phi
+    if t_warm > 0.0:
+        below = alive & (pz < z_meas)
+        phi = float(np.sum(np.pi * rad[below] ** 2)) / container.area(z_meas)
+        J = gp.particle_rate(scene.flow_rate, phi, d_eff)
+        clock.update(t0=t_warm, disp0=clock["disp0"] + t_warm * clock["rate"], rate=J * z_meas)
     spots_warm = stats[4]
-    # recording
+    # recording: only the grains inside the window, in chunks
     n_frames = cfg["n_frames"]
-    rec_x = np.empty((n_frames, n))
-    rec_z = np.empty((n_frames, n))
-    rec_id = np.empty((n_frames, n), dtype=np.int64)
-    rec_alive = np.empty((n_frames, n), dtype=np.bool_)
+    rec = gp.FrameRecorder(window)
     exits_before = stats[3]
     for k in range(n_frames):
         advance(t_warm + k / cfg["frame_rate"])
-        rec_x[k] = px
-        rec_z[k] = pz
-        rec_id[k] = tid
-        rec_alive[k] = alive
-        progress.update(t_offset + t_warm + k / cfg["frame_rate"])
+        rec.add(px, pz, tid, alive)
+        progress.update_part(part, t_warm + k / cfg["frame_rate"])
     t_rec = (n_frames - 1) / cfg["frame_rate"]
     spots_rec = stats[4] - spots_warm
     tau = t_rec / spots_rec if spots_rec > 0 else float("nan")
     exits = stats[3] - exits_before
     flux_check = exits / (J * t_rec) if t_rec > 0 else float("nan")
-    over = float(K.max_overlap(px, pz, alive, grid, head, nxt, d))
-    diag = {"phi": phi, "J": J, "tau": tau, "moves": stats[0], "relaxations": stats[1],
-            "flux_check": flux_check, "max_overlap": max(over, 0.0) / d}
-    return (rec_x, rec_z, rec_id, rec_alive), diag
+    over = float(K.max_overlap(px, pz, rad, alive, grid, head, nxt))
+    diag = {"phi": phi, "phi_initial": phi_initial, "J": J, "tau": tau, "moves": stats[0],
+            "relaxations": stats[1], "flux_check": flux_check,
+            "max_overlap": max(over, 0.0) / d}
+    return rec, diag

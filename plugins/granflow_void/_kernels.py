@@ -23,7 +23,7 @@ ST_DX2, ST_DZ, ST_DX, ST_STEPS, ST_VOIDS = 0, 1, 2, 3, 4
 _L2, _W2, _XC, _COT, _SIN, _COS, _HOP = 0, 1, 2, 3, 4, 5, 6
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_lattice_voids(occ, slot_of, sx, sz, up_left, up_right, orifice, n_voids, rng,
                       tid, next_id, stats):
     """Caram-Hong voids on a triangular lattice; returns the next trajectory id.
@@ -70,7 +70,7 @@ def run_lattice_voids(occ, slot_of, sx, sz, up_left, up_right, orifice, n_voids,
     return next_id
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _x_bounds(z: float, geo: np.ndarray, m: float):  # type: ignore[no-untyped-def]
     if geo[_HOP] > 0.5:
         half = min(geo[_L2] - m, geo[_W2] + z * geo[_COT] - m / geo[_SIN])
@@ -80,7 +80,7 @@ def _x_bounds(z: float, geo: np.ndarray, m: float):  # type: ignore[no-untyped-d
     return -geo[_L2] + m, geo[_L2] - m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest_above(tx, tz, zmin, sx, sz, occ, grid, start, items, reach):
     """Occupied slot nearest ``(tx, tz)``, higher than ``zmin``, within ``reach``; else -1."""
     h = grid[2]
@@ -108,7 +108,7 @@ def _nearest_above(tx, tz, zmin, sx, sz, occ, grid, start, items, reach):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_offlattice_voids(occ, slot_of, sx, sz, grid, start, items, geo, d, sig, dzv,
                          n_voids, rng, tid, next_id, stats):
     """Off-lattice directed random-walk voids; returns the next trajectory id.

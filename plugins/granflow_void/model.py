@@ -84,6 +84,7 @@ class VoidModel(ModelBackend):
                       description=f"void step height aimed at (variant 'offlattice'); "
                                   f"default {_DZ_IN_D} d"),
         *gp.recording_parameters(duration=1.0, warmup=0.2),
+        gp.workers_parameter(),
     )
 
     def _config(self, scene: Scene, params: dict[str, Any]) -> dict[str, Any]:
@@ -133,6 +134,7 @@ class VoidModel(ModelBackend):
         self, scene: Scene, /, *, variant: str = "lattice", a: float | None = None,
         b: float | None = None, dz_v: float | None = None, frame_rate: float = 125.0,
         duration: float = 1.0, warmup: float = 0.2, runs: int = 1, seed: int | None = None,
+        workers: int = 1,
     ) -> xr.Dataset:
         """Simulate the Void Model in ``scene``'s container; return tracks in its window.
 
@@ -158,6 +160,9 @@ class VoidModel(ModelBackend):
             Independent runs along ``run`` (the dimension is present when ``runs > 1``).
         seed : int, optional
             Seed of ``numpy.random.SeedSequence``; same seed, same result, bit for bit.
+        workers : int
+            Threads simulating the runs in parallel (default 1); the result does not
+            depend on it.
 
         Returns
         -------
@@ -168,6 +173,7 @@ class VoidModel(ModelBackend):
         params = self.check_params({
             "variant": variant, "a": a, "b": b, "dz_v": dz_v, "frame_rate": frame_rate,
             "duration": duration, "warmup": warmup, "runs": runs, "seed": seed,
+            "workers": workers,
         })
         cfg = self._config(scene, params)
         from granflow_void import _kernels as K  # noqa: N812 - lazy numba import
@@ -176,17 +182,13 @@ class VoidModel(ModelBackend):
         used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
         progress = gp.Progress("void", cfg["runs"] * (cfg["warmup"] + cfg["duration"]))
         t0 = time.perf_counter()
-        records = []
-        diags = []
-        for r, rng in enumerate(rngs):
-            rec, diag = _simulate(K, scene, container, cfg, rng, progress,
-                                  r * (cfg["warmup"] + cfg["duration"]))
-            records.append(rec)
-            diags.append(diag)
-        progress.close()
         window = scene.window_or_container
-        x, z, ids = gp.assemble_tracks([q[0] for q in records], [q[1] for q in records],
-                                       [q[2] for q in records], [q[3] for q in records], window)
+        results = gp.run_parallel(
+            lambda r: _simulate(K, scene, container, cfg, rngs[r], progress, r, window),
+            cfg["runs"], cfg["workers"])
+        progress.close()
+        diags = [res[1] for res in results]
+        x, z, ids = gp.assemble_recorded([res[0] for res in results], cfg["n_frames"])
         times = np.arange(cfg["n_frames"]) / cfg["frame_rate"]
         if cfg["runs"] == 1:
             ds = granflow.tracks_dataset(x[0], z[0], times, particle=ids, scene=scene)
@@ -231,6 +233,7 @@ class VoidModel(ModelBackend):
         n = phi * container.area(cfg["top"]) / (0.25 * math.pi * d * d)
         seconds = steps * _SECONDS_PER_STEP * (4.0 if cfg["variant"] == "offlattice" else 1.0)
         seconds += cfg["n_frames"] * cfg["runs"] * n * 3e-8 + 0.05
+        seconds /= min(cfg["workers"], cfg["runs"])
         x0, x1, z0, z1 = scene.window_or_container
         cells = max((x1 - x0) * (z1 - z0) / (1.6 * d) ** 2, 1.0)
         n_in = phi * container.area(min(z1, cfg["top"])) / (0.25 * math.pi * d * d)
@@ -275,8 +278,10 @@ def _static_cells(
 
 def _simulate(
     K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
-    rng: np.random.Generator, progress: gp.Progress, t_offset: float,
-) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, float]]:
+    rng: np.random.Generator, progress: gp.Progress, part: int,
+    window: tuple[float, float, float, float],
+) -> tuple[gp.FrameRecorder, dict[str, float]]:
+    """One run: lattice or packing, warm up, record the window (in chunks)."""
     d = scene.grain_diameter
     top = cfg["top"]
     geo = container.array
@@ -316,25 +321,20 @@ def _simulate(
         step = min(4096, n_warm - done)
         advance(step)
         done += step
-        progress.update(t_offset + done / J)
+        progress.update_part(part, done / J)
     n_frames = cfg["n_frames"]
-    rec_x = np.empty((n_frames, n))
-    rec_z = np.empty((n_frames, n))
-    rec_id = np.empty((n_frames, n), dtype=np.int64)
-    alive = np.ones((n_frames, n), dtype=np.bool_)
+    rec = gp.FrameRecorder(window)
+    alive = np.ones(n, dtype=np.bool_)
     done = 0
     for k in range(n_frames):
         target = int(round(k / cfg["frame_rate"] * J))
         advance(target - done)
         done = max(done, target)
-        slots = slot_of
-        rec_x[k] = sx[slots]
-        rec_z[k] = sz[slots]
-        rec_id[k] = tid
-        progress.update(t_offset + cfg["warmup"] + k / cfg["frame_rate"])
+        rec.add(sx[slot_of], sz[slot_of], tid, alive)
+        progress.update_part(part, cfg["warmup"] + k / cfg["frame_rate"])
     diag = {"sig": sig, "phi": phi, "J": J, "dx2": stats[0], "dz": stats[1], "dx": stats[2],
             "steps": stats[3], "voids": stats[4]}
-    return (rec_x, rec_z, rec_id, alive), diag
+    return rec, diag
 
 
 def _calibrate_sigma(

@@ -111,3 +111,56 @@ def test_velocity_error_estimate_falls_as_one_over_sqrt_samples() -> None:
     e1 = gp.velocity_error_estimate(x, z, (0, 1, 0, 1), 0.1)
     e4 = gp.velocity_error_estimate(np.concatenate([x] * 4, axis=1), z, (0, 1, 0, 1), 0.1)
     assert e4 == pytest.approx(e1 / 2)
+
+
+def test_frame_recorder_in_small_chunks_equals_dense_assembly() -> None:
+    # random frames of 50 slots with re-inserted grains (new ids) and dead slots;
+    # chunks of 7 entries force many chunk boundaries, even inside one frame
+    rng = np.random.default_rng(11)
+    window = (-0.5, 0.5, 0.0, 1.0)
+    runs = []
+    for _ in range(2):
+        fx = rng.uniform(-1, 1, (9, 50))
+        fz = rng.uniform(-0.2, 1.2, (9, 50))
+        fid = np.tile(np.arange(50), (9, 1))
+        fid[5:, :10] += 50  # slots 0-9 hold new trajectories from frame 5
+        fa = rng.random((9, 50)) > 0.1
+        runs.append((fx, fz, fid, fa))
+    x, z, ids = gp.assemble_tracks(*[[r[i] for r in runs] for i in range(4)], window)
+    recs = []
+    for fx, fz, fid, fa in runs:
+        rec = gp.FrameRecorder(window, chunk=7)
+        for k in range(9):
+            rec.add(fx[k], fz[k], fid[k], fa[k])
+        recs.append(rec)
+    assert recs[0].samples == int(np.sum(np.isfinite(x[0])))
+    x2, z2, ids2 = gp.assemble_recorded(recs, 9)
+    assert np.array_equal(ids, ids2)
+    assert np.array_equal(x, x2, equal_nan=True) and np.array_equal(z, z2, equal_nan=True)
+
+
+def test_run_parallel_keeps_the_order_and_reraises() -> None:
+    assert gp.run_parallel(lambda i: i * i, 5, 2) == [0, 1, 4, 9, 16]
+    assert gp.run_parallel(lambda i: i, 3, 1) == [0, 1, 2]
+
+    def boom(i: int) -> int:
+        if i == 1:
+            raise ValueError("run 1 failed")
+        return i
+
+    with pytest.raises(ValueError, match="run 1 failed"):
+        gp.run_parallel(boom, 3, 2)
+
+
+@pytest.mark.parametrize(("model", "kw"), [
+    ("spot", {"duration": 0.03, "warmup": 0.01}),
+    ("void", {"duration": 0.1, "warmup": 0.02}),
+])
+def test_runs_on_threads_give_the_same_result_bit_for_bit(model: str, kw: dict) -> None:
+    scene = granflow.Scene(granflow.Silo(20 * D, 5.33 * D, 40 * D), D, 3e-3,
+                           window=(-10 * D, 10 * D, 0.0, 20 * D), observables=("tracks",))
+    serial = granflow.solve(scene, model=model, runs=3, seed=5, workers=1, **kw)
+    threads = granflow.solve(scene, model=model, runs=3, seed=5, workers=2, **kw)
+    assert np.array_equal(serial["x"].values, threads["x"].values, equal_nan=True)
+    assert np.array_equal(serial["z"].values, threads["z"].values, equal_nan=True)
+    assert np.array_equal(serial["particle"].values, threads["particle"].values)
