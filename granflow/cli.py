@@ -163,6 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument(
         "--seed", type=int, default=2005, metavar="N", help="seed of the study (default 2005)"
     )
+    p_run.add_argument(
+        "--dem",
+        action="store_true",
+        help="add the DEM section to the study (the 'dem' backend, LAMMPS; several minutes)",
+    )
     p_run.set_defaults(func=cmd_run)
 
     p_bench = sub.add_parser(
@@ -343,6 +348,11 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
 
         raise GranflowError("--quick applies to the study (granflow run without a scene, "
                             "--model or --param)")
+    if getattr(args, "dem", False):
+        from granflow.exceptions import GranflowError
+
+        raise GranflowError("--dem applies to the study (granflow run without a scene, "
+                            "--model or --param); to solve a scene by DEM use --model dem")
     scene = granflow.Scene.from_toml(args.scene) if args.scene else granflow.scenes.choi2005()
     params = convert_params(args.param, args.model)
     result = granflow.solve(scene, model=args.model, **params)
@@ -379,7 +389,8 @@ def _cmd_study(args: argparse.Namespace, out: TextIO) -> int:
             "plan: the study simulates tracks with 'spot' (silo and hoppers, flow-rate series) "
             "and 'void' (silo), and fits b with 'kinematic'; see report.md for the settings\n"
         )
-    result = run_study(args.outdir, quick=args.quick, seed=args.seed, progress=not args.quiet)
+    result = run_study(args.outdir, quick=args.quick, seed=args.seed, progress=not args.quiet,
+                       dem=args.dem)
     if not args.quiet:
         cols = ["quantity", "paper", "granflow", "status"]
         out.write(markdown_table(result.summary, cols) + "\n")

@@ -47,6 +47,7 @@ BUILTIN_PLUGINS: dict[str, str] = {
     "nonlinear": "granflow_nonlinear",
     "void": "granflow_void",
     "spot": "granflow_spot",
+    "dem": "granflow_dem",
 }
 
 

@@ -12,7 +12,10 @@
 * ``figures/variance.png`` -- figure 9: ``<x^2>_v(z)`` with the
   near-orifice slope;
 * ``figures/msd.png`` -- figure 7: mean squared random displacement
-  against distance fallen, spots beside voids.
+  against distance fallen, spots beside voids;
+* ``figures/dem.png`` (with ``granflow run --dem``) -- the DEM's kinematic
+  ``b(z)``, its flow rate against ``W`` with the Beverloo fit, and against the
+  hopper angle.
 
 Lengths are in grain diameters ``d`` in every table and plot.
 """
@@ -27,7 +30,7 @@ import numpy as np
 if TYPE_CHECKING:
     from granflow.study import StudyResult
 
-__all__ = ["SECTIONS", "markdown_table", "write_report"]
+__all__ = ["DEM_SECTION", "SECTIONS", "markdown_table", "write_report"]
 
 #: Section titles of ``report.md`` (in order).
 SECTIONS: tuple[str, ...] = (
@@ -42,6 +45,9 @@ SECTIONS: tuple[str, ...] = (
     "Files",
     "Configuration and timings",
 )
+
+#: Title of the optional DEM section (``granflow run --dem``), placed before "Files".
+DEM_SECTION = "Discrete-element simulation (DEM)"
 
 _LABELS = {"silo_W16": "silo, W = 16 mm", "hopper30": "hopper 30 deg, W = 18 mm",
            "hopper45": "hopper 45 deg, W = 18 mm", "hopper60": "hopper 60 deg, W = 18 mm",
@@ -184,6 +190,39 @@ def _fig_msd(res: StudyResult, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _fig_dem(res: StudyResult, path: Path) -> Path:
+    from granflow.scenes import CHOI2005
+
+    d = CHOI2005["grain_diameter"]
+    g = res.dem
+    fig, (a, b, c) = _figure(13.0, 4.2, 3)
+    a.errorbar(g["rows"] / d, g["b"] / d, g["b_err"] / d, fmt="o")
+    if "b_const" in g:
+        a.axhline(g["b_const"] / d, color="0.5", ls="--", label="one b for all rows")
+        a.legend(fontsize="small")
+    a.set_xlabel("z / d")
+    a.set_ylabel("fitted kinematic b / d")
+    a.set_title("DEM silo (L = 30d, W = 6d)")
+    ok = g["flowing"]
+    w = g["W"] / d
+    b.errorbar(w[ok], g["Q_W"][ok], g["Q_W_err"][ok], fmt="o", label="DEM")
+    bev = g["beverloo"]
+    if bev is not None:
+        ww = np.linspace(w.min(), w.max(), 50)
+        C, k, n = (float(bev[v]) for v in ("C", "k", "n"))
+        b.plot(ww, C * np.clip(ww - k, 1e-9, None) ** n, "-", label=f"k = {k:.2f}, n = {n:.2f}")
+    b.set_xlabel("W / d")
+    b.set_ylabel("Q [m$^2$ s$^{-1}$]")
+    b.legend(fontsize="small")
+    b.set_title("flow rate against orifice")
+    c.errorbar(g["angles"], g["Q_angle"] / g["Q_angle"][0],
+               g["Q_angle_err"] / g["Q_angle"][0], fmt="o-")
+    c.set_xlabel("hopper angle [deg] (0: flat silo)")
+    c.set_ylabel("Q / Q(flat silo), W = 6d")
+    c.set_title("flow rate against angle")
+    return _save(fig, path)
+
+
 def _figures(res: StudyResult) -> dict[str, Path]:
     figdir = res.outdir / "figures"
     out: dict[str, Path] = {}
@@ -195,6 +234,8 @@ def _figures(res: StudyResult) -> dict[str, Path]:
     out["local_b"] = _fig_local_b(res, figdir / "local_b.png")
     out["variance"] = _fig_variance(res, figdir / "variance.png")
     out["msd"] = _fig_msd(res, figdir / "msd.png")
+    if res.dem and "skipped" not in res.dem:
+        out["dem"] = _fig_dem(res, figdir / "dem.png")
     return out
 
 
@@ -376,6 +417,8 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
         "in the plug rows (as the paper does) is off the imposed value by the ratios in the "
         "flow-rate table; the recovered Beverloo k and n inherit this. These rows are checks "
         "of an imposed law, not predictions.\n")
+    if res.dem:
+        _dem_section(res, add)
     add(f"## {SECTIONS[8]}\n")
     add("Granflow archives (CF-1.10 netCDF written with `granflow.to_netcdf`; read with "
         "`granflow.open_dataset`):\n")
@@ -422,3 +465,83 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
     path.write_text("\n".join(text), encoding="utf-8")
     res.paths["report"] = path
     return path
+
+
+def _dem_section(res: StudyResult, add: Any) -> None:
+    """The DEM section: ground truth from contact mechanics, and where each model fails."""
+    from granflow.scenes import CHOI2005
+
+    d = CHOI2005["grain_diameter"]
+    g = res.dem
+    add(f"## {DEM_SECTION}\n")
+    if "skipped" in g:
+        add(f"Skipped: {g['skipped']}.\n")
+        return
+    a = g["silo_attrs"]
+    add("The `dem` backend (LAMMPS, `gran/hooke/history`; 2-D disks of 0.9-1.1 d, friction "
+        "0.5, k_n = 2e5 mg/d, dt = 1e-4 tau) simulates narrower containers than the paper's "
+        f"(L = 30d): the silo has {a['dem_grains']} disks. Nothing is imposed: the flow rate, "
+        "b and Phi are results. Before fitting, the field's scene flow rate is set to the "
+        f"DEM's measured bulk flux Q = {g['Q']:.4g} +- {a['dem_flow_rate_err']:.2g} m2/s "
+        f"(grain-area flux {a['dem_area_flux']:.4g} m2/s over the bulk packing fraction "
+        f"{a['dem_packing_fraction']:.3f}; block averages). Figure: `figures/dem.png`.\n")
+    rows = [{"z [d]": f"{z / d:.1f}", "b [d]": f"{b / d:.2f} +- {e / d:.2f}"}
+            for z, b, e in zip(g["rows"], g["b"], g["b_err"], strict=True)]
+    add(markdown_table(rows) + "\n")
+    lb = g["local_b_cells"] / d
+    if lb.size:
+        add(f"* local b = u/(dv/dx) in {lb.size} cells: 10-90 % range "
+            f"{np.percentile(lb, 10):.2f}d .. {np.percentile(lb, 90):.2f}d; b from the slope "
+            f"of <x^2>_v below 12d: {g['b_var'] / d:.2f}d.")
+    if g.get("phi_table") is not None:
+        t = g["phi_table"]
+        add("* Phi(v/v*) from local b: " + ", ".join(
+            f"{s:.2f}: {p:.2f} +- {e:.2f}" for s, p, e in
+            zip(t["s"].values, t["phi"].values, t["phi_stderr"].values, strict=True)) + ".")
+        add(f"* Joint fits to all rows: a constant b = {g['b_const'] / d:.2f}d misfits by "
+            f"{g['rmse_const'] / g['v_star']:.3f} v* rms; the nonlinear model with the measured "
+            f"Phi (b* = {g['b_star'] / d:.2f}d) by {g['rmse_nonlinear'] / g['v_star']:.3f} v*.")
+    elif "phi_error" in g:
+        add(f"* Phi could not be estimated from this record: {g['phi_error']}")
+    add("\nWhere each model fails:\n")
+    from granflow.study import dem_b_trend
+
+    slope, slope_err, chi2 = dem_b_trend(g["rows"] / d, g["b"] / d, g["b_err"] / d)
+    if chi2 > 3.0:
+        trend = (f"it rises by {10 * slope:.2f} +- {10 * slope_err:.2f} d per 10 d of height"
+                 if slope > 2 * slope_err else
+                 f"it falls by {-10 * slope:.2f} +- {10 * slope_err:.2f} d per 10 d"
+                 if slope < -2 * slope_err else "without a clear trend")
+        add(f"* **Kinematic, constant b:** the fitted b varies with height far beyond its "
+            f"errors (reduced chi-square {chi2:.1f} against one b); {trend}. No single b "
+            "describes every height.")
+    else:
+        add(f"* **Kinematic, constant b:** b(z) is constant within its errors in this record "
+            f"(reduced chi-square {chi2:.1f}).")
+    if g.get("phi_table") is not None:
+        ratio = g["rmse_nonlinear"] / g["rmse_const"]
+        verdict = ("fits better than a constant b" if ratio < 0.9 else
+                   "fits about as well as a constant b (within 10 %)" if ratio <= 1.1 else
+                   "fits worse than a constant b")
+        add(f"* **Nonlinear with the measured Phi:** {verdict} (misfit ratio {ratio:.2f}); "
+            "Phi binned from noisy local b carries large errors.")
+    lo, hi = g["flux_far"]
+    add("* **Both kinematic models** take Q as an input and assume incompressible flow "
+        f"(integral v dx = Q at every height); in the DEM it is {g['flux_near']:.2f} Q in the "
+        f"lowest cell row and {lo:.2f} .. {hi:.2f} Q between 10d and 26d.")
+    for label, bev in (("k fitted", g["beverloo"]), ("k = 1", g["beverloo_k1"])):
+        if bev is None:
+            continue
+        n, ne = float(bev["n"]), float(bev["n_stderr"])
+        if not 0 < ne <= 0.5:
+            verdict = ("not constrained by these widths (k and n are strongly correlated; an "
+                       "error of 0 means the fit ran into a bound)")
+        else:
+            verdict = ("consistent with" if abs(n - 1.5) <= 2 * ne else "unlike") + \
+                " the 2-D value 1.5"
+        add(f"* **Beverloo ({label}):** DEM exponent n = {n:.2f} +- {ne:.2f} "
+            f"(k = {float(bev['k']):.2f}): {verdict}.")
+    rel = g["Q_angle"][1:] / g["Q_angle"][0]
+    add("* **Hopper angle:** Q / Q(flat silo) = " + ", ".join(
+        f"{th:g} deg {r:.2f}" for th, r in zip(g["angles"][1:], rel, strict=True))
+        + " (paper: rises, about 1.33 at 60 deg); no kinematic model predicts Q.\n")
