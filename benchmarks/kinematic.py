@@ -13,7 +13,8 @@ error (max over the two heights of max|v - v_ref| / max v_ref; reference: the
 exact series for the silo, a much finer Richardson-extrapolated PDE run for
 the hoppers), granflow's own estimate, the best-of-N compute time on one core
 after JIT warm-up, and the time ratio to the cheapest peer run reaching the
-same error.  Peers, on the same problems: a textbook Crank-Nicolson (uniform
+requested accuracy (error <= max(true error, tol)) and, in brackets, the
+accuracy granflow delivered (error <= true error).  Peers, on the same problems: a textbook Crank-Nicolson (uniform
 grid and steps, no Rannacher start-up, scipy.linalg.solve_banded; mapped
 coordinates for hoppers) and py-pde (silo only; skipped with a message if
 not importable).  A work-precision PNG (wall time vs true error) is written
@@ -299,13 +300,19 @@ def main(argv=None) -> int:
                 pts.append((e, t))
                 ratios = []
                 for pk, ppts in peer_pts.items():
+                    # at the requested tol (error <= max(true, tol)), and at
+                    # granflow's delivered error (error <= true)
                     ok = [tp for ep, tp in ppts if ep <= max(e, tol)]
-                    ratios.append(f"{pk}: {min(ok) / t:.0f}x" if ok else f"{pk}: not reached")
+                    same = [tp for ep, tp in ppts if ep <= e]
+                    at_e = f"{min(same) / t:.0f}x" if same else "not reached"
+                    ratios.append(f"{pk}: {min(ok) / t:.0f}x ({at_e})" if ok
+                                  else f"{pk}: not reached")
                 rows.append((name, sol.method, tol, e, sol.error_estimate, t, "; ".join(ratios)))
             curves[(name, f"granflow {meth if meth != 'auto' else 'auto'}")] = pts
 
     hdr = (f"{'scene':9s} {'method':6s} {'tol':>7s} {'true err':>9s} {'estimate':>9s} "
-           f"{'time':>10s}  peers (time of cheapest peer run with error <= max(true, tol))")
+           f"{'time':>10s}  peers: time of the cheapest peer run with error <= max(true, tol) "
+           "(in brackets: with error <= true) over granflow's")
     print(hdr)
     print("-" * len(hdr))
     for name, m, tol, e, est, t, rat in rows:
