@@ -301,7 +301,7 @@ def _format_model(row: dict[str, Any]) -> str:
     lines.append("  parameters:")
     table = [("name", "units", "default", "allowed", "description")]
     for p in params:
-        default = "(from scene)" if p["default"] is None else repr(p["default"])
+        default = "(derived)" if p["default"] is None else repr(p["default"])
         table.append((p["name"], p["units"] or "-", default, p["allowed"], p["description"]))
     widths = [max(len(r[c]) for r in table) for c in range(4)]
     for r in table:

@@ -133,7 +133,7 @@ def test_models_lists_backend_parameters_units_and_provider(
     assert "geometries:  silo" in out
     assert f"provider:    test ({toy_only.__module__})" in out
     (b_row,) = [line for line in lines if line.strip().startswith("b ")]
-    assert b_row.split()[:3] == ["b", "m", "(from"]
+    assert b_row.split()[:3] == ["b", "m", "(derived)"]
     assert "float > 0 m" in b_row
 
 
