@@ -294,7 +294,9 @@ def ensemble_mean(field: xr.Dataset) -> xr.Dataset:
         A field without ``run``: ``v``, ``u`` the mean of the run values
         (runs with no samples in a cell are skipped), ``v_sem``, ``u_sem``
         their standard error ``std(ddof=1) / sqrt(n_runs)`` (NaN with one
-        run), ``count`` the total samples and ``n_runs`` the runs with data.
+        run), ``count`` the total samples, ``v_std``, ``u_std`` the pooled
+        per-sample spread (when the runs have ``v_std`` and ``count``) and
+        ``n_runs`` the runs with data.
         A field without ``run`` is returned unchanged.
     """
     require_kind(field, "field", "ensemble_mean()")
@@ -312,7 +314,16 @@ def ensemble_mean(field: xr.Dataset) -> xr.Dataset:
             sem = da.std("run", ddof=1, skipna=True) / np.sqrt(n_runs.where(n_runs > 0))
             out[f"{name}_sem"] = sem.assign_attrs(
                 units="m s-1", long_name=f"standard error over runs of {name}")
-    extra = {k: out[k] for k in ("v_sem", "u_sem") if k in out}
+        if "count" in field:
+            # pooled per-sample spread (weights: each run's degrees of freedom),
+            # so that v_std / sqrt(count) is the standard error of the pooled
+            # mean, as for a single run's field
+            dof = (field["count"] - 1).clip(min=0)
+            for name in ("v_std", "u_std"):
+                if name in field:
+                    var = (field[name] ** 2 * dof).sum("run", skipna=True) / dof.sum("run")
+                    out[name] = np.sqrt(var).assign_attrs(field[name].attrs)
+    extra = {k: out[k] for k in ("v_sem", "u_sem", "v_std", "u_std") if k in out}
     if "count" in field:
         extra["count"] = field["count"].sum("run").values
     extra["n_runs"] = n_runs.astype(np.int64).assign_attrs(units="1", long_name="runs with data")

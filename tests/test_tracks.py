@@ -119,6 +119,36 @@ def test_runs_give_per_run_values_mean_and_sem(scene):
     np.testing.assert_array_equal(ens["count"].values, f["count"].sum("run").values)
 
 
+def test_ensemble_of_noisy_stagnant_runs_is_accepted_with_pooled_spread(scene):
+    # three runs of a stagnant region: zero-mean speeds of spread 1e-3 m/s, 50
+    # samples per cell and run, so an ensemble cell mean scatters by about
+    # 1e-3 / sqrt(150) = 8e-5 m/s either side of zero; the ensemble must carry
+    # the pooled spread so the schema's 6-standard-error sign check applies
+    # (it used to reject a mean of -1.7e-5 m/s as "negative beyond round-off")
+    rng = np.random.default_rng(11)
+    xs = np.linspace(-0.1, 0.1, 4)
+    zs = np.linspace(0.0, 0.5, 3)
+    n = np.full((3, 3, 4), 50)
+    std = rng.uniform(0.8e-3, 1.2e-3, size=n.shape)
+    v = 0.01 + rng.normal(0.0, 1e-3 / np.sqrt(50), size=n.shape)
+    v[:, 0, 0] = [-2e-4, 1e-4, 5e-5]  # a stagnant cell: mean -1.7e-5 m/s
+    f = granflow.field_dataset(xs, zs, v, np.zeros_like(v), run=[0, 1, 2], scene=scene,
+                               v_std=std, u_std=std, count=n)
+    ens = gt.ensemble_mean(f)
+    assert ens["v"].values[0, 0] == pytest.approx(-1.6667e-5, rel=1e-3)
+    pooled = np.sqrt((std**2 * 49).sum(axis=0) / (3 * 49))
+    np.testing.assert_allclose(ens["v_std"].values, pooled, rtol=1e-12)
+    np.testing.assert_array_equal(ens["count"].values, 150)
+    # -6e-4 m/s in every run is within each run's 6 standard errors (about
+    # 8.5e-4) but not within the pooled ensemble's (about 4.9e-4): refused
+    std[:] = 1e-3
+    v[:, 0, 0] = -6e-4
+    bad = granflow.field_dataset(xs, zs, v, np.zeros_like(v), run=[0, 1, 2], scene=scene,
+                                 v_std=std, u_std=std, count=n)
+    with pytest.raises(granflow.SchemaError, match="negative"):
+        gt.ensemble_mean(bad)
+
+
 def test_field_provenance_and_errors(scene):
     tr = walks(scene, n=20, frames=10)
     f = gt.to_field(tr, cell=0.01)
