@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/nonlinear.py [--quick] [--out DIR]
+    python benchmarks/nonlinear.py [--quick] [--only {barenblatt,ratio}] [--out DIR]
 
 1. Against the Barenblatt solution (``Phi = s**n``, n = 0.5, 1, 2, 3): a wide
    silo (L = 0.4 m, walls far from the fronts), Q = 1e-4 m^2/s, b* = 1.3d
@@ -19,7 +19,10 @@ Usage::
 2. The cost ratio nonlinear / linear at equal tol on the paper's silo
    (L = 0.2 m, W = 16 mm, heights 9.1d and 29.1d, 201 abscissae): the
    nonlinear backend with several closures against the kinematic backend's
-   PDE path (the same numerics, linear) and its default (the exact series).
+   PDE path (the same numerics, linear; timed alternately with each
+   nonlinear case, so that a changing load affects both alike) and its
+   default (the exact series).  The JIT warm-up (compile or cache load) is
+   reported apart and is not in any timing.
 
 Prints two tables and writes ``nonlinear_work_precision.png`` to DIR
 (default ``benchmarks/out``).  Only the plugins' solver modules are imported.
@@ -68,6 +71,28 @@ def best_time(f, reps: int, min_total: float = 0.3) -> float:
         if time.perf_counter() - t_start > 20.0:
             break
     return best
+
+
+def paired_best(f, g, reps: int, min_total: float = 0.3) -> tuple[float, float]:
+    """Best wall times (s) of f() and g(), called alternately (side by side, so that a
+    changing load on a shared machine affects both alike)."""
+    f()
+    g()
+    bf = bg = math.inf
+    t_start = time.perf_counter()
+    n = 0
+    while n < reps or time.perf_counter() - t_start < min_total:
+        t = time.perf_counter()
+        f()
+        t1 = time.perf_counter()
+        g()
+        t2 = time.perf_counter()
+        bf = min(bf, t1 - t)
+        bg = min(bg, t2 - t1)
+        n += 1
+        if t2 - t_start > 20.0:
+            break
+    return bf, bg
 
 
 def rel_rows(a: np.ndarray, r: np.ndarray) -> float:
@@ -149,29 +174,38 @@ def part2(quick: bool) -> list[tuple]:
     tols = [1e-2, 1e-3, 1e-4] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
     rows = []
     print()
-    print("Paper's silo: cost ratio nonlinear / linear at equal tol (best-of times, one core)")
+    print("Paper's silo: cost ratio nonlinear / linear at equal tol (best-of times, one core;")
+    print("each nonlinear time measured alternately with the kinematic PDE path's)")
+    print(f"load average at the start: {os.getloadavg()[0]:.2f}")
     print(f"{'closure':<24} {'tol':>7} {'nl time':>10} {'kin pde':>10} {'ratio':>6} "
-          f"{'kin auto':>10} {'ratio':>7} {'nl est':>9} {'nl cells':>8}")
-    print("-" * 100)
+          f"{'kin auto':>10} {'ratio':>7} {'nl est':>9} {'nl cells':>8} {'levels':>8}")
+    print("-" * 109)
     kin = {}
     for tol in tols:
-        fk = lambda: solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol, method="pde")  # noqa: E731,B023
         fa = lambda: solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol)  # noqa: E731,B023
-        kin[tol] = (best_time(fk, 5), best_time(fa, 5))
+        kin[tol] = best_time(fa, 5)
     for name, phi, bs in closures:
         for tol in tols:
-            f = lambda: solve_nonlinear(L=L, W=W, Q=Q, b_star=bs, phi=phi, z=Z, x=X, tol=tol)  # noqa: E731,B023
+            def f(tol=tol, phi=phi, bs=bs):
+                return solve_nonlinear(L=L, W=W, Q=Q, b_star=bs, phi=phi, z=Z, x=X, tol=tol)
+
+            def fk(tol=tol):
+                return solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol, method="pde")
+
             try:
                 sol = f()
             except granflow.ToleranceError:
                 print(f"{name:<24} {tol:>7.0e}  ToleranceError")
                 continue
-            t = best_time(f, 3 if quick else 5)
-            tk, ta = kin[tol]
+            t, tk = paired_best(f, fk, 3 if quick else 5)
+            ta = kin[tol]
+            r = sol.resolution
+            lv = f"{r['levels'][0]}..{r['levels'][-1]}"
             print(f"{name:<24} {tol:>7.0e} {t * 1e3:>8.2f}ms {tk * 1e3:>8.2f}ms {t / tk:>6.1f} "
                   f"{ta * 1e3:>8.3f}ms {t / ta:>7.0f} {sol.error_estimate:>9.1e} "
-                  f"{sol.resolution['n_cells']:>8}")
+                  f"{r['n_cells']:>8} {lv:>8}")
             rows.append((name, tol, t, tk, ta))
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
     return rows
 
 
@@ -194,7 +228,8 @@ def plot(rows1, rows2, out: str) -> str | None:
     a1.set_ylabel("compute time (ms)")
     a1.set_title("Barenblatt, Phi = s**n")
     a1.grid(True, which="both", alpha=0.3)
-    a1.legend()
+    if rows1:
+        a1.legend()
     for name in dict.fromkeys(r[0] for r in rows2):
         pts = [(r[1], r[2] / r[3]) for r in rows2 if r[0] == name]
         tol, ratio = zip(*pts, strict=True)
@@ -206,7 +241,8 @@ def plot(rows1, rows2, out: str) -> str | None:
     a2.set_title("paper's silo: cost ratio at equal tol")
     a2.invert_xaxis()
     a2.grid(True, which="both", alpha=0.3)
-    a2.legend(fontsize=8)
+    if rows2:
+        a2.legend(fontsize=8)
     fig.tight_layout()
     os.makedirs(out, exist_ok=True)
     path = os.path.join(out, "nonlinear_work_precision.png")
@@ -218,15 +254,22 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer tolerances and repetitions")
     ap.add_argument("--out", default=os.path.join(HERE, "out"), help="directory of the PNG")
+    ap.add_argument("--only", choices=("barenblatt", "ratio"), default=None,
+                    help="run only part 1 (Barenblatt) or part 2 (cost ratio)")
     args = ap.parse_args(argv)
+    # compile time apart: every kernel of both backends once (numba caches them on
+    # disk, cache=True: a later run only loads them); the timings below exclude it
     t = time.perf_counter()
     solve_nonlinear(L=0.2, W=0.016, Q=Q, b_star=B, phi="rise_fall", z=[0.03], x=[0.0])
     solve_nonlinear(L=0.2, W=0.018, angle=45, Q=Q, b_star=B, phi="linear", z=[0.03], x=[0.0],
                     tol=1e-1)
     solve_nonlinear(L=0.2, W=0.016, Q=Q, b_star=B, phi="linear", z=[0.03], x=[0.0], tol=1e-1)
-    print(f"JIT warm-up (cache load or compile): {time.perf_counter() - t:.2f} s")
-    rows1 = part1(args.quick)
-    rows2 = part2(args.quick)
+    solve_kinematic(L=0.2, W=0.016, Q=Q, b=B, z=[0.03], x=[0.0], method="pde")
+    solve_kinematic(L=0.2, W=0.016, Q=Q, b=B, z=[0.03], x=[0.0])
+    print(f"JIT warm-up (cache load or compile, not in the timings): "
+          f"{time.perf_counter() - t:.2f} s")
+    rows1 = part1(args.quick) if args.only != "ratio" else []
+    rows2 = part2(args.quick) if args.only != "barenblatt" else []
     path = plot(rows1, rows2, args.out)
     if path:
         print(f"wrote {path}")

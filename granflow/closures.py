@@ -141,22 +141,59 @@ class Closure(abc.ABC):
         cache = self.__dict__.setdefault("_spec_cache", {})
         if (s_top, rtol) in cache:
             return cache[(s_top, rtol)]
-        for npts in (1025, 4097, 16385, 65537):
-            t = np.linspace(0.0, 1.0, npts)
-            s = s_top * t * t
-            phi = self(s)
-            x, c = _pchip(s, phi)
-            sm = 0.5 * (s[1:] + s[:-1])
-            err = float(np.max(np.abs(ppoly_eval(x, c, sm)[0] - self(sm))))
-            self.sample_error = err / max(float(np.max(phi)), 1e-300)
-            if self.sample_error <= rtol:
-                break
-        spec = (KERNEL_SAMPLED, np.array([s_top, npts - 1.0, 0.0, 0.0]), x, c,
-                _ppoly_integrals(x, c))
+        spec = self._hermite_spec(s_top, rtol) if self._exact_derivative else None
+        if spec is None:
+            for npts in (1025, 4097, 16385, 65537):
+                t = np.linspace(0.0, 1.0, npts)
+                s = s_top * t * t
+                phi = self(s)
+                x, c = _pchip(s, phi)
+                sm = 0.5 * (s[1:] + s[:-1])
+                err = float(np.max(np.abs(ppoly_eval(x, c, sm)[0] - self(sm))))
+                self.sample_error = err / max(float(np.max(phi)), 1e-300)
+                if self.sample_error <= rtol:
+                    break
+            spec = (KERNEL_SAMPLED, np.array([s_top, npts - 1.0, 0.0, 0.0]), x, c,
+                    _ppoly_integrals(x, c))
         if len(cache) > 8:
             cache.clear()
         cache[(s_top, rtol)] = spec
         return spec
+
+    #: whether :meth:`derivative` is exact (then :meth:`kernel_spec` samples a
+    #: cubic Hermite interpolant with exact slopes: fourth order, so far fewer
+    #: points, a table that stays in the processor's cache)
+    _exact_derivative: bool = False
+
+    def _hermite_spec(self, s_top: float, rtol: float):
+        """:meth:`kernel_spec` by cubic Hermite interpolation with exact slopes, or None.
+
+        None when a slope is not finite, an interpolated value is negative, or
+        65537 points do not reach ``rtol`` (the caller then uses PCHIP).
+        """
+        from granflow._numerics.ppoly import ppoly_eval
+
+        for npts in (1025, 4097, 16385, 65537):
+            t = np.linspace(0.0, 1.0, npts)
+            s = s_top * t * t
+            phi = self(s)
+            dphi = np.asarray(self.derivative(s), dtype=float)
+            if not np.all(np.isfinite(dphi)):
+                return None
+            x, c = _hermite(s, phi, dphi)
+            # checked at three points per interval (the error of a cubic Hermite
+            # peaks near the quarter points)
+            frac = np.array([0.25, 0.5, 0.75])[None, :]
+            sm = (s[:-1, None] + frac * np.diff(s)[:, None]).ravel()
+            got = ppoly_eval(x, c, sm)[0]
+            if np.any(got < 0):
+                return None
+            err = float(np.max(np.abs(got - self(sm)))) / max(float(np.max(phi)), 1e-300)
+            if err <= rtol:
+                self.sample_error = err
+                return (KERNEL_SAMPLED, np.array([s_top, npts - 1.0, 0.0, 0.0]), x, c,
+                        _ppoly_integrals(x, c))
+        return None
 
     @property
     def degenerate(self) -> bool:
@@ -177,6 +214,18 @@ class Closure(abc.ABC):
 
 _EMPTY1 = np.zeros(1)
 _EMPTY2 = np.zeros((4, 1))
+
+
+def _hermite(s: np.ndarray, f: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite through ``(s, f)`` with slopes ``d``, in SciPy's PPoly layout."""
+    h = np.diff(s)
+    delta = np.diff(f) / h
+    c = np.empty((4, h.size))
+    c[0] = (d[:-1] + d[1:] - 2.0 * delta) / (h * h)
+    c[1] = (3.0 * delta - 2.0 * d[:-1] - d[1:]) / h
+    c[2] = d[:-1]
+    c[3] = f[:-1]
+    return np.ascontiguousarray(s, dtype=float), c
 
 
 def _ppoly_integrals(x: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -233,6 +282,7 @@ class _RiseFall(Closure):
     r"""``Phi(s) = low + (peak - low) r^k exp(k (1 - r))``, ``r = s / s_peak``."""
 
     family = "rise_fall"
+    _exact_derivative = True
 
     def __init__(self, low: float = 1.0, peak: float = 3.4, s_peak: float = 2.0,
                  sharpness: float = 2.0) -> None:
@@ -251,7 +301,9 @@ class _RiseFall(Closure):
         k = self.sharpness
         with np.errstate(divide="ignore", invalid="ignore"):
             g = np.power(r, k - 1.0) * np.exp(k * (1.0 - r)) * (1.0 - r) * k / self.s_peak
-        return (self.peak - self.low) * np.where(r > 0, g, 0.0 if k >= 1 else np.inf)
+        # at s = 0: 0 for k > 1, k e^k / s_peak for k = 1, infinite for k < 1
+        at0 = 0.0 if k > 1 else (k * math.exp(k) / self.s_peak if k == 1 else np.inf)
+        return (self.peak - self.low) * np.where(r > 0, g, at0)
 
     def to_dict(self) -> dict[str, Any]:
         return {"family": "rise_fall", "params": {"low": self.low, "peak": self.peak,

@@ -39,9 +39,9 @@ import math
 import numba
 import numpy as np
 
-from granflow._numerics._kernels import _width, thomas2
+from granflow._numerics._kernels import _width, postprocess, row_widths, step_plan, thomas2
 
-__all__ = ["faces", "march_nl", "phi_eval"]
+__all__ = ["distinct_positive", "faces", "level_nl", "march_nl", "phi_eval", "phi_point"]
 
 
 @numba.njit(cache=True)
@@ -371,3 +371,132 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
         if out_at[k] >= 0:
             out[out_at[k], :] = phi
     return out, 0, stats
+
+
+@numba.njit(cache=True)
+def phi_point(code, p, xb, cb, s):  # pragma: no cover - compiled
+    """``Phi(s)`` at one ``s >= 0`` (the same closure forms as :func:`faces`)."""
+    if code == 0:
+        return p[0]
+    if code == 1:
+        en = p[1]
+        if en == 0.0:
+            return p[0]
+        if s <= 0.0:
+            return 0.0
+        if en == 1.0:
+            return p[0] * s
+        if en == 2.0:
+            return p[0] * s * s
+        return p[0] * math.exp(en * math.log(s))
+    m = cb.shape[1]
+    if s <= xb[0]:
+        return cb[3, 0]
+    if s >= xb[m]:
+        i = m - 1
+        t = xb[m] - xb[i]
+    else:
+        if code == 4:
+            i = int(math.sqrt(s / p[0]) * p[1])
+            if i > m - 1:
+                i = m - 1
+            while i > 0 and xb[i] > s:
+                i -= 1
+            while i < m - 1 and xb[i + 1] <= s:
+                i += 1
+        else:
+            lo_i = 0
+            hi_i = m
+            while hi_i - lo_i > 1:
+                mid = (lo_i + hi_i) >> 1
+                if xb[mid] <= s:
+                    lo_i = mid
+                else:
+                    hi_i = mid
+            i = lo_i
+        t = s - xb[i]
+    return ((cb[0, i] * t + cb[1, i]) * t + cb[2, i]) * t + cb[3, i]
+
+
+@numba.njit(cache=True)
+def distinct_positive(z):  # pragma: no cover
+    """True if the sorted heights z are all > 0 and strictly increasing."""
+    if z.shape[0] == 0 or not z[0] > 0.0:
+        return False
+    for i in range(1, z.shape[0]):
+        if not z[i] > z[i - 1]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def level_nl(zpos, zabs, level, r0, zs, kappa, n_be, eta, phi0, kind, bstar, vstar, L, W,
+             cot, zt, code, p, xb, cb, gb, epsQ, maxit, max_split, symmetric, eta_f, w,
+             start, w2, Q, xq, psi, v, u):  # pragma: no cover
+    """One whole resolution level in one compiled call (heights distinct, > 0).
+
+    ``zpos``: the heights above the start (m, sorted, distinct, > 0), ``zabs``
+    the same heights above the orifice (the channel widths).  The step plan
+    (:func:`granflow._numerics._kernels.step_plan`, Rannacher sub-steps at the
+    start and above a hopper's kink), :func:`march_nl`, the mirrored
+    full-channel nodes of a symmetric scene, ``b = b* Phi(v/v*)`` at the nodes
+    and :func:`granflow._numerics._kernels.postprocess` into ``psi, v, u``.
+
+    Returns ``(n_steps, status, stats, dip)``: ``status`` and ``stats`` as
+    :func:`march_nl` (nothing is written unless ``status == 0``); ``dip`` the
+    largest nodal dip of psi as a relative error of v (``-mind / (h_min Lz) /
+    max v``, 0 where none).
+    """
+    zsteps, be, out_at = step_plan(zpos, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
+                                   n_be)
+    nz = zpos.shape[0]
+    sol, status, stats = march_nl(eta, phi0, zsteps, be, out_at, nz, kind, bstar, vstar, L,
+                                  W, cot, zt, code, p, xb, cb, gb, epsQ, maxit, max_split)
+    ns = zsteps.shape[0] - 1
+    if status != 0:
+        return ns, status, stats, 0.0
+    m = eta.shape[0]
+    if symmetric:
+        nf = 2 * m - 1
+        phi_f = np.empty((nz, nf))
+        for r in range(nz):
+            for j in range(m):
+                phi_f[r, m - 1 + j] = sol[r, j]
+            for j in range(1, m):
+                phi_f[r, m - 1 - j] = -sol[r, j]
+    else:
+        nf = m
+        phi_f = sol
+    Lz, dLz = row_widths(zabs, kind, L, W, cot, zt)
+    bn = np.empty((nz, nf))
+    for r in range(nz):
+        isc = 1.0 / (Lz[r] * vstar)
+        for j in range(nf):
+            acc = 0.0
+            for k in range(5):
+                acc += w[j, k] * phi_f[r, start[j] + k]
+            s = acc * isc if acc > 0.0 else 0.0
+            P = phi_point(code, p, xb, cb, s)
+            if not (P >= 0.0 and P < math.inf):
+                stats[2] = s
+                stats[3] = P
+                return ns, 2, stats, 0.0
+            bn[r, j] = bstar * P
+    _, mind = postprocess(eta_f, phi_f, w, start, w2, Lz, dLz, bn, Q, xq, psi, v, u)
+    hmin = math.inf
+    for j in range(m - 1):
+        h = eta[j + 1] - eta[j]
+        if h < hmin:
+            hmin = h
+    dip = 0.0
+    for r in range(nz):
+        vmax = 0.0
+        for i in range(xq.shape[0]):
+            a = v[r, i]
+            if a == a and a > vmax:
+                vmax = a
+        if vmax > 0.0 and mind[r] < 0.0:
+            d = -mind[r] / (hmin * Lz[r]) / vmax
+            if d > dip:
+                dip = d
+    return ns, 0, stats, dip

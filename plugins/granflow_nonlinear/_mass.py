@@ -34,12 +34,13 @@ reports a front reaching a wall, and the caller falls back to the grid in
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["MassLevel", "grading_exponent", "mass_level", "mass_output", "plan_mass",
-           "richardson", "slopes", "start_nodes"]
+           "richardson", "slopes", "speed", "start_nodes"]
 
 
 def grading_exponent(n: float) -> float | None:
@@ -144,6 +145,13 @@ def slopes(X: np.ndarray, h: float) -> np.ndarray:
     ``(1 - sigma)**e`` (``e = k n/(n+1) - 1 >= 1`` for n > 1): there the
     slope error relative to ``X_sigma`` is ``O(h**(4 - e))``.
     """
+    if X.ndim == 2 and X.shape[1] >= 5:
+        from granflow_nonlinear._mass_kernels import slopes_nb
+
+        Xc = np.ascontiguousarray(X, dtype=float)
+        D = np.empty_like(Xc)
+        slopes_nb(Xc, float(h), D)
+        return D
     D = np.empty_like(X)
     D[..., 2:-2] = (X[..., :-4] - 8.0 * X[..., 1:-3] + 8.0 * X[..., 3:-1] - X[..., 4:]) / 12.0
     a = X[..., :5]
@@ -207,6 +215,24 @@ def mass_output(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray,
     return psi, v, u
 
 
+def speed(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray) -> np.ndarray:
+    """``v`` at the abscissae ``x`` from nodal ``X``, ``X_sigma`` (compiled ``mass_output``
+    without psi and u)."""
+    from scipy.special import beta
+
+    from granflow_nonlinear._mass_kernels import mass_speed
+
+    X = np.ascontiguousarray(X)
+    D = np.ascontiguousarray(D)
+    x = np.ascontiguousarray(x, dtype=float)
+    N = X.shape[1] - 1
+    v = np.empty((X.shape[0], x.size))
+    sc = np.empty((3, x.size))
+    mass_speed(X, D, 2.0 / N, float(k), float(2.0 ** (2.0 * k - 2.0) * beta(k, k)), float(Q),
+               x, v, sc[0], sc[1], sc[2])
+    return v
+
+
 def front_term(X: np.ndarray, D: np.ndarray, dX: np.ndarray, k: float, Q: float,
                vmax: np.ndarray) -> float:
     """Largest ``v`` within ``dX`` (m) of either front, relative to max v (per row, max).
@@ -218,7 +244,7 @@ def front_term(X: np.ndarray, D: np.ndarray, dX: np.ndarray, k: float, Q: float,
     out = 0.0
     for r in range(X.shape[0]):
         xs = np.array([X[r, 0] + dX[r, 0], X[r, -1] - dX[r, 1]])
-        _, v, _ = mass_output(X[r:r + 1], D[r:r + 1], k, Q, xs, 0.0, 1.0, None, False)
+        v = speed(X[r:r + 1], D[r:r + 1], k, Q, xs)
         out = max(out, float(np.max(v)) / float(vmax[r]))
     return out
 
@@ -239,13 +265,21 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
     a front error ``e`` to about ``e**(1/n)`` in v).  The
     fronts' change relative to the half-width of the wet zone must also be
     <= ``tol/2`` (front positions within tol).  Accepted when the estimate is
-    <= ``tol/2``.  Returns a dict with ``failed`` (the caller raises) when
+    <= ``tol/2``.  Failing that, the newest extrapolation ``R_2s`` is accepted
+    by its observed order (:func:`_order_accept`) when three extrapolations
+    converge regularly, which saves the level ``4s``.  Returns a dict with
+    ``failed`` (the caller raises) when
     ``max_n`` cells are reached, with the estimate reached.
     """
+    # Newton tolerance on X (relative to L): v near a front moves by about
+    # (e / x_f)**min(1, 1/n) for a front error e, so 1e-3 tol in v needs
+    # e ~ (1e-3 tol)**max(1, n); a further 1e-2 for fronts far inside the walls
+    eps = max(1e-13, min(1e-9, 1e-2 * (1e-3 * tol) ** max(1.0, n)))
     levels: list[int] = []
     raws: list[np.ndarray] = []
     Rs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (X, D, v)
     ests: list[float] = []
+    ds: list[tuple[float, float]] = []  # (v, front) differences of successive R
     stats_tot = np.zeros(8)
     steps_tot = 0
     s = 1
@@ -258,7 +292,7 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
         lev, status, stats = mass_level(s, n0, k, L=L, W=W, xc=xc, Q=Q, b_star=b_star,
                                         v_star=v_star, c=c, n=n, z0=z0, psi0=psi0,
                                         zsteps=zsteps, be=be, out_at=out_at,
-                                        n_out=out_at.max() + 1, eps=1e-13, maxit=maxit,
+                                        n_out=out_at.max() + 1, eps=eps, maxit=maxit,
                                         max_split=max_split)
         if status == 3:
             return None
@@ -272,7 +306,7 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
             hc = 2.0 / (raws[-2].shape[1] - 1)
             XR = richardson(raws[-1], raws[-2])
             DR = slopes(XR, hc)
-            _, vR, _ = mass_output(XR, DR, k, Q, x, 0.0, 1.0, None, False)
+            vR = speed(XR, DR, k, Q, x)
             Rs.append((XR, DR, vR))
             if len(Rs) >= 2:
                 Xa, Da, va = Rs[-2]
@@ -287,11 +321,54 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
                 fe = float(np.max(np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
                                   / (0.5 * (Xa[:, [-1]] - Xa[:, [0]]))))
                 ests.append(max(est, fe))
+                ds.append((d, fe))
                 if est <= 0.5 * tol and fe <= 0.5 * tol:
                     psi, v, u = mass_output(Xa, Da, k, Q, x, b_star, v_star, closure)
                     return {"psi": psi, "v": v, "u": u, "est": est, "levels": levels,
-                            "n_cells": Xa.shape[1] - 1,
+                            "level": levels[-3], "n_cells": Xa.shape[1] - 1,
                             "n_steps": int(steps(levels[-3])[0].size - 1),
                             "front_term": ft, "front_estimate": fe, "stats": stats_tot, "X": Xa,
                             "n_steps_total": steps_tot}
+                got = _order_accept(ds, XR, DR, vR, Xa, k, Q, tol)
+                if got is not None:
+                    est2, ft2, fe2 = got
+                    psi, v, u = mass_output(XR, DR, k, Q, x, b_star, v_star, closure)
+                    return {"psi": psi, "v": v, "u": u, "est": est2, "levels": levels,
+                            "level": levels[-2], "n_cells": XR.shape[1] - 1,
+                            "n_steps": int(steps(levels[-2])[0].size - 1),
+                            "front_term": ft2, "front_estimate": fe2, "stats": stats_tot,
+                            "X": XR, "n_steps_total": steps_tot}
         s *= 2
+
+
+def _order_accept(ds, XR, DR, vR, Xa, k, Q, tol):
+    """Accept the newest extrapolation ``R_2s`` by its observed order, or None.
+
+    With three extrapolations whose two differences ``d_prev``, ``d`` (in v,
+    and in the front positions) shrink at an observed order
+    ``q = log2(d_prev / d) >= 1`` the error of ``R_2s`` is estimated as
+    ``d / (2**q - 1)`` with ``q`` capped at 2 (the extrapolated fronts
+    converge at order 2 to 4: the cap errs on the safe side), its front's
+    error likewise, doubled, through :func:`front_term`.  This saves the level
+    ``4s`` that the bound of :func:`plan_mass` needs; a less regular
+    convergence (q < 1 in v or in the fronts) falls back to that bound.
+    """
+    if len(ds) < 2:
+        return None
+    (dp, fp), (d, f) = ds[-2], ds[-1]
+    if not (d > 0.0 and dp > 0.0) or d > 0.5 * dp:
+        return None
+    if f > 0.0 and fp > 0.0 and f > 0.5 * fp:
+        return None
+    q = min(2.0, math.log2(dp / d))
+    if f > 0.0 and fp > 0.0:
+        q = min(q, math.log2(fp / f))
+    fac = 1.0 / (2.0 ** q - 1.0)
+    vmax = np.max(vR, axis=1)
+    dX = 2.0 * fac * np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
+    ft = front_term(XR, DR, dX, k, Q, vmax)
+    est = max(d * fac, ft)
+    fe = f * fac
+    if est <= 0.5 * tol and fe <= 0.5 * tol:
+        return est, ft, fe
+    return None

@@ -54,6 +54,8 @@ def _flux(wv, y, bstar, vstar, c, en, F, A):  # pragma: no cover - compiled
             P = c * s * s
         elif en == 3.0:
             P = c * s * s * s
+        elif en == 0.5:
+            P = c * math.sqrt(s)
         else:
             P = c * math.exp(en * math.log(s)) if s > 0.0 else 0.0
         F[j] = bstar * vstar * P * s / m1
@@ -95,6 +97,13 @@ def _step(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, epsX, maxit,
         stats[0] += 1.0
         if dmax <= epsX:
             break
+        if it == 0 and stats[4] > 0.0 and 4.0 * stats[4] * dmax * dmax <= epsX:
+            # quadratic convergence with the constant C = d1 / d0^2 measured on the
+            # last step that took two updates (stats[4]): the next update would be
+            # below epsX / 4, so this one is accepted without a second solve
+            break
+        if it == 1 and dprev > 0.0:
+            stats[4] = dmax / (dprev * dprev)
         if it >= 1 and dmax < 0.5 * dprev and dmax * dmax / dprev <= epsX:
             break
         dprev = dmax
@@ -122,7 +131,7 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
 
     Returns ``(out, status, stats)``: status 0 ok, 1 no convergence even with
     ``max_split`` sub-steps, 3 a front reached a wall; ``stats`` =
-    [Newton iterations, refined steps, (unused), (unused), (unused),
+    [Newton iterations, refined steps, (unused), (unused), Newton constant C,
     z at fault, dz at fault, max sub-steps].
     """
     N = X0.shape[0]
@@ -142,9 +151,11 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
     y = np.empty(N)
     X = X0.copy()
     prev = X0.copy()
+    prev2 = X0.copy()
     x1 = X0.copy()
     start = X0.copy()
     dzprev = 0.0
+    dzprev2 = 0.0
     K = zsteps.shape[0] - 1
     for k in range(K):
         z0 = zsteps[k]
@@ -157,7 +168,24 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
             status = 0
             for q in range(nsub):
                 h = dz / nsub
-                if nsub == 1 and dzprev > 0.0:
+                if nsub == 1 and dzprev > 0.0 and dzprev2 > 0.0 and not be[k]:
+                    # quadratic extrapolation through the last three states (after
+                    # two midpoint steps), as in the grid-in-x march
+                    t0 = -(dzprev + dzprev2)
+                    t1 = -dzprev
+                    l0 = (h - t1) * h / ((t0 - t1) * t0)
+                    l1 = (h - t0) * h / ((t1 - t0) * t1)
+                    l2 = 1.0 - l0 - l1
+                    for j in range(N):
+                        x1[j] = l0 * prev2[j] + l1 * prev[j] + l2 * X[j]
+                    ok = True
+                    for j in range(N - 1):
+                        if not x1[j + 1] > x1[j]:
+                            ok = False
+                    if not ok:
+                        for j in range(N):
+                            x1[j] = X[j]
+                elif nsub == 1 and dzprev > 0.0:
                     r = h / dzprev
                     for j in range(N):
                         x1[j] = X[j] + r * (X[j] - prev[j])
@@ -176,8 +204,11 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
                 if status != 0:
                     break
                 for j in range(N):
+                    prev2[j] = prev[j]
                     prev[j] = X[j]
                     X[j] = x1[j]
+                # a backward-Euler step does not continue a midpoint trajectory
+                dzprev2 = dzprev if not be[k] else 0.0
                 dzprev = h
             if status == 0:
                 break
@@ -189,6 +220,7 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
                 X[j] = start[j]
                 prev[j] = start[j]
             dzprev = 0.0
+            dzprev2 = 0.0
             nsub *= 2
             stats[1] += 1.0
         if nsub > stats[7]:
@@ -206,8 +238,8 @@ def invert_hermite(X, D, h, x, sig, Xs, Xss):  # pragma: no cover - compiled
     """Invert the cubic Hermite ``X(sigma)`` (nodes ``X``, slopes ``D``, spacing ``h``).
 
     For each abscissa ``x[i]`` strictly between the ends: ``sig[i]`` with
-    ``X(sig) = x[i]`` (bisection in the cell found by binary search; 52
-    halvings, to rounding), and ``Xs[i]``, ``Xss[i]`` the first and second
+    ``X(sig) = x[i]`` (safeguarded Newton in the cell found by binary search,
+    bisection as the fall-back, to rounding), and ``Xs[i]``, ``Xss[i]`` the first and second
     derivatives of the cubic there.  Outside: ``sig = -+1``, ``Xs = Xss = 0``.
     """
     N = X.shape[0] - 1
@@ -231,19 +263,73 @@ def invert_hermite(X, D, h, x, sig, Xs, Xss):  # pragma: no cover - compiled
         x1 = X[i + 1]
         d0 = D[i] * h
         d1 = D[i + 1] * h
+        # safeguarded Newton on the bracket [a, b] (H(a) < xq <= H(b)); bisection
+        # when a Newton step leaves it; stops at rounding (|step| or width ~1e-16)
         a = 0.0
         b = 1.0
-        for _ in range(52):
-            t = 0.5 * (a + b)
+        dx = x1 - x0
+        t = (xq - x0) / dx if dx > 0.0 else 0.5
+        if not (0.0 < t < 1.0):
+            t = 0.5
+        for _ in range(100):
             Ht = ((1 + 2 * t) * (1 - t) ** 2 * x0 + t * (1 - t) ** 2 * d0
                   + t * t * (3 - 2 * t) * x1 + t * t * (t - 1) * d1)
-            if Ht < xq:
+            f = Ht - xq
+            if f < 0.0:
                 a = t
             else:
                 b = t
-        t = 0.5 * (a + b)
+            if f == 0.0 or b - a <= 4e-16:
+                break
+            dH = ((6 * t * t - 6 * t) * x0 + (3 * t * t - 4 * t + 1) * d0
+                  + (6 * t - 6 * t * t) * x1 + (3 * t * t - 2 * t) * d1)
+            tn = t - f / dH if dH != 0.0 else 0.5 * (a + b)
+            if not (a < tn < b):
+                tn = 0.5 * (a + b)
+            if abs(tn - t) <= 2e-16:
+                t = tn
+                break
+            t = tn
         Xs[q] = ((6 * t * t - 6 * t) * x0 + (3 * t * t - 4 * t + 1) * d0
                  + (6 * t - 6 * t * t) * x1 + (3 * t * t - 2 * t) * d1) / h
         Xss[q] = ((12 * t - 6) * x0 + (6 * t - 4) * d0 + (6 - 12 * t) * x1
                   + (6 * t - 2) * d1) / (h * h)
         sig[q] = -1.0 + (i + t) * h
+
+
+@numba.njit(cache=True)
+def mass_speed(X, D, h, k, B, Q, x, v, sig, Xs, Xss):  # pragma: no cover - compiled
+    """``v = Psi'(sigma) / X_sigma`` (m/s) at the abscissae ``x`` (m), row by row.
+
+    ``X, D``: (rows, N+1) nodal abscissae and slopes ``X_sigma``; ``h`` the
+    sigma spacing; ``Psi' = (Q/2) (1 - sigma^2)^(k-1) / B``.  The same as
+    ``_mass.mass_output(..., closure=None, need_psi=False)`` in one call;
+    ``sig, Xs, Xss`` are (len(x),) scratch arrays.
+    """
+    for r in range(X.shape[0]):
+        invert_hermite(X[r], D[r], h, x, sig, Xs, Xss)
+        for i in range(x.shape[0]):
+            w = 1.0 - sig[i] * sig[i]
+            if w < 0.0:
+                w = 0.0
+            if Xs[i] > 0.0:
+                a = 0.5 * Q * w ** (k - 1.0) / B / Xs[i]
+                v[r, i] = a if a > 0.0 else 0.0
+            else:
+                v[r, i] = 0.0
+
+
+@numba.njit(cache=True)
+def slopes_nb(X, h, D):  # pragma: no cover - compiled
+    """``_mass.slopes`` (fourth-order ``X_sigma``) for a (rows, N+1) array into ``D``."""
+    n = X.shape[1]
+    for r in range(X.shape[0]):
+        x = X[r]
+        for j in range(2, n - 2):
+            D[r, j] = (x[j - 2] - 8.0 * x[j - 1] + 8.0 * x[j + 1] - x[j + 2]) / 12.0 / h
+        D[r, 0] = (-25 * x[0] + 48 * x[1] - 36 * x[2] + 16 * x[3] - 3 * x[4]) / 12.0 / h
+        D[r, 1] = (-3 * x[0] - 10 * x[1] + 18 * x[2] - 6 * x[3] + x[4]) / 12.0 / h
+        D[r, n - 1] = (25 * x[n - 1] - 48 * x[n - 2] + 36 * x[n - 3] - 16 * x[n - 4]
+                       + 3 * x[n - 5]) / 12.0 / h
+        D[r, n - 2] = (3 * x[n - 1] + 10 * x[n - 2] - 18 * x[n - 3] + 6 * x[n - 4]
+                       - x[n - 5]) / 12.0 / h

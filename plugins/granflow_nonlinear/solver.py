@@ -49,21 +49,38 @@ smooth closure that estimate is used only once two successive observed
 orders agree within 0.3 (strongly varying closures converge erratically on
 coarse levels, where a single observed order underestimated the error up
 to 3x).  Where the observed order is near 2 the extrapolation
-``v_s + (v_s - v_{s/2})/3`` is used with its own estimate, exactly as the
-kinematic backend does.  :class:`NonlinearToleranceError` is raised when
+``R_s = v_s + (v_s - v_{s/2})/3`` is used with its own estimate, as the
+kinematic backend does: from level 8, ``|R_s - R_{s/2}| / (2^q - 1)`` with
+``q`` the observed order of the extrapolations (clipped to [2, 3]), valid
+while the plain levels are second order (the last observed order >= 1.7,
+the last two within 2 +- 1/2); at level 4, where one plain ratio exists,
+only if it is within 2^(2 +- 0.3), with the lowest order ``q = 2`` (the
+extrapolations converge at order 3 on the paper's silo: the estimate is
+then 2x to 10x above the true error).  An undershoot of the extrapolated
+``v`` below 0 up to ``1e-3 tol`` (stagnant corners) is set to 0.
+:class:`NonlinearToleranceError` is raised when
 the observed convergence predicts that ``max_nx`` cannot reach ``tol`` (even
 at the best order the method allows: 3 for the extrapolated smooth case,
 ``min(1, 1/n)`` for fronts) or when the cap is reached.  Newton stops when
-its update is below ``_NEWTON_REL tol / cells`` of Q (so about
-``1e-2 tol`` in v), or after one update when the quadratic-convergence
+its update is below ``min(_NEWTON_REL tol / cells, 1e-6)`` of Q (so at most
+about ``1e-2 tol`` in v), or after one update when the quadratic-convergence
 constant measured on the previous steps predicts the next one below that;
 the predictor extrapolates the last three states (quadratic in z).
+
+Cost: one level (step plan, march, ``b = b* Phi`` at the nodes and the
+monotone Hermite output) is one compiled call
+(:func:`granflow_nonlinear._kernels.level_nl`) for distinct heights above
+the start; the closure is evaluated inside the kernel from its family code
+(constant, power, PCHIP table, or a sampled cubic: ``rise_fall`` as a
+cubic Hermite with its exact slopes, 1025 points for 1e-9; a plain callable
+as PCHIP, up to 65537 points, so it may be slower).
 
 Degenerate power closures ``Phi = c s**n`` in a silo (n a ratio of small
 integers, a start profile or an orifice of width W > 0) are solved instead in
 the mass coordinate, ``X(psi, z)``, where the fronts are fixed
 (:mod:`granflow_nonlinear._mass`), while both fronts stay inside the walls;
-when a front reaches a wall the grid in x takes over.  Cap: ``_MASS_MAX_N``
+when a front reaches a wall the grid in x takes over (level-1 cells
+``_N0``, or 8 for ``tol >= 5e-3`` as in the kinematic backend).  Cap: ``_MASS_MAX_N``
 = 4096 cells across the stream-function range; measured reachable tol for the
 Barenblatt benchmark (walls far; the max-norm error over all x): 1e-6 for
 n = 0.5 and 1, 1e-5 for n = 2, 3e-4 for n = 3 (the conditioning limit: a
@@ -98,13 +115,20 @@ _N0 = 16
 _R0 = 0.25
 #: the same for the mass coordinate (its space error dominates)
 _R0_MASS = 0.5
+#: level-1 cells of the mass coordinate (half range) for tol >= _LOOSE_TOL
+_N0_LOOSE = 8
+_LOOSE_TOL = 5e-3
 _N_BE = 4
 _SAFE = 0.5
 _MAX_NX = 16384
 _MAXIT = 60
 #: Newton tolerance on psi: _NEWTON_REL * tol / cells, Q (so about _NEWTON_REL * tol in v)
 _NEWTON_REL = 1e-2
+_NEWTON_CAP = 1e-6
 _MAX_SPLIT = 64
+#: largest undershoot below 0 of the extrapolated v (relative to max v per row,
+#: in units of tol) still accepted (and set to 0)
+_UNDERSHOOT = 1e-3
 #: cap on the cells (across the whole stream-function range) of the mass-coordinate path
 _MASS_MAX_N = 4096
 
@@ -288,26 +312,32 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
     nz = zreq.size
     zpos = zreq[zreq > z0] - z0
     zs, kappa = default_params(g)
+    eps = max(1e-14, min(_NEWTON_CAP, _NEWTON_REL * p.tol / (_N0 * level)))
+    if zpos.size == nz and K.distinct_positive(zpos):
+        # the usual case (distinct heights above the start): one compiled call
+        x = p.x
+        psi = np.empty((nz, x.size))
+        v = np.empty((nz, x.size))
+        u = np.empty((nz, x.size))
+        n_steps, status, stats, dip = K.level_nl(
+            zpos, zreq, level, _R0, zs, kappa, _N_BE, eta, phi0, 1 if g.kind == 1 else 0,
+            p.b_star, p.v_star, L, W, g.cot, g.zt, code, prm, xb, cb, gb, eps * Q, _MAXIT,
+            _MAX_SPLIT, g.symmetric, eta_f, w, st, w2, Q, x, psi, v, u)
+        _raise_status(p, status, stats, z0, level, eta.size - 1)
+        Lz = g.width(zreq)
+        return _Level(psi, v, u, -0.5 * Lz, 0.5 * Lz, int(eta.size - 1), int(n_steps),
+                      float(dip), stats)
     n_steps = 0
     stats = np.zeros(8)
     nrow = np.empty((nz, eta.size))
     if zpos.size:
         zsteps, be, out_at = make_steps(g, zpos, level, _R0, zs, kappa, _N_BE, kink_be=_N_BE)
         n_steps = zsteps.size - 1
-        eps = max(1e-14, min(1e-7, _NEWTON_REL * p.tol / (_N0 * level)))
         sol, status, stats = K.march_nl(eta, phi0, zsteps, be, out_at, zpos.size,
                                         1 if g.kind == 1 else 0, p.b_star, p.v_star, L, W,
                                         g.cot, g.zt, code, prm, xb, cb, gb, eps * Q, _MAXIT,
                                         _MAX_SPLIT)
-        if status == 2:
-            raise gx.ParameterError(
-                f"closure phi = {p.closure!r} returned {stats[3]!r} at s = v/v* = "
-                f"{stats[2]:.6g}; Phi must be finite and non-negative")
-        if status != 0:
-            raise NonlinearConvergenceError(
-                f"Newton iteration did not converge at z = {stats[5] + z0:.6g} m even "
-                f"with the step split into {_MAX_SPLIT} sub-steps of {stats[6]:.3g} m "
-                f"(level {level}, {eta.size - 1} cells); closure {p.closure!r}")
+        _raise_status(p, status, stats, z0, level, eta.size - 1)
         pos = np.searchsorted(zpos, zreq - z0)
         for i in range(nz):
             nrow[i] = phi0 if zreq[i] <= z0 else sol[pos[i]]
@@ -350,6 +380,20 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
         dip = np.where(vmax > 0, np.maximum(-mind, 0.0) / (hmin * Lz) / vmax, 0.0)
     return _Level(psi, v, u, -0.5 * Lz, 0.5 * Lz, int(eta.size - 1), int(n_steps),
                   float(np.max(dip[zreq > z0])) if np.any(zreq > z0) else 0.0, stats)
+
+
+def _raise_status(p: _Problem, status: int, stats: np.ndarray, z0: float, level: int,
+                  cells: int) -> None:
+    """The march's status as an exception (0: nothing)."""
+    if status == 2:
+        raise gx.ParameterError(
+            f"closure phi = {p.closure!r} returned {stats[3]!r} at s = v/v* = "
+            f"{stats[2]:.6g}; Phi must be finite and non-negative")
+    if status != 0:
+        raise NonlinearConvergenceError(
+            f"Newton iteration did not converge at z = {stats[5] + z0:.6g} m even "
+            f"with the step split into {_MAX_SPLIT} sub-steps of {stats[6]:.3g} m "
+            f"(level {level}, {cells} cells); closure {p.closure!r}")
 
 
 _CACHE: dict = {}
@@ -398,20 +442,28 @@ def _kernel_spec(closure: Closure, s_top: float):
 
 
 def _rel_diff(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> float:
-    with np.errstate(invalid="ignore"):
-        d = np.nanmax(np.abs(a[rows] - b[rows]), axis=1)
-        s = np.nanmax(np.abs(b[rows]), axis=1)
-    ok = np.isfinite(d) & (s > 0)
-    return float(np.max(d[ok] / s[ok])) if np.any(ok) else 0.0
+    """Max over the rows ``rows`` of ``max|a - b| / max|b|`` (NaNs ignored; compiled)."""
+    from granflow._numerics._kernels import rel_diff
+
+    if rows.all():
+        return float(rel_diff(a, b))
+    return float(rel_diff(np.ascontiguousarray(a[rows]), np.ascontiguousarray(b[rows])))
 
 
 def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
-    out = psi.copy()
-    for i in range(out.shape[0]):
-        ok = np.isfinite(out[i])
-        if ok.any():
-            out[i, ok] = np.clip(np.maximum.accumulate(out[i, ok]), -0.5 * Q, 0.5 * Q)
-    return out
+    """Running maximum along each row (NaNs kept), clipped to ``[-Q/2, Q/2]`` (compiled)."""
+    from granflow._numerics._kernels import monotone_rows
+
+    return monotone_rows(np.ascontiguousarray(psi), float(Q))
+
+
+def _undershoot(v: np.ndarray) -> float:
+    """Largest ``-min v / max v`` over the rows (0 if v >= 0)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lo = np.nanmin(v, axis=1)
+        hi = np.nanmax(v, axis=1)
+        r = np.where(hi > 0, -lo / hi, np.where(lo < 0, np.inf, 0.0))
+    return float(max(np.max(r), 0.0))
 
 
 def _front_order(closure: Closure) -> float:
@@ -443,6 +495,7 @@ def _plan(p: _Problem, g, spec):
     levels: list[int] = []
     dv: list[float] = []
     orders: list[float] = []
+    raw: list[float] = []  # unclipped observed orders
     R: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     dR: list[float] = []
     s = 1
@@ -456,8 +509,8 @@ def _plan(p: _Problem, g, spec):
             dv.append(_rel_diff(r.v, c.v, rows))
             if len(dv) >= 2 and dv[-1] > 0 and dv[-2] > 0:
                 # degenerate fronts: max-norm order about 1/n, observed down to 0.2
-                order = min(pmax, max(0.2 if pmax < 2.0 else 0.5,
-                                      math.log2(dv[-2] / dv[-1])))
+                raw.append(math.log2(dv[-2] / dv[-1]))
+                order = min(pmax, max(0.2 if pmax < 2.0 else 0.5, raw[-1]))
                 orders.append(order)
             elif pmax < 2.0:
                 order = pmax
@@ -469,13 +522,30 @@ def _plan(p: _Problem, g, spec):
             # nodal psi may dip where Phi vanishes; accept dips whose effect on
             # v is far below the tolerance (they are removed from the output)
             mono = r.min_delta <= 0.1 * p.tol
-            if pmax == 2.0 and len(dR) >= 2 and dR[-1] > 0 and dR[-2] > 0 and order >= 1.7:
+            estR = math.inf
+            # the extrapolation is valid while the plain levels are second order:
+            # the last observed order >= 1.7 and the last two within 2 +- 1/2 (as
+            # in the kinematic backend; measured: a 2.8 then 1.9 pair, b* << dx,
+            # gave an extrapolated estimate 3.5x below its error)
+            asym2 = len(raw) >= 2 and all(1.5 <= q <= 2.5 for q in raw[-2:])
+            if (pmax == 2.0 and len(dR) >= 2 and dR[-1] > 0 and dR[-2] > 0 and order >= 1.7
+                    and asym2):
                 qo = min(3.0, max(2.0, math.log2(dR[-2] / dR[-1])))
                 estR = dR[-1] / (2.0 ** qo - 1.0)
+            elif (pmax == 2.0 and len(dR) == 1 and dR[-1] > 0 and len(dv) == 2
+                  and dv[-1] > 0 and 1.7 <= math.log2(dv[-2] / dv[-1]) <= 2.3):
+                # level 4: the plain levels show their nominal order 2 (one ratio,
+                # within 2^(2 +- 0.3)); the extrapolation's single difference is
+                # taken at its lowest order, 2 (about 2x above its measured error,
+                # which converges at order 3)
+                qo = 2.0
+                estR = dR[-1] / 3.0
+            if estR <= _SAFE * p.tol and estR < est and mono:
                 Rp, Rv, Ru = R[-1]
-                with np.errstate(invalid="ignore"):
-                    ok = np.nanmin(Rv) >= -1e-13 * np.nanmax(Rv)
-                if mono and ok and estR <= _SAFE * p.tol and estR < est:
+                # an undershoot of the extrapolated v below 0 far below tol (the
+                # stagnant corners, where v ~ 1e-12 .. 1e-8 max v) is set to 0,
+                # which only reduces the error
+                if _undershoot(Rv) <= _UNDERSHOOT * p.tol:
                     Rv = np.where(Rv < 0, 0.0, Rv)
                     return r, _monotone_rows(Rp, p.Q), Rv, Ru, estR, True, qo, levels
             # a non-constant smooth closure's raw estimate needs the asymptotic
@@ -517,6 +587,16 @@ def _mass_grading(p: _Problem) -> float | None:
     return grading_exponent(float(d["params"]["n"]))
 
 
+def _mass_n0(tol: float) -> int:
+    """Level-1 cells (half of the stream-function range) of the mass-coordinate path.
+
+    ``_N0``, or ``_N0_LOOSE`` for ``tol >= _LOOSE_TOL``: the three levels its
+    error bound needs at least would otherwise all be far finer than tol asks
+    (as in the kinematic backend).
+    """
+    return _N0_LOOSE if tol >= _LOOSE_TOL else _N0
+
+
 def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable).
 
@@ -545,7 +625,8 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     res = plan_mass(L=p.L, W=p.W, xc=p.xc, Q=p.Q, b_star=p.b_star, v_star=p.v_star,
                     c=float(d["scale"]), n=float(d["n"]), k=k, z0=z0,
                     psi0=None if p.start is None else p.start[1], x=p.x, tol=p.tol,
-                    steps=steps, n0=_N0, max_n=max_n, maxit=_MAXIT, max_split=_MAX_SPLIT,
+                    steps=steps, n0=_mass_n0(p.tol), max_n=max_n, maxit=_MAXIT,
+                    max_split=_MAX_SPLIT,
                     closure=p.closure)
     if res is None:
         return None
@@ -586,14 +667,14 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
               "Newton-implicit midpoint rule with a Rannacher start, Richardson-extrapolated")
     resd = {"n_cells": int(res["n_cells"]), "n_steps": int(res["n_steps"]),
             "n_rannacher": _N_BE, "coordinate": "mass", "grading_k": k,
-            "level": res["levels"][-3], "levels": res["levels"], "extrapolated": True,
+            "level": res["level"], "levels": res["levels"], "extrapolated": True,
             "front_term": float(res["front_term"]),
             "front_error_estimate": float(res["front_estimate"]),
             "fronts": fronts.tolist(),
             "newton_iterations": int(st[0]), "n_steps_total": int(res["n_steps_total"]),
             "refined_steps": int(st[1]),
             "max_substeps": int(max(st[7], 1)), "closure": p.closure.to_dict(),
-            "r0": _R0_MASS, "n0": _N0, "symmetric": False}
+            "r0": _R0_MASS, "n0": _mass_n0(p.tol), "symmetric": False}
     if p.start is not None:
         resd["start_z0"] = p.start[0]
     return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),

@@ -340,3 +340,58 @@ def test_invalid_input(kw, match) -> None:
     args.update(kw)
     with pytest.raises(granflow.ParameterError, match=match):
         solve_nonlinear(**args)
+
+
+# ------------------------------------------------------------------ compiled paths
+@pytest.mark.parametrize("case", [dict(W=0.016), dict(W=0.018, angle=60.0),
+                                  dict(W=0.012, xc=0.03)])
+@pytest.mark.parametrize("phi", [C.rise_fall(), C.table([0, 1, 2, 4, 12], [1, 2.5, 3.4, 2.5, 1.5]),
+                                 _strong])
+def test_fused_level_equals_the_general_path(case, phi, monkeypatch) -> None:
+    """One compiled call per level (distinct heights) gives what the step-by-step path
+    gives: psi and v exactly, u to the closure's sampling accuracy (the kernel uses
+    the sampled interpolant, the general path the closure itself)."""
+    from granflow_nonlinear import _kernels as K
+
+    kw = dict(L=L, Q=Q, b_star=b, phi=phi, z=np.array([9.1 * d, 29.1 * d, 100 * d]), x=XP,
+              tol=1e-3, **case)
+    a = solve_nonlinear(**kw)
+    monkeypatch.setattr(K, "distinct_positive", lambda z: False)
+    g = solve_nonlinear(**kw)
+    assert np.array_equal(a.v, g.v, equal_nan=True)
+    assert np.array_equal(a.psi, g.psi, equal_nan=True)
+    # u = b* Phi(v/v*) v_x with the sampled Phi (PCHIP of a plain callable: its
+    # error between the samples exceeds the midpoint error it records)
+    assert np.nanmax(np.abs(a.u - g.u)) <= 1e-6 * np.nanmax(np.abs(g.u))
+    assert a.error_estimate == g.error_estimate
+
+
+@pytest.mark.parametrize("k", [1.0, 2.0, 3.5, 8.0])
+def test_rise_fall_kernel_spec_hermite(k) -> None:
+    """rise_fall is sampled as a cubic Hermite with its exact slopes: 1e-9 relative
+    with 1025 points, and the compiled Phi and its integral agree with the closure."""
+    from scipy.integrate import quad
+
+    from granflow_nonlinear._kernels import phi_eval
+
+    clo = C.rise_fall(sharpness=k)
+    spec = clo.kernel_spec(25.0)
+    assert spec[2].size == 1025 and clo.sample_error <= 1e-9
+    for s in (0.0, 1e-6, 0.37, 2.0, 7.7, 24.9):
+        P, G = phi_eval(*spec, s)
+        assert P == pytest.approx(float(clo(np.array([s]))[0]), rel=1e-8, abs=1e-12)
+        Gq = quad(lambda t: float(clo(np.array([t]))[0]), 0.0, s, limit=200)[0]
+        assert G == pytest.approx(Gq, rel=1e-8, abs=1e-12)
+    # the slope at s = 0 (finite for k = 1)
+    assert np.isfinite(clo.derivative(np.array([0.0]))[0])
+
+
+def test_mass_speed_equals_mass_output() -> None:
+    from granflow_nonlinear._mass import mass_output, slopes, speed
+
+    sig = np.linspace(-1.0, 1.0, 65)
+    X = np.array([0.05 * sig + 0.01 * np.sin(2.0 * sig), 0.03 * sig])
+    D = slopes(X, 2.0 / 64)
+    x = np.linspace(-0.07, 0.07, 301)
+    ref = mass_output(X, D, 3.0, Q, x, 0.0, 1.0, None, False)[1]
+    assert np.allclose(speed(X, D, 3.0, Q, x), ref, rtol=1e-12, atol=1e-15 * ref.max())
