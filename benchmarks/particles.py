@@ -132,8 +132,9 @@ def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
     L = scene.geometry.width
     if args.window == "band":
         scene = scene.replace(window=(-0.5 * L, 0.5 * L, 17 * 1.6 * d, 20 * 1.6 * d))
-    params = {"duration": args.duration, "warmup": args.warmup, "relax": args.relax,
-              "polydispersity": args.polydispersity}
+    params = {"duration": args.duration, "warmup": args.warmup, "relax": args.relax}
+    if args.polydispersity is not None:
+        params["polydispersity"] = args.polydispersity
     # compile (or load from the cache) outside the timing
     granflow.solve(scene, model="spot", duration=0.008, warmup=0.0, seed=1)
     t = time.perf_counter()
@@ -202,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=1.5, help="recorded s per run")
     ap.add_argument("--warmup", type=float, default=0.5, help="warm-up s per run")
-    ap.add_argument("--polydispersity", type=float, default=0.0)
+    ap.add_argument("--polydispersity", type=float, default=None,
+                    help="grain size spread p (default: the backend's default)")
     ap.add_argument("--relax", type=int, default=10)
     ap.add_argument("--blocks", type=int, default=5, help="time blocks per run (noise)")
     args = ap.parse_args(argv)

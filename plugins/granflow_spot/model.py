@@ -14,30 +14,42 @@ likewise; all displacements applied at once). Walls are hard: no move takes
 a grain centre closer than its radius to a wall. A spot is deleted when its
 centre is ``r_s`` above the highest grain.
 
-Grains are disks of diameter ``d`` by default. ``polydispersity = p > 0``
-draws each diameter uniformly in ``d (1 +- p)`` (the DEM convention, 0.1,
-frustrates crystallisation); the initial packing is then relaxed over the
-whole container until no pair overlaps by more than 0.1 %, and re-inserted
-grains are deposited as if they were all of the largest size (no overlap).
+Grains are polydisperse by default: ``polydispersity = p`` draws each diameter
+uniformly in ``d (1 +- p)``, default ``p = 0.2`` (``p = 0``: all of diameter
+``d``). Monodisperse 2-D disks crystallise under relaxation, which is why
+PHYSICS.md's DEM uses 0.9-1.1 d; here the default is the measured choice below.
+The initial packing of a polydisperse run is relaxed over the whole container
+until no pair overlaps by more than 0.1 %, and re-inserted grains are deposited
+with each pair's own contact distance (:func:`granflow_spot._deposit.deposit_sized`;
+depositing them as if all were of the largest size left gaps, so the free surface
+climbed, by about 2 d in 1 s of a 20 d silo, and reached the lid of a 75 d one).
+Every dataset holds each grain's ``diameter`` (m) along ``(run?, particle)``:
+judge an overlap against the pair's mean diameter.
 
-Mean flow with relaxation (measured; see ``tests/particles/test_spot.py``):
-block moves alone give the Kinematic Model's profile with the same ``b``
-(relative L2 0.036-0.038 at z = 20 d in a 30 d silo, 3 runs x 1.5 s, 3 seeds).
-With relaxation the profile there is flatter (L2 0.106-0.111 with
-``relax=10``; 0.12-0.15 in shorter runs and with ``relax=1``; centre about
-0.83-0.88 of the kinematic speed), and no single ``b`` fits it (best-fit ``b``
-1.2 d at z = 5 d rising to 1.65 d at 20 d, still L2 0.09-0.12 there):
-monodisperse disks crystallise in the fast centre under relaxation (bond order
-|psi_6| 0.77-0.88 against 0.4-0.6 with block moves), the packing is denser
-there (area fraction 0.84-0.87 against 0.71-0.79 at the sides), and relaxation
-gives back part of each block move (12 % of a spot's downward displacement
-with ``relax=10``, 31 % with ``relax=1``, measured on a relaxed packing), the
-likely mechanism being that it gives back more where the packing is denser, so
-each spot carries less flux in the centre. The spot's displacement kernel
-itself is not wider (lateral standard deviation 1.27 d against 1.26 d without
-relaxation). ``polydispersity = 0.2`` reduces the order (|psi_6| 0.5-0.65) and
-the error (L2 0.071-0.079 with ``relax=10``, 3 seeds) but leaves a centre
-deficit of about 9 %.
+Why ``p = 0.2`` (measured; see ``tests/particles/test_spot.py``). Mean flow at
+z = 20 d in a 30 d silo against the Kinematic Model with the same ``b``
+(relative L2, 3 runs x 1.5 s, seeds 2005, 1, 2): block moves alone
+(``relax=0``) 0.036-0.038; with the default ``relax=10``: ``p = 0`` 0.106,
+0.111; ``p = 0.1`` 0.087, 0.079, 0.085; ``p = 0.2`` 0.074, 0.072, 0.075
+(single runs 0.071-0.079, standard deviation 0.003). With relaxation
+monodisperse disks crystallise in the fast centre (bond order |psi_6|
+0.77-0.88 against 0.4-0.6 with block moves), pack denser there (0.84-0.87
+against 0.71-0.79 at the sides), and relaxation gives back more of each block
+move where the packing is denser (12 % of a spot's downward displacement with
+``relax=10``, 31 % with ``relax=1``), so the profile is flatter (centre 0.83-0.88
+of the kinematic speed; no single ``b`` fits it); ``p = 0.2`` reduces the order
+(|psi_6| 0.5-0.65, measured before the sized deposition) and leaves a centre
+deficit of about 9 % (centre 0.90-0.93 of the kinematic speed). Particle
+diffusion ``b_p / (w b)`` (``b_p = Var(dx) / (2 fall)`` in the plug of a 20 d silo
+at z = 40-60 d, grains falling about 9 d; per run of 0.5 s, standard deviation
+0.12-0.22): ``p = 0`` 0.53 +- 0.03 (21 runs), ``p = 0.1`` 0.37 +- 0.03 (18 runs),
+``p = 0.2`` 0.77 +- 0.05 (19 runs). Only ``p = 0.2`` meets both of the issue's criteria
+(L2 < 0.10; ``b_p / (w b)`` in [0.5, 2]) by more than two standard deviations.
+``b_p`` depends on how far the grains fall: over one frame (0.14 d) it is
+0.48-0.53 for every ``p`` (the block moves less what relaxation gives back);
+after 2-9 d it grows to 0.7-0.8 at ``p = 0.2`` (0.70 after 18 d) and falls to
+0.37 at ``p = 0.1``: relaxation correlates successive displacements, differently
+in differently ordered packings, and no diffusive plateau is reached within 9 d.
 
 Spots are simulated one after the other (their transit through the packing
 is instantaneous on the 8 ms frame scale). Independent runs can be simulated
@@ -88,6 +100,7 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow import particles as gp
+from granflow_spot._deposit import deposit_sized
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -134,8 +147,12 @@ class SpotModel(ModelBackend):
                       description="relaxation sweep after every relax-th spot step (0: none)"),
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
-        ParameterSpec(name="polydispersity", units="1", default=0.0, bounds=(0.0, 0.2),
-                      description="grain diameters uniform in d (1 +- polydispersity); 0: all d"),
+        ParameterSpec(name="polydispersity", units="1", default=0.2, bounds=(0.0, 0.2),
+                      description="grain diameters uniform in d (1 +- polydispersity); 0: all "
+                                  "d. Default 0.2: monodisperse 2-D disks crystallise under "
+                                  "relaxation (PHYSICS.md's DEM uses 0.9-1.1 d for the same "
+                                  "reason); 0.2 is the value that meets the mean-flow and "
+                                  "particle-diffusion criteria (see the backend docstring)"),
         *gp.recording_parameters(duration=0.1, warmup=0.02),
         gp.workers_parameter(),
     )
@@ -182,7 +199,7 @@ class SpotModel(ModelBackend):
     def solve(
         self, scene: Scene, /, *, b: float | None = None, w: float = 0.0024,
         r_s: float | None = None, dz_s: float | None = None, relax: int = 10,
-        alpha: float = 0.8, polydispersity: float = 0.0, frame_rate: float = 125.0,
+        alpha: float = 0.8, polydispersity: float = 0.2, frame_rate: float = 125.0,
         duration: float = 0.1, warmup: float = 0.02, runs: int = 1, seed: int | None = None,
         workers: int = 1,
     ) -> xr.Dataset:
@@ -209,7 +226,10 @@ class SpotModel(ModelBackend):
             Fraction of an overlap removed per sweep, in ``(0, 1]``; default 0.8.
         polydispersity : float
             Diameters uniform in ``d (1 +- polydispersity)``, in ``[0, 0.2]``;
-            default 0 (all grains of diameter ``d``).
+            default 0.2. Monodisperse disks (0) crystallise under relaxation and
+            flatten the mean flow (PHYSICS.md's DEM uses 0.9-1.1 d for the same
+            reason); 0.1 fixes the mean flow but lowers the particle diffusion to
+            ``b_p / (w b)`` about 0.37; 0.2 meets both (module docstring).
         frame_rate : float
             Frames per second (s-1); default 125 (the paper's camera).
         duration : float
@@ -235,7 +255,9 @@ class SpotModel(ModelBackend):
         -------
         xarray.Dataset
             Tracks (``x``, ``z`` in m; NaN outside the window) on dims
-            ``(run?, particle, time)``; ``time`` counts from the first frame (s).
+            ``(run?, particle, time)``; ``time`` counts from the first frame (s);
+            ``diameter`` (m) of each grain on ``(run?, particle)`` (NaN for an
+            identifier a run never had).
             Attributes: ``granflow_method``, ``granflow_error_estimate``
             (:func:`granflow.particles.velocity_error_estimate`), ``granflow_seed``
             and the resolved ``spot_*`` parameters and diagnostics.
@@ -271,6 +293,15 @@ class SpotModel(ModelBackend):
         else:
             ds = granflow.tracks_dataset(x, z, times, particle=ids, run=np.arange(cfg["runs"]),
                                          scene=scene)
+        # grain diameters along (run?, particle): NaN for an id that run never had
+        diam = np.full((cfg["runs"], ids.size), np.nan)
+        for r, g in enumerate(diags):
+            known = ids < g["diameter"].size
+            diam[r, known] = g["diameter"][ids[known]]
+        diam_dims = ("particle",) if cfg["runs"] == 1 else ("run", "particle")
+        ds["diameter"] = xr.DataArray(
+            diam[0] if cfg["runs"] == 1 else diam, dims=diam_dims,
+            attrs={"units": "m", "long_name": "grain diameter"})
         d = scene.grain_diameter
         error = gp.velocity_error_estimate(x, z, window, d)
         method = (f"spot, relaxation every {cfg['relax']} steps" if cfg["relax"] > 0
@@ -342,7 +373,7 @@ def _lowest_column(
 
 def _reinsert(
     px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
-    rng: np.random.Generator, lid: float,
+    rng: np.random.Generator, lid: float, rad: np.ndarray | None = None, r0: float = 0.0,
 ) -> tuple[float, float]:
     """Where a grain that left through the orifice is re-inserted: at rest under the lid.
 
@@ -359,13 +390,22 @@ def _reinsert(
     is scanned (drops every d/4, the lowest kept). A grain is never placed outside
     the container: if no drop comes to rest under the lid, the container is full and
     a :class:`granflow.ConvergenceError` is raised.
+
+    With ``rad`` (polydisperse grains) the grain, of radius ``r0``, is deposited with
+    each pair's own contact distance (:func:`granflow_spot._deposit.deposit_sized`);
+    without, every grain is a disk of diameter ``d``.
     """
-    x_new, z_new = gp.deposit(px, pz, alive, container, d, rng,
-                              x0=_lowest_column(px, pz, alive, container, d, rng))
+    if rad is None:
+        def drop(x0: float | None = None) -> tuple[float, float]:
+            return gp.deposit(px, pz, alive, container, d, rng, x0=x0)
+    else:
+        def drop(x0: float | None = None) -> tuple[float, float]:
+            return deposit_sized(px, pz, rad, alive, container, r0, d, rng, x0=x0)
+    x_new, z_new = drop(_lowest_column(px, pz, alive, container, d, rng))
     for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
         if z_new <= lid:
             return x_new, z_new
-        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng)
+        x_try, z_try = drop()
         if z_try < z_new:
             x_new, z_new = x_try, z_try
     if z_new <= lid:
@@ -377,7 +417,7 @@ def _reinsert(
     lo, hi = float(lo), float(hi)
     n_drop = max(int(math.ceil((hi - lo) / (0.25 * d))), 1) + 1
     for x0 in np.linspace(lo, hi, n_drop):
-        x_try, z_try = gp.deposit(px, pz, alive, container, d, rng, x0=float(x0))
+        x_try, z_try = drop(float(x0))
         if z_try < z_new:
             x_new, z_new = x_try, z_try
             if z_new <= lid:
@@ -413,7 +453,8 @@ def _unjam(
                               0.0, big, -1.0, exitq, 0, scratch, buf_idx, buf_dx, buf_dz, mark)
         if n_exit:
             for i in exitq[:n_exit]:
-                px[i], pz[i] = _reinsert(px, pz, alive, container, d_contact, rng, lid)
+                px[i], pz[i] = _reinsert(px, pz, alive, container, d_contact, rng, lid, rad,
+                                         float(rad[i]))
                 alive[i] = True
             K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
 
@@ -441,8 +482,12 @@ def _simulate(
         rad = 0.5 * d * (1.0 + poly * (2.0 * rng.random(n) - 1.0))
     else:
         rad = np.full(n, 0.5 * d)
-    # deposition treats every grain as the largest one (conservative: no overlap)
+    # diameter of every trajectory id (a re-inserted grain keeps its size, gets a new id)
+    diam_of_id = [2.0 * rad]
+    # polydisperse grains are deposited with each pair's own contact distance
+    # (_deposit.deposit_sized); the lid keeps the largest grain inside
     d_contact = 2.0 * float(np.max(rad))
+    sized = rad if poly > 0.0 else None
     geo = container.array
     # cell list: square cells of side 1.25 d (>= the largest contact distance, 1.2 d at
     # polydispersity 0.2, so a 3x3 block holds every contact; a little above d is also
@@ -488,12 +533,14 @@ def _simulate(
                                  stats, buf_idx, buf_dx, buf_dz, mark)
             if n_exit:
                 for i in exitq[:n_exit]:
-                    x_new, z_new = _reinsert(px, pz, alive, container, d_contact, rng, lid)
+                    x_new, z_new = _reinsert(px, pz, alive, container, d, rng, lid,
+                                             sized, float(rad[i]))
                     px[i] = x_new
                     pz[i] = z_new
                     alive[i] = True
                     tid[i] = next_id
                     next_id += 1
+                diam_of_id.append(2.0 * rad[exitq[:n_exit]])
                 K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
             if stats[4] > 64 and stats[2] <= 0.0:
                 msg = "model 'spot': no grain moved (is the orifice blocked?)"
@@ -528,5 +575,5 @@ def _simulate(
     over = float(K.max_overlap(px, pz, rad, alive, grid, head, nxt))
     diag = {"phi": phi, "phi_initial": phi_initial, "J": J, "tau": tau, "moves": stats[0],
             "relaxations": stats[1], "flux_check": flux_check,
-            "max_overlap": max(over, 0.0) / d}
+            "max_overlap": max(over, 0.0) / d, "diameter": np.concatenate(diam_of_id)}
     return rec, diag

@@ -131,40 +131,118 @@ def test_result_is_a_valid_tracks_dataset_with_provenance(relaxed_run) -> None:
     assert granflow.Scene.from_attrs(ds.attrs) == scene
 
 
+def _worst_relative_overlap(x: np.ndarray, z: np.ndarray, diam: np.ndarray) -> float:
+    """Largest overlap of any pair in any frame, relative to the pair's mean diameter."""
+    seen = np.isfinite(x)
+    worst = 0.0
+    reach = float(np.nanmax(diam))
+    for k in range(x.shape[1]):
+        p = np.c_[x[seen[:, k], k], z[seen[:, k], k]]
+        dk = diam[seen[:, k]]
+        pairs = cKDTree(p).query_pairs(reach, output_type="ndarray")
+        if pairs.size:
+            r = np.hypot(*(p[pairs[:, 0]] - p[pairs[:, 1]]).T)
+            contact = 0.5 * (dk[pairs[:, 0]] + dk[pairs[:, 1]])
+            worst = max(worst, float(np.max((contact - r) / contact)))
+    return worst
+
+
 def test_grain_number_conserved_inside_walls_no_overlap_after_relaxation(relaxed_run) -> None:
+    # default grains (diameters uniform in 0.8-1.2 d), relax=1: an overlap is judged
+    # against the pair's mean diameter (the dataset's ``diameter``)
     scene, ds = relaxed_run
     x = ds["x"].values
     z = ds["z"].values
+    diam = ds["diameter"].values
     seen = np.isfinite(x)
+    assert np.all(np.isfinite(diam))  # one run: every identifier has its diameter
+    assert 0.8 * D - 1e-12 <= diam.min() and diam.max() <= 1.2 * D + 1e-12
+    assert diam.std() > 0.05 * D  # polydisperse by default
     counts = seen.sum(axis=0)  # window = whole container: every grain, every frame
     assert np.all(counts == counts[0])
     assert np.all(scene.geometry.contains(x[seen], z[seen]))
-    worst = 0.0
-    for k in range(x.shape[1]):
-        p = np.c_[x[seen[:, k], k], z[seen[:, k], k]]
-        pairs = cKDTree(p).query_pairs(D, output_type="ndarray")
-        if pairs.size:
-            r = np.hypot(*(p[pairs[:, 0]] - p[pairs[:, 1]]).T)
-            worst = max(worst, float(np.max(D - r)))
-    assert worst < 0.01 * D
+    assert _worst_relative_overlap(x, z, diam) < 0.01
+    assert ds.attrs["spot_max_overlap"] < 0.01
+
+
+def test_monodisperse_grains_conserved_without_overlap() -> None:
+    # polydispersity=0 (all diameters d), relax=1
+    scene = _silo(20 * D, 30 * D)
+    ds = granflow.solve(scene, model="spot", duration=0.04, warmup=0.01, relax=1, seed=12,
+                        polydispersity=0.0)
+    x = ds["x"].values
+    z = ds["z"].values
+    assert np.all(ds["diameter"].values == D)
+    seen = np.isfinite(x)
+    counts = seen.sum(axis=0)
+    assert np.all(counts == counts[0])
+    assert np.all(scene.geometry.contains(x[seen], z[seen]))
+    assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
     assert ds.attrs["spot_max_overlap"] < 0.01
 
 
 def test_polydisperse_grains_stay_inside_without_overlap() -> None:
-    # diameters uniform in d (1 +- 0.2): the initial packing is unjammed, then relax=1;
+    # diameters uniform in d (1 +- 0.1): the initial packing is unjammed, then relax=1;
     # the kernel's own pair check uses each pair's contact distance rad_i + rad_j
     scene = _silo(20 * D, 30 * D)
     ds = granflow.solve(scene, model="spot", duration=0.04, warmup=0.01, relax=1, seed=12,
-                        polydispersity=0.2)
+                        polydispersity=0.1)
     x = ds["x"].values
     z = ds["z"].values
     seen = np.isfinite(x)
     counts = seen.sum(axis=0)
     assert np.all(counts == counts[0])
     assert np.all(scene.geometry.contains(x[seen], z[seen]))
+    assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
     assert ds.attrs["spot_max_overlap"] < 0.01
-    assert ds.attrs["spot_polydispersity"] == 0.2
+    assert ds.attrs["spot_polydispersity"] == 0.1
     assert 0.7 < ds.attrs["spot_packing_fraction"] < 0.87
+
+
+def test_polydisperse_reinsertion_keeps_the_free_surface_level() -> None:
+    # Re-inserted grains are deposited with each pair's own contact distance. When
+    # they were deposited as if all of the largest size (1.2 d), the free surface of
+    # this 75 d silo, filled to 73 d, climbed by about 2 d and reached the lid
+    # within 0.5 s (ConvergenceError). Measured with the sized deposition (seed 4):
+    # the top grain goes from 73.45 d to 73.33 d in 0.5 s (72.7 d after 1 s), the
+    # exit flux is 1.007 of the clock's. Bound: no climb beyond 0.5 d. (About 4 s.)
+    L = 20 * D
+    scene = _silo(L, 75 * D)
+    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=0.05, seed=4,
+                        frame_rate=10.0)
+    z = ds["z"].values
+    top0, top1 = np.nanmax(z[:, 0]), np.nanmax(z[:, -1])
+    assert top1 < top0 + 0.5 * D
+    assert 0.95 < ds.attrs["spot_flux_check"] < 1.05
+    assert _worst_relative_overlap(ds["x"].values[:, -1:], z[:, -1:],
+                                   ds["diameter"].values) < 0.06  # relax=10: up to ~5 %
+
+
+def test_sized_deposition_never_overlaps() -> None:
+    from granflow_spot._deposit import deposit_sized
+
+    scene = _silo(12 * D, 40 * D)
+    c = gp.Container.from_scene(scene)
+    rng = np.random.default_rng(3)
+    n = 250
+    x = np.zeros(n)
+    z = np.zeros(n)
+    rad = 0.5 * D * (1 + 0.2 * (2 * rng.random(n) - 1))
+    alive = np.zeros(n, bool)
+    for i in range(n):
+        x[i], z[i] = deposit_sized(x, z, rad, alive, c, float(rad[i]), D, rng)
+        alive[i] = True
+    p = np.c_[x, z]
+    pairs = cKDTree(p).query_pairs(1.2 * D, output_type="ndarray")
+    r = np.hypot(*(p[pairs[:, 0]] - p[pairs[:, 1]]).T)
+    contact = rad[pairs[:, 0]] + rad[pairs[:, 1]]
+    assert np.all(r >= contact * (1 - 1e-9))
+    assert np.all(c.inside(x, z, margin=0.0))
+    assert np.all(np.abs(x) <= 6 * D - rad + 1e-12)  # side walls, each grain's own radius
+    # a dense deposit: area fraction of the bottom 10 d (random deposition ~0.8)
+    below = z < 10 * D
+    phi = np.sum(np.pi * rad[below] ** 2) / (12 * D * 10 * D)
+    assert 0.72 < phi < 0.9
 
 
 def test_same_seed_same_result_different_seed_different_result() -> None:
@@ -206,56 +284,94 @@ def test_window_selects_grains_and_the_fill_stops_above_it() -> None:
 
 
 # -- physics ------------------------------------------------------------------------------
-def _particle_b(ds, region) -> tuple[float, float]:
-    """(b_p, distance fallen): Var(dx) / (2 <fall>) of whole-record displacements.
+def _particle_b_runs(ds, region) -> tuple[np.ndarray, float]:
+    """Per-run b_p = Var(dx) / (2 <fall>) of whole-record displacements (m), mean fall (m).
 
     Grains starting in ``region``, seen at both ends; the mean of each run is
-    subtracted (in a true plug the mean flow has no shear to remove), and the
-    variances of the runs are averaged.
+    subtracted (in a true plug the mean flow has no shear to remove).
     """
     x0, x1, z0, z1 = region
     x = ds["x"].values
     z = ds["z"].values
     if x.ndim == 2:
         x, z = x[None], z[None]
-    var, fall = [], []
+    b_p, fall = [], []
     for r in range(x.shape[0]):
         ok = np.isfinite(x[r, :, 0]) & np.isfinite(x[r, :, -1])
         ok &= (x[r, :, 0] > x0) & (x[r, :, 0] < x1) & (z[r, :, 0] > z0) & (z[r, :, 0] < z1)
         assert ok.sum() > 100
-        var.append(np.var(x[r, ok, -1] - x[r, ok, 0]))
-        fall.append(np.mean(z[r, ok, 0] - z[r, ok, -1]))
-    return float(np.mean(var) / (2 * np.mean(fall))), float(np.mean(fall))
+        f = float(np.mean(z[r, ok, 0] - z[r, ok, -1]))
+        b_p.append(np.var(x[r, ok, -1] - x[r, ok, 0]) / (2 * f))
+        fall.append(f)
+    return np.array(b_p), float(np.mean(fall))
+
+
+# Particle diffusion protocol: b_p = Var(dx) / (2 fall) in a true plug, a 20 d silo
+# at z = 40-60 d, where the lowest cosine mode of the mean flow has decayed by
+# exp(-b (2 pi / L)^2 z) < 0.01, so the mean lateral velocity u is zero and
+# PHYSICS.md's random displacement dx = dx' - u dt is the displacement itself (less
+# its run mean); runs of 0.5 s, grains fall about 9 d.
+#
+# Noise, measured (default relax=10): the run-to-run standard deviation of one
+# run's b_p / (w b) is 0.22 at polydispersity 0.2, the default (19 runs, seeds 4, 5,
+# 6 and 2006: mean 0.77, standard error 0.05; the distribution has a tail, two of
+# the 19 runs gave 1.2), 0.14 at 0.1 (18 runs: 0.37), 0.12 at 0 (21 runs: 0.53).
+# It does not shrink with the duration:
+# grains within one spot share its displacements, so the cross terms between spots
+# leave a run only about (14 d x 20 d) / (pi r_s^2) ~ 14 independent samples; only
+# more runs (or a larger plug) help. A faithful estimate therefore needs many runs.
+#
+# Expected value: b_p = w b holds for a point-like spot. For a spot of radius
+# r_s = 2.5 d with b = 1.3 d the spot wanders sqrt(4 b r_s) ~ 3.6 d sideways while
+# crossing a grain; an independent-passage Monte Carlo of block moves (numpy, 2e5
+# passages, same steps, buffer and width) gives 0.607 +- 0.003. Relaxation then
+# correlates a grain's successive displacements, differently in differently ordered
+# packings: over one frame (0.14 d of fall) b_p / (w b) is 0.48-0.53 for every
+# polydispersity; after 9 d it is 0.77 (p = 0.2, the default; 0.70 after 18 d, one
+# seed, 3 runs), 0.37 (p = 0.1), 0.53 (p = 0): no diffusive plateau within 9 d. At
+# p = 0 the issue's lower edge 0.5 is 1.1 standard errors below the 21-run mean
+# (0.53 +- 0.027): showing 0.53 > 0.5 at 2 standard errors would take about 70 runs;
+# at the default it is 5 standard errors below the 19-run mean.
+_DIFFUSION_SD_PER_RUN = 0.22
+
+
+def _diffusion_run(runs: int, seed: int):
+    L = 20 * D
+    scene = _silo(L, 75 * D, window=(-L / 2, L / 2, 35 * D, 70 * D))
+    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=0.05, seed=seed, runs=runs)
+    b_p, fall = _particle_b_runs(ds, (-7 * D, 7 * D, 40 * D, 60 * D))
+    assert fall > 5 * D
+    return b_p / (ds.attrs["spot_w"] * ds.attrs["spot_b"])
 
 
 def test_particle_diffusion_is_of_order_w_times_b() -> None:
-    # b_p = Var(dx) / (2 fall) in a true plug: a 20 d silo at z = 40-60 d, where
-    # the lowest cosine mode of the mean flow has decayed by
-    # exp(-b (2 pi / L)^2 z) < 0.01, so the mean lateral velocity u is zero and
-    # PHYSICS.md's random displacement dx = dx' - u dt is the displacement itself
-    # (less its run mean). Default parameters (relax=10), 3 runs x 0.5 s, grains
-    # fall about 9 d.
-    # Measured over 8 seeds: b_p / (w b) = 0.54, seed-to-seed standard deviation
-    # 0.10 (standard error of the mean 0.035). The scatter does not shrink with
-    # the duration: grains within one spot share its displacements, so a run holds
-    # only about (14 d x 20 d) / (pi r_s^2) ~ 14 independent samples.
-    # Expected value: b_p = w b holds for a point-like spot. For a spot of radius
-    # r_s = 2.5 d with b = 1.3 d, the spot wanders sqrt(4 b r_s) ~ 3.6 d sideways
-    # while crossing a grain, so the steps that move the grain are those that keep
-    # the spot over it: an independent-passage Monte Carlo (a point tracer, the
-    # same steps, buffer and 20 d width; numpy, 2e5 passages) gives 0.607 +- 0.003
-    # for block moves (0.63 without walls; 0.97, 0.87, 0.67, 0.55 at b = 0.05, 0.2,
-    # 1.0, 2.0 d); relaxation lowers it to about 0.54. So the value is the model's,
-    # not a measurement bias, and it sits only 0.4 standard deviations above the
-    # issue's lower edge 0.5: a single measurement falls below 0.5 for about a third
-    # of seeds. The bound tested is therefore the expectation less three standard
-    # deviations, 0.54 - 3 x 0.10 ~ 0.25, and the issue's upper edge 2. (About 16 s.)
-    L = 20 * D
-    scene = _silo(L, 75 * D, window=(-L / 2, L / 2, 35 * D, 70 * D))
-    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=0.05, seed=4, runs=3)
-    b_p, fall = _particle_b(ds, (-7 * D, 7 * D, 40 * D, 60 * D))
-    assert fall > 5 * D
-    assert 0.25 <= b_p / (ds.attrs["spot_w"] * ds.attrs["spot_b"]) <= 2.0
+    # Default model, 3 runs (about 15 s): a quick check. The estimate (mean of the
+    # runs) has the standard error 0.22 / sqrt(3) = 0.13 (measured 0.87, 0.76, 0.76
+    # for seeds 4, 5, 6), so it is tested for consistency with the issue's band
+    # [0.5, 2] at two standard errors: mean + 2 SE >= 0.5 and mean - 2 SE <= 2. The
+    # expected 0.77 is only 2.1 standard errors above 0.5, too close to assert the
+    # band itself from 3 runs; the slow test below shows the band with 10 runs.
+    ratio = _diffusion_run(3, 4)
+    se = _DIFFUSION_SD_PER_RUN / math.sqrt(ratio.size)
+    assert ratio.mean() + 2 * se >= 0.5
+    assert ratio.mean() - 2 * se <= 2.0
+
+
+@pytest.mark.slow
+def test_particle_diffusion_band_holds_beyond_two_standard_errors() -> None:
+    # Default model, 10 independent runs (about 60 s on one core). Standard error
+    # from the runs themselves (expected 0.22 / sqrt(10) = 0.07): the whole interval
+    # mean +- 2 SE must lie inside [0.5, 2], i.e. b_p / (w b) is shown to be in the
+    # band, not merely not excluded. Measured: 0.751 +- 0.083 (runs 0.51-1.23), so
+    # mean - 2 SE = 0.585. Seeds 4, 5, 6 (9 runs) gave 0.80 +- 0.06. With the
+    # expected 0.77 +- 0.07, another stream of runs (say after a change to the
+    # kernels) fails the lower check with a probability of about 3 %.
+    ratio = _diffusion_run(10, 2006)
+    mean = float(ratio.mean())
+    se = float(ratio.std(ddof=1)) / math.sqrt(ratio.size)
+    assert 0.03 < se < 0.15  # consistent with the calibrated run-to-run scatter
+    assert mean - 2 * se >= 0.5
+    assert mean + 2 * se <= 2.0
 
 
 def _kinematic_silo(x: np.ndarray, z: float, L: float, b: float) -> np.ndarray:
@@ -286,12 +402,16 @@ def _binned_speed(ds, z0: float, half: float, edges: np.ndarray) -> np.ndarray:
     return np.array([v[ok][idx == i].mean() for i in range(edges.size - 1)])
 
 
-def _mean_flow_error(duration: float, runs: int, n_bins: int, relax: int = 0,
-                     polydispersity: float = 0.0) -> float:
+def _mean_flow_error(duration: float, runs: int, n_bins: int, seed: int = 2005,
+                     **model) -> float:
+    """Relative L2 of the spot model's mean speed at z = 20 d against the kinematic one.
+
+    30 d silo, 0.1 s warm-up; ``model``: spot parameters (default: the default model).
+    """
     L = 30 * D
     scene = _silo(L, 80 * D, window=(-L / 2, L / 2, 0.0, 25 * D))
-    ds = granflow.solve(scene, model="spot", duration=duration, warmup=0.1, relax=relax,
-                        seed=2005, runs=runs, polydispersity=polydispersity)
+    ds = granflow.solve(scene, model="spot", duration=duration, warmup=0.1, seed=seed,
+                        runs=runs, **model)
     edges = np.linspace(-L / 2, L / 2, n_bins + 1)
     v = _binned_speed(ds, 20 * D, 2 * D, edges)
     vk = _kinematic_silo(0.5 * (edges[1:] + edges[:-1]), 20 * D, L, B)
@@ -299,42 +419,42 @@ def _mean_flow_error(duration: float, runs: int, n_bins: int, relax: int = 0,
 
 
 def test_mean_flow_matches_the_kinematic_model() -> None:
-    # Block moves only (relax=0, the simple spot model): the mean downward speed
-    # at z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo cosine series
-    # with the same b. Single 0.4 s runs gave relative L2 errors of 0.047-0.057
-    # over three seeds, of which the spot-count noise is about 0.04; with 3 runs
-    # x 1.5 s the noise is about 0.02 and seeds 2005, 1, 2 give 0.038, 0.036,
-    # 0.038, so the 0.10 bound tests the model, not the luck. (About 10 s on one
-    # core: not marked slow.)
+    # The default model (relax=10, diameters 0.8-1.2 d): the mean downward speed at
+    # z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo cosine series with
+    # the same b. One run of 1.5 s (about 10 s). Measured single runs (seeds 2005,
+    # 1, 2, three runs each): relative L2 0.071-0.079, mean 0.075, standard
+    # deviation 0.003, so the issue's bound 0.10 is 8 standard deviations away (the
+    # residual is the model's: a centre deficit of about 9 %; see the model's
+    # docstring). Monodisperse grains give 0.106-0.111 (3 runs), 0.1 gives 0.08-0.09.
+    assert _mean_flow_error(1.5, 1, 15) < 0.10
+
+
+@pytest.mark.slow
+def test_mean_flow_of_the_default_model_with_three_runs() -> None:
+    # As above with 3 runs x 1.5 s (about 30 s): measured 0.074, 0.072, 0.075 for
+    # seeds 2005, 1, 2 (standard deviation 0.002); bound 0.10, the issue's.
     assert _mean_flow_error(1.5, 3, 15) < 0.10
 
 
-@pytest.mark.slow
-def test_mean_flow_with_relaxation_is_flatter_but_close() -> None:
-    # A finding, not a target (about 25 s on one core): with relaxation the profile
-    # at z = 20 d is flatter than the kinematic one with the same b (relative L2
-    # 0.12-0.15 with relax=10 or 1; the centre runs at 0.83-0.88 of the kinematic
-    # speed). Not the kernel (its lateral spread is unchanged, 1.27 d against
-    # 1.26 d), not the walls (same centre deficit in a 67 d silo), not the clock
-    # (the flux is Q within 3-5 %): monodisperse disks crystallise in the fast
-    # centre under relaxation (|psi_6| 0.77-0.88 against 0.4-0.6 with block
-    # moves) and pack denser there (0.84-0.87 against 0.71-0.79 at the sides),
-    # where relaxation gives back more of each block move. Polydispersity 0.2
-    # lowers the error to 0.08-0.10 without removing it (see the model's
-    # docstring). The bound 0.25 guards against regressions.
-    assert _mean_flow_error(1.0, 2, 15, relax=10) < 0.25
+def test_mean_flow_of_block_moves_matches_the_kinematic_model() -> None:
+    # The simple spot model (relax=0, monodisperse): single 1.5 s runs give relative
+    # L2 0.041, 0.042, 0.044 (seed 2005, 3 runs); 3 runs x 1.5 s give 0.038, 0.036,
+    # 0.038 over seeds 2005, 1, 2; the spot-count noise is about 0.02-0.04 of it.
+    # Bound 0.10, the issue's. (About 3 s.)
+    assert _mean_flow_error(1.5, 1, 15, relax=0, polydispersity=0.0) < 0.10
 
 
 @pytest.mark.slow
-def test_mean_flow_with_relaxation_of_polydisperse_grains_matches_the_kinematic_model() -> None:
-    # Diameters uniform in 0.8-1.2 d (polydispersity 0.2, the largest allowed)
-    # frustrate the crystallisation that flattens the relaxed profile. With the
-    # default relax=10, 3 runs x 1.5 s: L2 = 0.079, 0.076, 0.071 for seeds 2005, 1,
-    # 2 (monodisperse: 0.106, 0.111); the seed-to-seed scatter is 0.004 and the
-    # spot-count noise in the L2 about 0.02 (block moves give 0.036-0.038 at the
-    # same statistics), so the issue's bound 0.10 holds by several times the
-    # scatter; a residual centre deficit of about 9 % remains. About 30 s on one core.
-    assert _mean_flow_error(1.5, 3, 15, relax=10, polydispersity=0.2) < 0.10
+def test_mean_flow_of_relaxed_monodisperse_grains_is_flatter_but_close() -> None:
+    # A finding, not a target (about 25 s on one core): with relaxation, equal disks
+    # give a profile at z = 20 d flatter than the kinematic one with the same b
+    # (relative L2 0.106-0.111 with relax=10, 3 runs x 1.5 s; 0.12-0.15 in shorter
+    # runs and with relax=1; centre at 0.83-0.88 of the kinematic speed): they
+    # crystallise in the fast centre (|psi_6| 0.77-0.88 against 0.4-0.6 with block
+    # moves) and pack denser there, where relaxation gives back more of each block
+    # move. Hence the default polydispersity. The bound 0.25 guards against
+    # regressions.
+    assert _mean_flow_error(1.0, 2, 15, relax=10, polydispersity=0.0) < 0.25
 
 
 # -- parameters ---------------------------------------------------------------------------
