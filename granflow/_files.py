@@ -28,11 +28,24 @@ def atomic_path(target: Path, suffix: str = "") -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        # mkstemp creates the file private (0600): give it the permissions a
+        # plain open() would (an existing target keeps its own)
+        os.chmod(tmp_path, _mode_for(target))
         os.replace(tmp_path, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
         raise
+
+
+def _mode_for(target: Path) -> int:
+    """Permission bits for ``target``: its current ones, else 0o666 less the umask."""
+    try:
+        return target.stat().st_mode & 0o7777
+    except FileNotFoundError:
+        mask = os.umask(0o022)  # read the umask (set back at once)
+        os.umask(mask)
+        return 0o666 & ~mask
 
 
 def atomic_write_bytes(target: Path, data: bytes) -> Path:

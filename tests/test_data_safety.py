@@ -416,3 +416,19 @@ def test_interrupted_sweep_keeps_earlier_results(monkeypatch: pytest.MonkeyPatch
         ds.close()
     for name, data in earlier.items():
         assert (store / name).read_bytes() == data, name
+
+
+def test_new_files_get_the_umask_permissions_and_old_ones_keep_theirs(tmp_path: Path) -> None:
+    from granflow._files import atomic_write_bytes
+
+    mask = os.umask(0o027)
+    try:
+        new = atomic_write_bytes(tmp_path / "new.bin", b"x")
+        assert new.stat().st_mode & 0o777 == 0o640  # as open() would give, not mkstemp's 0600
+    finally:
+        os.umask(mask)
+    old = tmp_path / "old.bin"
+    old.write_bytes(b"a")
+    old.chmod(0o604)
+    atomic_write_bytes(old, b"b")
+    assert old.read_bytes() == b"b" and old.stat().st_mode & 0o777 == 0o604
