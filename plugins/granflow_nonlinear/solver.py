@@ -481,6 +481,19 @@ def _front_order(closure: Closure) -> float:
     return min(1.0, 1.0 / max(n, 1e-3))
 
 
+_LAYER_CELLS = 8  # cells across the thinnest diffusive layer before a varying Phi's estimate is trusted
+
+
+def _thinnest_layer(p: _Problem, z0: float) -> tuple[float, float]:
+    """``(width, z)``: the thinnest diffusive layer ``sqrt(4 b* min Phi (z - z0))``
+    (m) at the lowest requested height z above the start, ``min Phi`` over the
+    speeds the flow can reach (``0 <= s <= L/W``)."""
+    z = float(p.z[p.z > z0].min())
+    smax = min(p.L / p.W, 1e3) if p.W > 0 else 1e3
+    phi_min = float(np.min(p.closure(np.linspace(0.0, smax, 257))))
+    return math.sqrt(4.0 * p.b_star * max(phi_min, 0.0) * (z - z0)), z
+
+
 def _plan(p: _Problem, g, spec):
     """Levels 1, 2, 4, ... until an estimate is <= tol/2; see the module docstring."""
     z0 = p.start[0] if p.start is not None else 0.0
@@ -498,6 +511,21 @@ def _plan(p: _Problem, g, spec):
     raw: list[float] = []  # unclipped observed orders
     R: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     dR: list[float] = []
+    # a varying smooth Phi converges erratically until its thinnest diffusive
+    # layer is resolved (measured: b* = 1e-3 d and Phi from 0.1 to 10 gave
+    # level differences falling at order 2 up to 2048 cells, then a jump 8x
+    # larger: an estimate 27x below the error, accepted at tol 3e-4); its
+    # estimates count only once that layer spans _LAYER_CELLS cells
+    guard = pmax == 2.0 and spec[0] != 0
+    layer: list[float] = []  # (layer width, grid extent there), computed when first needed
+
+    def resolved(r: _Level) -> bool:
+        if not guard:
+            return True
+        if not layer:
+            w, zl = _thinnest_layer(p, z0)
+            layer.extend((w, (0.5 if g.symmetric else 1.0) * float(g.width(zl))))
+        return layer[1] / r.n_cells <= layer[0] / _LAYER_CELLS
     s = 1
     while True:
         r = _run(p, g, spec, s)
@@ -540,7 +568,7 @@ def _plan(p: _Problem, g, spec):
                 # which converges at order 3)
                 qo = 2.0
                 estR = dR[-1] / 3.0
-            if estR <= _SAFE * p.tol and estR < est and mono:
+            if estR <= _SAFE * p.tol and estR < est and mono and resolved(r):
                 Rp, Rv, Ru = R[-1]
                 # an undershoot of the extrapolated v below 0 far below tol (the
                 # stagnant corners, where v ~ 1e-12 .. 1e-8 max v) is set to 0,
@@ -554,7 +582,7 @@ def _plan(p: _Problem, g, spec):
             # constant closure is the linear model: as in the kinematic backend
             settled = (pmax < 2.0 or spec[0] == 0
                        or (len(orders) >= 2 and abs(orders[-1] - orders[-2]) <= 0.3))
-            if mono and len(runs) >= 3 and settled and est <= _SAFE * p.tol:
+            if mono and len(runs) >= 3 and settled and est <= _SAFE * p.tol and resolved(r):
                 return r, _monotone_rows(r.psi, p.Q), r.v, r.u, est, False, order, levels
         if len(runs) >= 3 and est > 0:
             # optimistic: the best order the method allows (coarse levels are

@@ -395,3 +395,18 @@ def test_mass_speed_equals_mass_output() -> None:
     x = np.linspace(-0.07, 0.07, 301)
     ref = mass_output(X, D, 3.0, Q, x, 0.0, 1.0, None, False)[1]
     assert np.allclose(speed(X, D, 3.0, Q, x), ref, rtol=1e-12, atol=1e-15 * ref.max())
+
+
+def test_strongly_varying_phi_with_tiny_b_is_not_accepted_before_its_layers_resolve() -> None:
+    # b* = 1e-3 d with Phi from 0.1 to 10: the level differences fell at order 2
+    # up to 2048 cells, then jumped 8x once the thinnest diffusive layer
+    # (sqrt(4 b* 0.1 z1) = 0.18 mm, 3.7 cells at 2048) began to be resolved;
+    # the solver accepted there at tol 3e-4 with an estimate of 8e-5 and a true
+    # error of 2.2e-3.  Its estimate now counts only with 8 cells per layer.
+    kw = dict(L=L, W=0.016, Q=Q, b_star=1e-3 * d, phi=_strong, z=ZP, x=XP)
+    s = solve_nonlinear(tol=3e-3, **kw)
+    ref = solve_nonlinear(tol=1e-4, **kw)  # 16384 cells (the cap), estimate 2.6e-6
+    assert rel_rows(s.v, ref.v) <= 3e-3
+    assert s.error_estimate <= 3e-3
+    layer = math.sqrt(4 * 1e-3 * d * 0.1 * ZP[0])
+    assert (0.5 * L) / s.resolution["n_cells"] <= layer / 8
