@@ -222,6 +222,7 @@ def initial_packing(
 def deposit(
     x: np.ndarray, z: np.ndarray, alive: np.ndarray, container: Container, d: float,
     rng: np.random.Generator, *, max_iter: int = 64, x0: float | None = None,
+    radii: np.ndarray | None = None, radius: float | None = None,
 ) -> tuple[float, float]:
     """Where a grain dropped at a random ``x`` onto the free surface comes to rest.
 
@@ -230,7 +231,8 @@ def deposit(
     downhill, until it rests on two grains (one on each side) or against a
     side wall. Overlap-free; the deposited layer has an area fraction close to
     that of a random close packing of disks. Only grains within ``8 d`` of the
-    drop column are consulted.
+    drop column are consulted. Each contact uses the pair's own contact
+    distance, so polydisperse grains leave no gaps.
 
     Parameters
     ----------
@@ -238,19 +240,24 @@ def deposit(
         Current centres (m) and which grains are in the container.
     container : Container
     d : float
-        Grain diameter (m).
+        Grain diameter (m); the nominal one when ``radii`` are given.
     rng : numpy.random.Generator
     x0 : float, optional
         Where to drop the grain (m; clipped to the container at the free surface).
         Default: uniformly at random across the free surface (one draw from ``rng``).
+    radii : numpy.ndarray, optional
+        Radii (m) of the grains in place; default ``d/2`` each.
+    radius : float, optional
+        Radius (m) of the dropped grain; default ``d/2``.
 
     Returns
     -------
     (x, z) : tuple of float
         The resting position (m).
     """
+    r0 = 0.5 * d if radius is None else float(radius)
     zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
-    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
+    lo, hi = container.x_bounds(np.array(zmax), r0)
     lo, hi = float(lo), float(hi)
     if x0 is None:
         x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
@@ -259,12 +266,13 @@ def deposit(
     near = alive & (np.abs(x - x0) < 8.0 * d)
     X = x[near]
     Z = z[near]
-    d2 = d * d
+    C = r0 + (np.full(X.size, 0.5 * d) if radii is None else radii[near])  # contact distances
+    C2 = C * C
 
     def drop(xp: float, zp: float) -> tuple[float, int]:
-        dx2 = d2 - (X - xp) ** 2
+        dx2 = C2 - (X - xp) ** 2
         ok = (dx2 > 0.0) & (Z < zp)
-        floor = float(container.floor(np.array(xp), 0.5 * d))
+        floor = float(container.floor(np.array(xp), r0))
         if not np.any(ok):
             return floor, -1
         land = np.where(ok, Z + np.sqrt(np.maximum(dx2, 0.0)), -np.inf)
@@ -277,21 +285,27 @@ def deposit(
     for _ in range(max_iter):
         if j < 0:
             break
+        cj = float(C[j])
         s = math.copysign(1.0, px - X[j]) if px != X[j] else (1.0 if rng.random() < 0.5 else -1.0)
         phi0 = math.atan2(px - X[j], pz - Z[j])  # angle from the upward vertical
         phi_end = s * 0.5 * math.pi
         best = abs(phi_end - phi0)
         event, kk = "fall", -1
-        # another grain met while rolling around j
+        # another grain met while rolling around j: the circles of radius C[j]
+        # about j and C[k] about k intersect
         cx = X - X[j]
         cz = Z - Z[j]
         dist2 = cx * cx + cz * cz
-        cand = (dist2 < 4.0 * d2) & (dist2 > 1e-24)
+        cand = (dist2 < (cj + C) ** 2) & (dist2 > 1e-24)
         cand[j] = False
         for k in np.flatnonzero(cand):
             dk = math.sqrt(dist2[k])
-            hchord = math.sqrt(max(d2 - 0.25 * dist2[k], 0.0))
-            mx, mz = 0.5 * cx[k], 0.5 * cz[k]
+            a = (cj * cj - C2[k] + dist2[k]) / (2.0 * dk)
+            h2 = cj * cj - a * a
+            if h2 <= 0.0:
+                continue
+            hchord = math.sqrt(h2)
+            mx, mz = a * cx[k] / dk, a * cz[k] / dk
             for sign in (1.0, -1.0):
                 qx = mx + sign * hchord * (-cz[k] / dk)
                 qz = mz + sign * hchord * (cx[k] / dk)
@@ -301,14 +315,14 @@ def deposit(
                     best, event, kk = rot, "grain", int(k)
         # a side wall met while rolling
         wall = hi if s > 0 else lo
-        sin_w = (wall - X[j]) / d
+        sin_w = (wall - X[j]) / cj
         if -1.0 <= sin_w <= 1.0:
             ang = math.asin(sin_w)
             rot = (ang - phi0) * s
             if 0.0 <= rot < best:
                 best, event = rot, "wall"
         ang = phi0 + s * best
-        px, pz = X[j] + d * math.sin(ang), Z[j] + d * math.cos(ang)
+        px, pz = X[j] + cj * math.sin(ang), Z[j] + cj * math.cos(ang)
         if event == "wall":
             px = min(max(px, lo), hi)
             break
@@ -320,15 +334,14 @@ def deposit(
         # rolled to the equator of j: fall from there
         pz, j = drop(px, pz - 1e-12 * d)
     px = min(max(px, lo), hi)
-    pz = max(pz, float(container.floor(np.array(px), 0.5 * d)))
+    pz = max(pz, float(container.floor(np.array(px), r0)))
     # round-off guard: never overlap a neighbour
     for _ in range(8):
-        gap2 = (X - px) ** 2 + (Z - pz) ** 2
-        worst = float(np.min(gap2)) if gap2.size else np.inf
-        if worst >= d2 * (1.0 - 1e-9):
+        gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
+        if gap2.size == 0 or float(np.min(gap2 / C2)) >= -1e-9:
             break
-        k = int(np.argmin(gap2))
-        pz = float(Z[k] + math.sqrt(max(d2 - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
+        k = int(np.argmin(gap2 / C2))
+        pz = float(Z[k] + math.sqrt(max(C2[k] - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
     return px, pz
 
 

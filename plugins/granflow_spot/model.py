@@ -20,7 +20,7 @@ uniformly in ``d (1 +- p)``, default ``p = 0.2`` (``p = 0``: all of diameter
 PHYSICS.md's DEM uses 0.9-1.1 d; here the default is the measured choice below.
 The initial packing of a polydisperse run is relaxed over the whole container
 until no pair overlaps by more than 0.1 %, and re-inserted grains are deposited
-with each pair's own contact distance (:func:`granflow_spot._deposit.deposit_sized`;
+with each pair's own contact distance (:func:`granflow.particles.deposit` with ``radii``;
 depositing them as if all were of the largest size left gaps, so the free surface
 climbed, by about 2 d in 1 s of a 20 d silo, and reached the lid of a 75 d one).
 Every dataset holds each grain's ``diameter`` (m) along ``(run?, particle)``:
@@ -100,7 +100,6 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow import particles as gp
-from granflow_spot._deposit import deposit_sized
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -392,7 +391,7 @@ def _reinsert(
     a :class:`granflow.ConvergenceError` is raised.
 
     With ``rad`` (polydisperse grains) the grain, of radius ``r0``, is deposited with
-    each pair's own contact distance (:func:`granflow_spot._deposit.deposit_sized`);
+    each pair's own contact distance (:func:`granflow.particles.deposit` with ``radii``);
     without, every grain is a disk of diameter ``d``.
     """
     if rad is None:
@@ -400,7 +399,7 @@ def _reinsert(
             return gp.deposit(px, pz, alive, container, d, rng, x0=x0)
     else:
         def drop(x0: float | None = None) -> tuple[float, float]:
-            return deposit_sized(px, pz, rad, alive, container, r0, d, rng, x0=x0)
+            return gp.deposit(px, pz, alive, container, d, rng, x0=x0, radii=rad, radius=r0)
     x_new, z_new = drop(_lowest_column(px, pz, alive, container, d, rng))
     for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
         if z_new <= lid:
@@ -485,7 +484,7 @@ def _simulate(
     # diameter of every trajectory id (a re-inserted grain keeps its size, gets a new id)
     diam_of_id = [2.0 * rad]
     # polydisperse grains are deposited with each pair's own contact distance
-    # (_deposit.deposit_sized); the lid keeps the largest grain inside
+    # (granflow.particles.deposit with radii); the lid keeps the largest grain inside
     d_contact = 2.0 * float(np.max(rad))
     sized = rad if poly > 0.0 else None
     geo = container.array

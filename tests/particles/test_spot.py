@@ -219,8 +219,6 @@ def test_polydisperse_reinsertion_keeps_the_free_surface_level() -> None:
 
 
 def test_sized_deposition_never_overlaps() -> None:
-    from granflow_spot._deposit import deposit_sized
-
     scene = _silo(12 * D, 40 * D)
     c = gp.Container.from_scene(scene)
     rng = np.random.default_rng(3)
@@ -230,7 +228,7 @@ def test_sized_deposition_never_overlaps() -> None:
     rad = 0.5 * D * (1 + 0.2 * (2 * rng.random(n) - 1))
     alive = np.zeros(n, bool)
     for i in range(n):
-        x[i], z[i] = deposit_sized(x, z, rad, alive, c, float(rad[i]), D, rng)
+        x[i], z[i] = gp.deposit(x, z, alive, c, D, rng, radii=rad, radius=float(rad[i]))
         alive[i] = True
     p = np.c_[x, z]
     pairs = cKDTree(p).query_pairs(1.2 * D, output_type="ndarray")
