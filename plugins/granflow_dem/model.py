@@ -466,6 +466,7 @@ def reinsert(
 
     alive = alive.copy()
     d_max = float(np.max(diameter))
+    radii = 0.5 * np.asarray(diameter, dtype=float)
     x_new = np.empty(slots.size)
     z_new = np.empty(slots.size)
     worst = -math.inf
@@ -473,7 +474,10 @@ def reinsert(
         alive[i] = False
         best = (math.nan, math.inf)
         for _ in range(16):
-            xi, zi = gp.deposit(x, z, alive, container, d_max, rng)
+            # each pair at its own contact distance (the nominal d_max only
+            # sets the neighbourhood searched)
+            xi, zi = gp.deposit(x, z, alive, container, d_max, rng, radii=radii,
+                                radius=float(radii[i]))
             if zi < best[1]:
                 best = (xi, zi)
             if zi <= lid:
