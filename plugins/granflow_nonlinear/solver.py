@@ -48,7 +48,10 @@ the estimate ``d_s / (2^p - 1)`` of the level-s error.  For a non-constant
 smooth closure that estimate is used only once two successive observed
 orders agree within 0.3 (strongly varying closures converge erratically on
 coarse levels, where a single observed order underestimated the error up
-to 3x).  Where the observed order is near 2 the extrapolation
+to 3x), and only once the thinnest diffusive layer, ``sqrt(4 b* min Phi
+z1)`` at the lowest height, spans 8 cells (before that the level
+differences can fall at order 2 and then jump: b* = 1e-3 d with Phi from
+0.1 to 10 was accepted with an estimate 27x below its error).  Where the observed order is near 2 the extrapolation
 ``R_s = v_s + (v_s - v_{s/2})/3`` is used with its own estimate, as the
 kinematic backend does: from level 8, ``|R_s - R_{s/2}| / (2^q - 1)`` with
 ``q`` the observed order of the extrapolations (clipped to [2, 3]), valid
