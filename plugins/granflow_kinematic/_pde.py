@@ -23,7 +23,10 @@ grid in eta whose nodes include the orifice edges (silo), Crank-Nicolson in z
 with the operator taken at the step midpoint (implicit midpoint rule, second
 order also for the z-dependent hopper operator), started by backward-Euler
 sub-steps replacing the first step (Rannacher; ``n_be = 4`` quarter steps by
-default) so the kink or jump of the orifice data does not ring.
+default) so the kink or jump of the orifice data does not ring; the first
+step above a hopper's kink ``z_t`` is split likewise, since the wall's corner
+there is a new non-smooth datum (without it the corner's high-frequency
+error rang on under the large steps above and convergence was first order).
 Steps are uniform in the stretched variable
 
     sigma(z) = ln(1 + z/z_s) + kappa ln(Lz(z)/W),
