@@ -487,3 +487,14 @@ def wall_values(x, xl, xr, psi, Q):  # pragma: no cover
                 psi[r, i] = -0.5 * Q
             elif x[i] == xr[r]:
                 psi[r, i] = 0.5 * Q
+
+
+@numba.njit(cache=True)
+def distinct_positive(z):  # pragma: no cover
+    """True if the sorted heights z are all > 0 and strictly increasing."""
+    if z.shape[0] == 0 or not z[0] > 0.0:
+        return False
+    for i in range(1, z.shape[0]):
+        if not z[i] > z[i - 1]:
+            return False
+    return True

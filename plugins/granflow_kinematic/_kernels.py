@@ -24,6 +24,7 @@ from granflow._numerics._kernels import (  # noqa: F401  (re-exported)
     build_steps,
     deriv2_weights,
     deriv_weights,
+    distinct_positive,
     postprocess,
     row_widths,
     step_plan,
@@ -440,12 +441,3 @@ def level_run(zreq, level, r0, zs, kappa, n_be, eta, phi0, kind, b, L, W, cot, z
     return zsteps.shape[0] - 1, flux.max(), mind.min(), Lz, dLz
 
 
-@numba.njit(cache=True)
-def distinct_positive(z):  # pragma: no cover
-    """True if the sorted heights z are all > 0 and strictly increasing."""
-    if z.shape[0] == 0 or not z[0] > 0.0:
-        return False
-    for i in range(1, z.shape[0]):
-        if not z[i] > z[i - 1]:
-            return False
-    return True

@@ -39,9 +39,36 @@ import math
 import numba
 import numpy as np
 
-from granflow._numerics._kernels import _width, postprocess, row_widths, step_plan, thomas2
+from granflow._numerics._kernels import (  # noqa: F401  (distinct_positive re-exported)
+    _width,
+    distinct_positive,
+    postprocess,
+    row_widths,
+    step_plan,
+    thomas2,
+)
 
 __all__ = ["distinct_positive", "faces", "level_nl", "march_nl", "phi_eval", "phi_point"]
+
+
+@numba.njit(cache=True, inline="always")
+def _interval(code, p0, p1, xb, s):  # pragma: no cover - compiled
+    """Index i of the piece with ``xb[i] <= s < xb[i+1]``, for ``xb[0] < s < xb[m]``.
+
+    Code 4 (breaks ``p0 t^2`` on a uniform t grid of ``p1`` intervals): a direct
+    index, corrected for round-off; code 3: bisection.
+    """
+    m = xb.shape[0] - 1
+    if code == 4:
+        i = int(math.sqrt(s / p0) * p1)
+        if i > m - 1:
+            i = m - 1
+        while i > 0 and xb[i] > s:
+            i -= 1
+        while i < m - 1 and xb[i + 1] <= s:
+            i += 1
+        return i
+    return np.searchsorted(xb, s, side="right") - 1
 
 
 @numba.njit(cache=True)
@@ -98,25 +125,7 @@ def faces(code, p, xb, cb, gb, y, ih, sc, isc, fs, fp):  # pragma: no cover - co
                 P = ((cb[0, i] * t + cb[1, i]) * t + cb[2, i]) * t + cb[3, i]
                 G = gb[m] + P * (sl - xb[m])
             else:
-                if code == 4:
-                    # breaks s_top t^2 on a uniform t grid: direct index
-                    i = int(math.sqrt(sl / p0) * en)
-                    if i > m - 1:
-                        i = m - 1
-                    while i > 0 and xb[i] > sl:
-                        i -= 1
-                    while i < m - 1 and xb[i + 1] <= sl:
-                        i += 1
-                else:
-                    lo_i = 0
-                    hi_i = m
-                    while hi_i - lo_i > 1:
-                        mid = (lo_i + hi_i) >> 1
-                        if xb[mid] <= sl:
-                            lo_i = mid
-                        else:
-                            hi_i = mid
-                    i = lo_i
+                i = _interval(code, p0, en, xb, sl)
                 t = sl - xb[i]
                 P = ((cb[0, i] * t + cb[1, i]) * t + cb[2, i]) * t + cb[3, i]
                 G = gb[i] + (((0.25 * cb[0, i] * t + cb[1, i] / 3.0) * t + 0.5 * cb[2, i]) * t
@@ -396,37 +405,9 @@ def phi_point(code, p, xb, cb, s):  # pragma: no cover - compiled
         i = m - 1
         t = xb[m] - xb[i]
     else:
-        if code == 4:
-            i = int(math.sqrt(s / p[0]) * p[1])
-            if i > m - 1:
-                i = m - 1
-            while i > 0 and xb[i] > s:
-                i -= 1
-            while i < m - 1 and xb[i + 1] <= s:
-                i += 1
-        else:
-            lo_i = 0
-            hi_i = m
-            while hi_i - lo_i > 1:
-                mid = (lo_i + hi_i) >> 1
-                if xb[mid] <= s:
-                    lo_i = mid
-                else:
-                    hi_i = mid
-            i = lo_i
+        i = _interval(code, p[0], p[1], xb, s)
         t = s - xb[i]
     return ((cb[0, i] * t + cb[1, i]) * t + cb[2, i]) * t + cb[3, i]
-
-
-@numba.njit(cache=True)
-def distinct_positive(z):  # pragma: no cover
-    """True if the sorted heights z are all > 0 and strictly increasing."""
-    if z.shape[0] == 0 or not z[0] > 0.0:
-        return False
-    for i in range(1, z.shape[0]):
-        if not z[i] > z[i - 1]:
-            return False
-    return True
 
 
 @numba.njit(cache=True)

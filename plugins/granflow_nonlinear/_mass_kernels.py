@@ -250,15 +250,7 @@ def invert_hermite(X, D, h, x, sig, Xs, Xss):  # pragma: no cover - compiled
             Xs[q] = 0.0
             Xss[q] = 0.0
             continue
-        lo_i = 0
-        hi_i = N
-        while hi_i - lo_i > 1:
-            mid = (lo_i + hi_i) >> 1
-            if X[mid] <= xq:
-                lo_i = mid
-            else:
-                hi_i = mid
-        i = lo_i
+        i = np.searchsorted(X, xq, side="right") - 1  # X[i] <= xq < X[i+1]
         x0 = X[i]
         x1 = X[i + 1]
         d0 = D[i] * h
