@@ -73,16 +73,9 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
     px, pz = gp.initial_packing(container, d, top, rng)
     n = px.size
     alive = np.ones(n, dtype=np.bool_)
-    h = 1.25 * d  # as granflow_spot.model
-    L2 = container.array[gp.GEO_L2]
-    ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
-    ncz = int(math.ceil((top + 12 * d) / h)) + 1
-    grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
-    head = np.full(ncx * ncz, -1, dtype=np.int64)
-    nxt = np.full(n, -1, dtype=np.int64)
-    prv = np.full(n, -1, dtype=np.int64)
-    pcell = np.full(n, -1, dtype=np.int64)
-    K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+    from granflow_spot.model import cell_lists
+
+    grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, container.array, d, top)
     return {
         "px": px, "pz": pz, "rad": np.full(n, 0.5 * d), "alive": alive, "grid": grid,
         "head": head, "nxt": nxt, "prv": prv,

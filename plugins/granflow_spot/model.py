@@ -458,6 +458,29 @@ def _unjam(
             K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
 
 
+def cell_lists(K, px: np.ndarray, pz: np.ndarray, alive: np.ndarray, geo: np.ndarray,
+               d: float, top: float) -> tuple[np.ndarray, ...]:
+    """The cell lists of the grains: ``(grid, head, nxt, prv, pcell)``.
+
+    Square cells of side 1.25 d (>= the largest contact distance, 1.2 d at
+    polydispersity 0.2, so a 3x3 block holds every contact; a little above d is
+    also measurably faster for the spot queries), covering the container from
+    below the floor to 12 d above the fill height ``top`` (m).
+    """
+    h = _CELL_IN_D * d
+    L2 = geo[gp.GEO_L2]
+    ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
+    ncz = int(math.ceil((top + 12 * d) / h)) + 1
+    grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
+    head = np.full(ncx * ncz, -1, dtype=np.int64)
+    n = px.size
+    nxt = np.full(n, -1, dtype=np.int64)
+    prv = np.full(n, -1, dtype=np.int64)
+    pcell = np.full(n, -1, dtype=np.int64)
+    K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+    return grid, head, nxt, prv, pcell
+
+
 def _simulate(
     K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
     rng: np.random.Generator, progress: gp.Progress, part: int,
@@ -488,19 +511,7 @@ def _simulate(
     d_contact = 2.0 * float(np.max(rad))
     sized = rad if poly > 0.0 else None
     geo = container.array
-    # cell list: square cells of side 1.25 d (>= the largest contact distance, 1.2 d at
-    # polydispersity 0.2, so a 3x3 block holds every contact; a little above d is also
-    # measurably faster for the spot queries)
-    h = _CELL_IN_D * d
-    L2 = geo[gp.GEO_L2]
-    ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
-    ncz = int(math.ceil((top + 12 * d) / h)) + 1
-    grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
-    head = np.full(ncx * ncz, -1, dtype=np.int64)
-    nxt = np.full(n, -1, dtype=np.int64)
-    prv = np.full(n, -1, dtype=np.int64)
-    pcell = np.full(n, -1, dtype=np.int64)
-    K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
+    grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, geo, d, top)
     exitq = np.zeros(n, dtype=np.int64)
     buf_idx = np.zeros(n, dtype=np.int64)
     buf_dx = np.zeros(n)
