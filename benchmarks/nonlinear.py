@@ -21,8 +21,10 @@ Usage::
    nonlinear backend with several closures against the kinematic backend's
    PDE path (the same numerics, linear; timed alternately with each
    nonlinear case, so that a changing load affects both alike) and its
-   default (the exact series).  The JIT warm-up (compile or cache load) is
-   reported apart and is not in any timing.
+   default (the exact series).  For the degenerate closure s**0.5 the true
+   max-norm error of v (relative to max v per row) against a tol = 1e-9 solve
+   of its own (estimate about 3e-10) beside the estimate.  The JIT warm-up
+   (compile or cache load) is reported apart and is not in any timing.
 
 Prints two tables and writes ``nonlinear_work_precision.png`` to DIR
 (default ``benchmarks/out``).  Only the plugins' solver modules are imported.
@@ -178,8 +180,12 @@ def part2(quick: bool) -> list[tuple]:
     print("each nonlinear time measured alternately with the kinematic PDE path's)")
     print(f"load average at the start: {os.getloadavg()[0]:.2f}")
     print(f"{'closure':<24} {'tol':>7} {'nl time':>10} {'kin pde':>10} {'ratio':>6} "
-          f"{'kin auto':>10} {'ratio':>7} {'nl est':>9} {'nl cells':>8} {'levels':>8}")
-    print("-" * 109)
+          f"{'kin auto':>10} {'ratio':>7} {'nl est':>9} {'true err':>9} {'nl cells':>8} "
+          f"{'levels':>8}")
+    print("-" * 119)
+    # the degenerate closure's true error: against its own tol = 1e-9 solution (mass
+    # coordinate, estimate about 3e-10); "-" for the others
+    ref05 = solve_nonlinear(L=L, W=W, Q=Q, b_star=B, phi=C.power(0.5), z=Z, x=X, tol=1e-9)
     kin = {}
     for tol in tols:
         fa = lambda: solve_kinematic(L=L, W=W, Q=Q, b=B, z=Z, x=X, tol=tol)  # noqa: E731,B023
@@ -201,8 +207,10 @@ def part2(quick: bool) -> list[tuple]:
             ta = kin[tol]
             r = sol.resolution
             lv = f"{r['levels'][0]}..{r['levels'][-1]}"
+            te = (f"{rel_rows(sol.v, ref05.v):>9.1e}" if name.startswith("s**0.5")
+                  else f"{'-':>9}")
             print(f"{name:<24} {tol:>7.0e} {t * 1e3:>8.2f}ms {tk * 1e3:>8.2f}ms {t / tk:>6.1f} "
-                  f"{ta * 1e3:>8.3f}ms {t / ta:>7.0f} {sol.error_estimate:>9.1e} "
+                  f"{ta * 1e3:>8.3f}ms {t / ta:>7.0f} {sol.error_estimate:>9.1e} {te} "
                   f"{r['n_cells']:>8} {lv:>8}")
             rows.append((name, tol, t, tk, ta))
     print(f"load average at the end: {os.getloadavg()[0]:.2f}")

@@ -19,7 +19,13 @@ sigma)**(k n/(n+1))``, integer powers: ``X`` and the flux are smooth in
 ``sigma`` up to the fronts.  The scheme is second order in ``h = 1/N``;
 Richardson extrapolation between nested levels removes the ``h**2`` term
 (measured on the Barenblatt solution: extrapolated fronts converge at about
-fourth order for n = 2 and 3, second for n = 0.5 and 1).  The speed at an
+fourth order for n = 2 and 3, second for n = 0.5 and 1: with ``k n/(n+1) =
+1`` the front's speed has a slope in sigma and the control volumes' offset
+from their nodes leaves the fronts an ``h**2 log h`` error; from an orifice
+:func:`orifice_grading` doubles k there, and the extrapolated fronts of the
+paper's silo converge at order 3.2-4 instead of 2).  From an orifice the
+steps follow :func:`orifice_steps` (fronts leaving the orifice edges like
+``sqrt(z)``).  The speed at an
 abscissa ``x`` is ``v = Psi'(sigma) / X_sigma(sigma)`` at the ``sigma`` with
 ``X(sigma) = x`` (cubic Hermite in sigma through the nodal values and
 fourth-order slopes), which keeps the front's ``(x_f - x)**(1/n)`` shape.
@@ -39,8 +45,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MassLevel", "grading_exponent", "mass_level", "mass_output", "plan_mass",
-           "richardson", "slopes", "speed", "start_nodes"]
+__all__ = ["MassLevel", "grading_exponent", "mass_level", "mass_output", "mass_output_power",
+           "orifice_grading", "orifice_steps", "plan_mass", "richardson", "slopes", "speed",
+           "start_nodes"]
 
 
 def grading_exponent(n: float) -> float | None:
@@ -61,6 +68,23 @@ def grading_exponent(n: float) -> float | None:
     return float(k) if k <= 8 else None
 
 
+def orifice_grading(k: float, n: float) -> float:
+    """``2 k`` where ``k n/(n+1) = 1`` and ``2 k <= 6`` (n = 0.5: 6, n = 1: 4), else ``k``.
+
+    With ``k n/(n+1) = 1`` the distance to a front is linear in sigma, ``x_f
+    - X ~ (1 - sigma)``, so the speed ``X_z`` has a non-zero slope in sigma at
+    the front; the control volumes' psi-midpoints sit ``O(h/j)`` (in sigma)
+    off their nodes ``j`` cells from a front (``Psi' ~ (1 - sigma)**(k-1)``),
+    a truncation error ``O(h/j)`` that leaves the fronts an error ``~ h**2
+    log h``: measured on the paper's silo with s**0.5 (k = 3) the raw fronts
+    converge at order 1.7-1.9 and the extrapolated ones at 2.0, which set
+    the levels at tol <= 1e-4.  With ``2 k`` (``x_f - X ~ (1 - sigma)**2``)
+    the slope vanishes at the front and the extrapolated fronts converge at
+    order 3.2-4.
+    """
+    return 2.0 * k if abs(k * n / (n + 1.0) - 1.0) < 1e-12 and 2.0 * k <= 6.0 else k
+
+
 @dataclass
 class MassLevel:
     """Nodal ``X`` (m) at the requested rows of one level, and its cost."""
@@ -76,35 +100,106 @@ _CELL_MEAN = False
 _GRIDS: dict = {}
 
 
+def _end_offset(s: np.ndarray, k: float, Q: float) -> np.ndarray:
+    """Distance in psi (m^2/s) from the nearer end, ``Q I_{(1 - |sigma|)/2}(k, k)``.
+
+    Accurate to rounding relative to itself: near an end, where it is
+    ``~ Q (1 - |sigma|)**k``, ``psi`` itself (about ``-+Q/2``) would lose it
+    (for ``k = 6`` the first cell's mass falls below ``1e-16 Q`` from 512
+    cells).
+    """
+    from scipy.special import betainc
+
+    return Q * betainc(k, k, 0.5 * (1.0 - np.minimum(np.abs(s), 1.0)))
+
+
 def _grid(N: int, k: float, Q: float):
-    """sigma nodes, psi nodes and control-volume masses (cached)."""
+    """sigma nodes, psi nodes, control-volume masses, h, cell masses, midpoint weights and
+    the nodes' :func:`_end_offset` (cached).
+
+    The masses and cell masses near either end are differences of
+    :func:`_end_offset` (no cancellation against ``+-Q/2``).
+    """
     key = (N, k, Q)
     got = _GRIDS.get(key)
     if got is None:
-        from scipy.special import betainc
-
-        sig = np.linspace(-1.0, 1.0, N + 1)
-        g = lambda s: 2.0 * betainc(k, k, 0.5 * (1.0 + np.clip(s, -1.0, 1.0))) - 1.0  # noqa: E731
-        ps = 0.5 * Q * g(sig)
-        ps[0], ps[-1] = -0.5 * Q, 0.5 * Q
-        h = 2.0 / N
-        edges = 0.5 * Q * g(np.concatenate(([-1.0], 0.5 * (sig[1:] + sig[:-1]), [1.0])))
-        mass = np.diff(edges)
         from scipy.special import beta
 
+        sig = np.linspace(-1.0, 1.0, N + 1)
+        h = 2.0 / N
+
+        def psi_and_offset(t):
+            o = _end_offset(t, k, Q)
+            return np.where(t <= 0.0, -0.5 * Q + o, 0.5 * Q - o), o
+
+        def masses(ta, tb):  # psi(tb) - psi(ta), ta < tb
+            (pa, oa), (pb, ob) = psi_and_offset(ta), psi_and_offset(tb)
+            return np.where(tb <= 0.0, ob - oa, np.where(ta >= 0.0, oa - ob, pb - pa))
+
+        ps, off = psi_and_offset(sig)
+        ps[0], ps[-1] = -0.5 * Q, 0.5 * Q
+        off[0] = off[-1] = 0.0
+        edges = np.concatenate(([-1.0], 0.5 * (sig[1:] + sig[:-1]), [1.0]))
+        mass = masses(edges[:-1], edges[1:])
         sm = 0.5 * (sig[1:] + sig[:-1])
         wmid = h * 0.5 * Q * (1.0 - sm * sm) ** (k - 1.0) / (2.0 ** (2.0 * k - 2.0) * beta(k, k))
-        got = (sig, ps, mass, h, np.diff(ps), wmid)
+        got = (sig, ps, mass, h, masses(sig[:-1], sig[1:]), wmid, off)
         if len(_GRIDS) > 64:
             _GRIDS.clear()
         _GRIDS[key] = got
     return got
 
 
-def start_nodes(ps: np.ndarray, L: float, Q: float, W: float, xc: float, psi0) -> np.ndarray:
-    """``X0`` with ``psi0(X0) = ps`` (bisection on the start profile; exact for an orifice)."""
+def orifice_steps(zout: np.ndarray, level: int, r0: float, zs: float, n_be: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step end points (m), backward-Euler flags and output map for an orifice start.
+
+    Steps uniform in ``tau(z) = 2 asinh(sqrt(z / zs))`` (``z = zs sinh(tau/2)**2``):
+    like ``ln(4 z / zs)`` far above the orifice (the grid's stretching of
+    :func:`granflow._numerics.grid.make_steps`) but ``2 sqrt(z / zs)`` near it.
+    The top-hat start has fronts at the orifice edges, which first move like
+    ``sqrt(z)`` (the local similarity solution of a jump in v, ``x ~ sqrt(z)``
+    at a fixed amplitude): ``X(psi, z)`` is smooth in ``sqrt(z)``, not in z.
+    Measured on the paper's silo with s**0.5: steps uniform in ``ln(1 + z/zs)``
+    leave a z-error of order 1.5 (the raw levels' observed order 1.6-1.9 and
+    the extrapolations' 1.0-1.6), steps uniform in ``tau`` restore order 2
+    (raw levels 2.00, extrapolations about 3).  Segments between the requested
+    heights ``zout`` (sorted, positive) get ``ceil(dtau / r0) * level`` steps;
+    the first step is split into ``n_be`` backward-Euler sub-steps (Rannacher).
+    """
+    from granflow_nonlinear._mass_kernels import orifice_plan
+
+    return orifice_plan(np.ascontiguousarray(zout, dtype=float), int(level), float(r0),
+                        float(zs), int(n_be))
+
+
+def start_nodes(ps: np.ndarray, L: float, Q: float, W: float, xc: float, psi0,
+                off: np.ndarray | None = None) -> np.ndarray:
+    """``X0`` with ``psi0(X0) = ps`` (bisection on the start profile; exact for an orifice).
+
+    For an orifice (``psi0`` None) ``X0`` is measured from the nearer edge
+    (:func:`_end_offset` of ``ps``) and made strictly increasing by at most
+    a few ulps where the graded cells at the ends are narrower than the
+    rounding of ``X`` (``k = 6`` from about 2048 cells; ``off``: the nodes'
+    :func:`_end_offset`, else from ``ps``): the first
+    backward-Euler step evaluates its fluxes at the new positions only, so
+    this moves the start by rounding only.
+    """
     if psi0 is None:
-        return xc + W * ps / Q
+        if off is None:
+            off = np.minimum(ps + 0.5 * Q, 0.5 * Q - ps)
+        d = off * (W / Q)
+        X0 = np.where(ps <= 0.0, xc - 0.5 * W + d, xc + 0.5 * W - d)
+        # the cells widen away from the ends: stop at the first one wide enough
+        for j in range(1, X0.size // 2 + 1):
+            if X0[j] > X0[j - 1]:
+                break
+            X0[j] = np.nextafter(X0[j - 1], np.inf)
+        for j in range(X0.size - 2, X0.size // 2 - 1, -1):
+            if X0[j] < X0[j + 1]:
+                break
+            X0[j] = np.nextafter(X0[j + 1], -np.inf)
+        return X0
     lo = np.full(ps.shape, -0.5 * L)
     hi = np.full(ps.shape, 0.5 * L)
     for _ in range(64):
@@ -125,8 +220,8 @@ def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, 
     from granflow_nonlinear import _mass_kernels as K
 
     N = 2 * n0 * level
-    _, ps, mass, _, wmean, wmid = _grid(N, k, Q)
-    X0 = start_nodes(ps, L, Q, W, xc, psi0)
+    _, ps, mass, _, wmean, wmid, off = _grid(N, k, Q)
+    X0 = start_nodes(ps, L, Q, W, xc, psi0, off)
     # the speed at the cell's midpoint in sigma (measured: its Richardson-extrapolated
     # fronts converge at about fourth order for n = 2 and 3, the cell mean's at second)
     wv = wmean if _CELL_MEAN else wmid
@@ -215,11 +310,45 @@ def mass_output(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray,
     return psi, v, u
 
 
+_BETA: dict = {}
+
+
+def _beta_const(k: float) -> float:
+    """``B = 2**(2k-2) B(k, k)`` (``Psi' = (Q/2) (1 - sigma**2)**(k-1) / B``), cached."""
+    got = _BETA.get(k)
+    if got is None:
+        from scipy.special import beta
+
+        got = _BETA[k] = float(2.0 ** (2.0 * k - 2.0) * beta(k, k))
+    return got
+
+
+def mass_output_power(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray,
+                      b_star: float, v_star: float, c: float, n: float,
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`mass_output` for ``Phi = c s**n`` in one compiled call (integer ``k``)."""
+    from granflow_nonlinear._mass_kernels import mass_fields
+
+    if abs(k - round(k)) > 1e-12:
+        from granflow import closures as _C
+
+        return mass_output(X, D, k, Q, x, b_star, v_star, _C.power(n, c))
+    X = np.ascontiguousarray(X, dtype=float)
+    D = np.ascontiguousarray(D, dtype=float)
+    x = np.ascontiguousarray(x, dtype=float)
+    nr = X.shape[0]
+    psi = np.empty((nr, x.size))
+    v = np.empty((nr, x.size))
+    u = np.empty((nr, x.size))
+    sc = np.empty((3, x.size))
+    mass_fields(X, D, 2.0 / (X.shape[1] - 1), float(k), _beta_const(k), float(Q), x,
+                float(b_star), float(v_star), float(c), float(n), psi, v, u, sc[0], sc[1], sc[2])
+    return psi, v, u
+
+
 def speed(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray) -> np.ndarray:
     """``v`` at the abscissae ``x`` from nodal ``X``, ``X_sigma`` (compiled ``mass_output``
     without psi and u)."""
-    from scipy.special import beta
-
     from granflow_nonlinear._mass_kernels import mass_speed
 
     X = np.ascontiguousarray(X)
@@ -228,8 +357,7 @@ def speed(X: np.ndarray, D: np.ndarray, k: float, Q: float, x: np.ndarray) -> np
     N = X.shape[1] - 1
     v = np.empty((X.shape[0], x.size))
     sc = np.empty((3, x.size))
-    mass_speed(X, D, 2.0 / N, float(k), float(2.0 ** (2.0 * k - 2.0) * beta(k, k)), float(Q),
-               x, v, sc[0], sc[1], sc[2])
+    mass_speed(X, D, 2.0 / N, float(k), _beta_const(k), float(Q), x, v, sc[0], sc[1], sc[2])
     return v
 
 
@@ -241,12 +369,12 @@ def front_term(X: np.ndarray, D: np.ndarray, dX: np.ndarray, k: float, Q: float,
     to it (the conditioning limit ``(dX/x_f)**(1/n)``), wherever the
     abscissae of the output fall.
     """
-    out = 0.0
-    for r in range(X.shape[0]):
-        xs = np.array([X[r, 0] + dX[r, 0], X[r, -1] - dX[r, 1]])
-        v = speed(X[r:r + 1], D[r:r + 1], k, Q, xs)
-        out = max(out, float(np.max(v)) / float(vmax[r]))
-    return out
+    nr = X.shape[0]
+    xs = np.concatenate((X[:, 0] + dX[:, 0], X[:, -1] - dX[:, 1]))  # every row's two points
+    v = speed(X, D, k, Q, xs)  # (rows, 2 rows): row r's own points are r and nr + r
+    r = np.arange(nr)
+    own = np.maximum(v[r, r], v[r, nr + r])
+    return float(np.max(own / vmax))
 
 
 def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star: float,
@@ -257,9 +385,13 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
 
     The answer is the extrapolated solution ``R_s`` (from levels s/2 and s,
     on the level-s/2 nodes); its error estimate is ``max(|v(R_2s) - v(R_s)|
-    / max v, front term)``, the difference to the next extrapolated solution
-    (within a factor 2 of the error of ``R_s`` whenever ``R_2s`` is at least
-    twice as accurate) and the front term of :func:`front_term` with the
+    / max v * r/(r - 1), front term)``: the difference ``d`` to the next
+    extrapolated solution bounds the error of ``R_s`` by ``d r/(r - 1)``
+    when ``R_2s`` is ``r`` times as accurate (:func:`_bound_factor`: ``r =
+    2**q``, ``q`` the observed order of the extrapolations clipped to [2, 3],
+    2 before one is observed; measured on the paper's silo, s**0.5: the
+    error of ``R_s`` is 1.03-1.05 ``d``, so ``d`` alone fell just short of
+    it), and the front term of :func:`front_term` with the
     front's change between the two, doubled (a bound on the front's error
     when ``R_2s`` is at least twice as accurate; the conditioning amplifies
     a front error ``e`` to about ``e**(1/n)`` in v).  The
@@ -269,7 +401,10 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
     by its observed order (:func:`_order_accept`) when three extrapolations
     converge regularly, which saves the level ``4s``.  Returns a dict with
     ``failed`` (the caller raises) when
-    ``max_n`` cells are reached, with the estimate reached.
+    ``max_n`` cells are reached, with the estimate reached.  ``u`` is
+    ``b* c s**n dv/dx`` (:func:`mass_output_power`); ``closure`` is that
+    closure (kept for the callers, not evaluated).  The reported front
+    estimate is twice the fronts' change (their error at any order >= 1).
     """
     # Newton tolerance on X (relative to L): v near a front moves by about
     # (e / x_f)**min(1, 1/n) for a front error e, so 1e-3 tol in v needs
@@ -282,13 +417,14 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
     ds: list[tuple[float, float]] = []  # (v, front) differences of successive R
     stats_tot = np.zeros(8)
     steps_tot = 0
+    plans: dict = {}  # the step plan of each level (also reported for the answer)
     s = 1
     while True:
         N = 2 * n0 * s
         if N > max_n:
             return {"reached": ests[-1] if ests else np.inf, "levels": levels,
                     "n_cells": N // 2, "failed": True}
-        zsteps, be, out_at = steps(s)
+        plans[s] = zsteps, be, out_at = steps(s)
         lev, status, stats = mass_level(s, n0, k, L=L, W=W, xc=xc, Q=Q, b_star=b_star,
                                         v_star=v_star, c=c, n=n, z0=z0, psi0=psi0,
                                         zsteps=zsteps, be=be, out_at=out_at,
@@ -316,29 +452,54 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
                 # as accurate (v amplifies a front error e to about e**(1/n))
                 dX = 2.0 * np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
                 ft = front_term(Xa, Da, dX, k, Q, vmax)
-                est = max(d, ft)
                 # the front positions too, relative to the half-width of the wet zone
                 fe = float(np.max(np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
                                   / (0.5 * (Xa[:, [-1]] - Xa[:, [0]]))))
+                est = max(d * _bound_factor(ds[-1][0] if ds else None, d), ft)
                 ests.append(max(est, fe))
                 ds.append((d, fe))
+                # fe <= tol/2 bounds the fronts' error by tol at any order >= 1
                 if est <= 0.5 * tol and fe <= 0.5 * tol:
-                    psi, v, u = mass_output(Xa, Da, k, Q, x, b_star, v_star, closure)
+                    psi, v, u = mass_output_power(Xa, Da, k, Q, x, b_star, v_star, c, n)
                     return {"psi": psi, "v": v, "u": u, "est": est, "levels": levels,
                             "level": levels[-3], "n_cells": Xa.shape[1] - 1,
-                            "n_steps": int(steps(levels[-3])[0].size - 1),
-                            "front_term": ft, "front_estimate": fe, "stats": stats_tot, "X": Xa,
-                            "n_steps_total": steps_tot}
+                            "n_steps": int(plans[levels[-3]][0].size - 1),
+                            # twice the change bounds the fronts' error at any order >= 1
+                            # (measured: the extrapolated fronts converge at order 1.8-2.0,
+                            # so the change times 4/3 fell up to 4 % short)
+                            "front_term": ft, "front_estimate": 2.0 * fe,
+                            "stats": stats_tot, "X": Xa, "n_steps_total": steps_tot}
                 got = _order_accept(ds, XR, DR, vR, Xa, k, Q, tol)
                 if got is not None:
                     est2, ft2, fe2 = got
-                    psi, v, u = mass_output(XR, DR, k, Q, x, b_star, v_star, closure)
+                    psi, v, u = mass_output_power(XR, DR, k, Q, x, b_star, v_star, c, n)
                     return {"psi": psi, "v": v, "u": u, "est": est2, "levels": levels,
                             "level": levels[-2], "n_cells": XR.shape[1] - 1,
-                            "n_steps": int(steps(levels[-2])[0].size - 1),
+                            "n_steps": int(plans[levels[-2]][0].size - 1),
                             "front_term": ft2, "front_estimate": fe2, "stats": stats_tot,
                             "X": XR, "n_steps_total": steps_tot}
         s *= 2
+
+
+def _bound_factor(prev: float | None, cur: float) -> float:
+    """``r / (r - 1)``, ``r = 2**q``: bounds the error of ``R_s`` by ``|R_2s - R_s| r/(r-1)``.
+
+    ``q = log2(prev / cur)`` (the observed order of the extrapolations from
+    their last two differences) clipped to [2, 3]; 2 before two differences
+    exist.  The lower clip: extrapolating a second-order scheme leaves at
+    least order 2 in the smooth part of v; a lower observed order comes from
+    the fronts' conditioning (n > 1: the Barenblatt fronts for n = 3 gave
+    order 0.6-1.8 from level to level), which the front term bounds instead
+    (twice the front's change, :func:`front_term`).  Measured: on the paper's
+    silo (s**0.5) the error of ``R_s`` is 1.03-1.05 ``d`` at observed orders
+    3-3.7, on the Barenblatt solution (n = 0.5) 1.0-1.06 ``d``: ``d`` alone
+    fell just short of the error.
+    """
+    if prev is None or not (prev > 0.0 and cur > 0.0):
+        q = 2.0
+    else:
+        q = min(3.0, max(2.0, math.log2(prev / cur)))
+    return 1.0 / (1.0 - 2.0 ** -q)
 
 
 def _order_accept(ds, XR, DR, vR, Xa, k, Q, tol):

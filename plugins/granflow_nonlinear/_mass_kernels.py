@@ -325,3 +325,103 @@ def slopes_nb(X, h, D):  # pragma: no cover - compiled
                        + 3 * x[n - 5]) / 12.0 / h
         D[r, n - 2] = (3 * x[n - 1] + 10 * x[n - 2] - 18 * x[n - 3] + 6 * x[n - 4]
                        - x[n - 5]) / 12.0 / h
+
+
+@numba.njit(cache=True)
+def orifice_plan(zout, level, r0, zs, n_be):  # pragma: no cover - compiled
+    """Steps uniform in ``tau = 2 asinh(sqrt(z/zs))`` (see ``_mass.orifice_steps``).
+
+    Returns ``(zsteps, be, out_at)``: step end points (m), backward-Euler flag
+    per step (the ``n_be`` sub-steps of the first step) and per step the
+    index of the requested height it ends on (-1 if none).
+    """
+    nz = zout.shape[0]
+    counts = np.empty(nz, dtype=np.int64)
+    tot = 0
+    ta = 0.0
+    for i in range(nz):
+        tb = 2.0 * math.asinh(math.sqrt(zout[i] / zs))
+        m = int(math.ceil((tb - ta) / r0 - 1e-9))
+        if m < 1:
+            m = 1
+        counts[i] = m * level
+        tot += m * level
+        ta = tb
+    nb = n_be if n_be > 1 else 1
+    ns = tot + nb - 1
+    z = np.empty(ns + 1)
+    be = np.zeros(ns, dtype=np.bool_)
+    out_at = np.full(ns, -1, dtype=np.int64)
+    z[0] = 0.0
+    k = 0
+    ta = 0.0
+    for i in range(nz):
+        tb = 2.0 * math.asinh(math.sqrt(zout[i] / zs))
+        m = counts[i]
+        for j in range(1, m + 1):
+            if j == m:
+                zz = zout[i]
+            else:
+                sh = math.sinh(0.5 * (ta + (tb - ta) * j / m))
+                zz = zs * sh * sh
+            k += 1
+            if k == 1:
+                for q in range(1, nb):
+                    z[q] = zz * q / nb
+                k = nb
+            z[k] = zz
+        out_at[k - 1] = i
+        ta = tb
+    be[:nb] = True
+    return z, be, out_at
+
+
+@numba.njit(cache=True)
+def _ibeta_int(t, k):  # pragma: no cover - compiled
+    """``I_t(k, k)`` for an integer ``k`` and ``0 <= t <= 1/2`` (binomial sum, no cancellation)."""
+    m = 2 * k - 1
+    tot = 0.0
+    c = 1.0  # C(m, j), from j = 0
+    for j in range(0, m + 1):
+        if j >= k:
+            tot += c * t ** j * (1.0 - t) ** (m - j)
+        c = c * (m - j) / (j + 1)
+    return tot
+
+
+@numba.njit(cache=True)
+def mass_fields(X, D, h, k, B, Q, x, bstar, vstar, c, en, psi, v, u,
+                sig, Xs, Xss):  # pragma: no cover - compiled
+    """``_mass.mass_output`` for ``Phi = c s**en`` and an integer ``k``, row by row.
+
+    ``psi``, ``v``, ``u``: (rows, len(x)) outputs (m^2/s, m/s, m/s);
+    ``psi = -+Q/2 +- Q I_t(k, k)`` from the nearer end (``t = (1 -+ sigma)/2``),
+    ``v = Psi'/X_sigma``, ``u = b* Phi(v/v*) dv/dx`` (0 where not finite).
+    """
+    ki = int(k + 0.5)
+    for r in range(X.shape[0]):
+        invert_hermite(X[r], D[r], h, x, sig, Xs, Xss)
+        for i in range(x.shape[0]):
+            s = sig[i]
+            w = 1.0 - s * s
+            if w < 0.0:
+                w = 0.0
+            gp = 0.5 * Q * w ** (k - 1.0) / B
+            if s <= 0.0:
+                psi[r, i] = -0.5 * Q + Q * _ibeta_int(0.5 * (1.0 + s), ki)
+            else:
+                psi[r, i] = 0.5 * Q - Q * _ibeta_int(0.5 * (1.0 - s), ki)
+            if Xs[i] > 0.0:
+                vv = gp / Xs[i]
+                if not vv > 0.0:
+                    vv = 0.0
+                gpp = 0.5 * Q * (k - 1.0) * w ** (k - 2.0) * (-2.0 * s) / B if w > 0.0 else 0.0
+                dv = (gpp * Xs[i] - gp * Xss[i]) / (Xs[i] * Xs[i] * Xs[i])
+                sv = vv / vstar
+                P = c * sv ** en if sv > 0.0 else (c if en == 0.0 else 0.0)
+                uu = bstar * P * dv
+                u[r, i] = uu if abs(uu) < math.inf else 0.0
+            else:
+                vv = 0.0
+                u[r, i] = 0.0
+            v[r, i] = vv

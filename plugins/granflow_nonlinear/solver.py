@@ -87,7 +87,16 @@ when a front reaches a wall the grid in x takes over (level-1 cells
 = 4096 cells across the stream-function range; measured reachable tol for the
 Barenblatt benchmark (walls far; the max-norm error over all x): 1e-6 for
 n = 0.5 and 1, 1e-5 for n = 2, 3e-4 for n = 3 (the conditioning limit: a
-front known to ``e`` relative gives ``v`` to about ``e**(1/n)``).
+front known to ``e`` relative gives ``v`` to about ``e**(1/n)``).  From an
+orifice (top-hat start, fronts at the orifice edges) the mass path's steps
+are uniform in ``2 asinh(sqrt(z / z_s))`` (level-1 step :func:`_r0_orifice`;
+:func:`granflow_nonlinear._mass.orifice_steps`): the fronts leave the edges
+like ``sqrt(z)``, and steps uniform in ``ln(1 + z/z_s)`` left a z-error of
+order 1.5; and for n = 0.5 and 1 the grading exponent is doubled
+(:func:`granflow_nonlinear._mass.orifice_grading`), which turns the fronts'
+``h**2 log h`` error into a smooth expansion.  Measured on the paper's silo
+with s**0.5 at tol 1e-5: levels 1..32 and 7.6x the kinematic PDE path's time
+before, 1..16 and 2.8x with the steps alone, 1..8 and 1.6x with both.
 """
 from __future__ import annotations
 
@@ -118,6 +127,18 @@ _N0 = 16
 _R0 = 0.25
 #: the same for the mass coordinate (its space error dominates)
 _R0_MASS = 0.5
+#: the mass coordinate's level-1 step from an orifice (steps uniform in 2 asinh(sqrt(z/zs)),
+#: see ``_mass.orifice_steps``), and the looser one of :func:`_r0_orifice`.  Measured on
+#: the paper's silo: s**0.5 (grading k = 6) at tol 1e-4..1e-6 meets tol with levels
+#: 1..4 / 1..8 / 1..8 at 0.5, where 1.0 needs 1..8 / 1..8 / 1..16 (its z-error brings the
+#: v estimate near tol/2); at tol 1e-2 and 1e-3 both need 1..4, and 1.0 costs 15 % less.
+#: s**2 at tol 1e-3 needs 1..8 at 0.5, 1..16 at 1.0 (the front term, which the
+#: conditioning amplifies for n > 1), at tol 1e-2 1..8 at 0.5 and 1..4 at 1.0
+_R0_ORIFICE = 0.5
+_R0_ORIFICE_LOOSE = 1.0
+#: from an orifice, grade the mass coordinate so that the fronts' speed is smooth in
+#: sigma (``_mass.orifice_grading``)
+_ORIFICE_GRADING = True
 #: level-1 cells of the mass coordinate (half range) for tol >= _LOOSE_TOL
 _N0_LOOSE = 8
 _LOOSE_TOL = 5e-3
@@ -615,7 +636,13 @@ def _mass_grading(p: _Problem) -> float | None:
         return None
     if p.start is None and p.W <= 0.0:
         return None  # a point orifice has no finite start in the mass coordinate
-    return grading_exponent(float(d["params"]["n"]))
+    n = float(d["params"]["n"])
+    k = grading_exponent(n)
+    if k is not None and p.start is None and _ORIFICE_GRADING:
+        from granflow_nonlinear._mass import orifice_grading
+
+        k = orifice_grading(k, n)
+    return k
 
 
 def _mass_n0(tol: float) -> int:
@@ -628,6 +655,18 @@ def _mass_n0(tol: float) -> int:
     return _N0_LOOSE if tol >= _LOOSE_TOL else _N0
 
 
+def _r0_orifice(tol: float, n: float) -> float:
+    """Level-1 step (in ``2 asinh(sqrt(z/zs))``) of the mass path from an orifice.
+
+    ``_R0_ORIFICE_LOOSE`` for ``tol >= _LOOSE_TOL``, and for ``tol >= 1e-3``
+    where ``n <= 1`` (the fronts' conditioning does not amplify their z-error
+    in v); else ``_R0_ORIFICE`` (measurements at the constants).
+    """
+    if tol >= _LOOSE_TOL or (tol >= 1e-3 and n <= 1.0):
+        return _R0_ORIFICE_LOOSE
+    return _R0_ORIFICE
+
+
 def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable).
 
@@ -636,7 +675,7 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     takes over); see :mod:`granflow_nonlinear._mass`.
     """
     from granflow._numerics.grid import default_params, make_steps
-    from granflow_nonlinear._mass import plan_mass
+    from granflow_nonlinear._mass import orifice_steps, plan_mass
 
     k = _mass_grading(p)
     if k is None:
@@ -650,6 +689,8 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     zs, kappa = default_params(g)
 
     def steps(level: int):
+        if p.start is None:  # orifice start: steps graded like sqrt(z) near it
+            return orifice_steps(zpos, level, _r0_orifice(p.tol, float(d["n"])), zs, _N_BE)
         return make_steps(g, zpos, level, _R0_MASS, zs, kappa, _N_BE)
 
     max_n = min(_MASS_MAX_N, 2 * p.max_nx)
@@ -705,7 +746,8 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
             "newton_iterations": int(st[0]), "n_steps_total": int(res["n_steps_total"]),
             "refined_steps": int(st[1]),
             "max_substeps": int(max(st[7], 1)), "closure": p.closure.to_dict(),
-            "r0": _R0_MASS, "n0": _mass_n0(p.tol), "symmetric": False}
+            "r0": _R0_MASS if p.start is not None else _r0_orifice(p.tol, float(d["n"])),
+            "n0": _mass_n0(p.tol), "symmetric": False}
     if p.start is not None:
         resd["start_z0"] = p.start[0]
     return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),

@@ -216,6 +216,50 @@ def test_mass_coordinate_scale_q_and_the_orifice_row() -> None:
     assert a.resolution["fronts"][0] == pytest.approx([-0.008, 0.008])
 
 
+def test_orifice_steps_are_uniform_in_the_sqrt_stretching() -> None:
+    """From an orifice the mass path steps uniformly in tau = 2 asinh(sqrt(z/zs)), lands on
+    every height, splits the first step into backward-Euler sub-steps, nests by level."""
+    from granflow_nonlinear._mass import orifice_steps
+
+    zs, zout = 2e-3, np.array([9.1 * d, 29.1 * d])
+    for level in (1, 2, 8):
+        z, be, out_at = orifice_steps(zout, level, 1.0, zs, 4)
+        assert np.all(np.diff(z) > 0) and z[0] == 0.0
+        assert list(z[1:][out_at >= 0]) == list(zout) and list(out_at[out_at >= 0]) == [0, 1]
+        assert be[:4].all() and not be[4:].any()
+        assert np.allclose(z[1:4], z[4] * np.arange(1, 4) / 4)  # Rannacher sub-steps
+        tau = 2.0 * np.arcsinh(np.sqrt(z[4:] / zs))
+        seg = np.searchsorted(z[4:], zout[0])  # the first segment's steps, then the second
+        assert np.allclose(np.diff(tau[:seg + 1]), tau[0], rtol=1e-9)
+        assert np.allclose(np.diff(tau[seg:]), np.diff(tau[seg:])[0], rtol=1e-9)
+        assert z.size - 4 == level * (orifice_steps(zout, 1, 1.0, zs, 4)[0].size - 4)
+
+
+@pytest.mark.parametrize("tol", [1e-3, 1e-4, 1e-5])
+def test_mass_coordinate_estimate_bounds_the_error_on_the_paper_silo(tol) -> None:
+    """The paper's silo with Phi = s**0.5 from the orifice (top-hat start, fronts at the
+    orifice edges): the estimate bounds the true error (against a tol = 1e-9 reference,
+    whose own estimate, 3.4e-10, is added to the error; it agrees with an independent
+    4096-cell k = 3 extrapolation to 1.3e-10), and so do the fronts' estimates; tol =
+    1e-5 is met with the levels 1..8 (steps graded like sqrt(z) at the start and the
+    doubled grading k = 6; before, 1..32).  Measured: estimate / error = 1.34, 1.26, 1.05
+    for v, 1.9, 1.8, 1.9 for the fronts."""
+    kw = dict(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(0.5), z=ZP, x=XP)
+    ref = solve_nonlinear(tol=1e-9, **kw)
+    s = solve_nonlinear(tol=tol, **kw)
+    assert s.resolution["coordinate"] == "mass" and ref.resolution["coordinate"] == "mass"
+    err = rel_rows(s.v, ref.v)
+    assert err + ref.error_estimate <= s.error_estimate <= tol
+    # the fronts (ends of the mass coordinate), relative to the wet half-width
+    fr, fref = np.array(s.resolution["fronts"]), np.array(ref.resolution["fronts"])
+    half = 0.5 * (fref[:, 1] - fref[:, 0])
+    assert np.max(np.abs(fr - fref) / half[:, None]) <= s.resolution["front_error_estimate"]
+    assert s.resolution["front_error_estimate"] <= tol
+    if tol == 1e-5:
+        assert s.resolution["levels"][-1] <= 8
+    invariants(s)
+
+
 def test_mass_grading_exponents() -> None:
     from granflow_nonlinear._mass import grading_exponent
 
@@ -384,6 +428,24 @@ def test_rise_fall_kernel_spec_hermite(k) -> None:
         assert G == pytest.approx(Gq, rel=1e-8, abs=1e-12)
     # the slope at s = 0 (finite for k = 1)
     assert np.isfinite(clo.derivative(np.array([0.0]))[0])
+
+
+@pytest.mark.parametrize("k, n, c", [(3.0, 0.5, 1.0), (6.0, 0.5, 2.5), (4.0, 1.0, 1.0),
+                                     (4.0, 3.0, 0.7)])
+def test_compiled_mass_output_equals_mass_output(k, n, c) -> None:
+    """The compiled psi, v, u for Phi = c s**n equal the numpy ``mass_output``."""
+    from granflow_nonlinear._mass import mass_output, mass_output_power, slopes
+
+    sig = np.linspace(-1.0, 1.0, 65)
+    X = np.array([0.05 * sig + 0.01 * np.sin(2.0 * sig), 0.03 * sig])
+    D = slopes(X, 2.0 / 64)
+    x = np.linspace(-0.07, 0.07, 301)
+    vs = Q / L
+    ref = mass_output(X, D, k, Q, x, b, vs, C.power(n, c))
+    got = mass_output_power(X, D, k, Q, x, b, vs, c, n)
+    for a, r in zip(got, ref, strict=True):
+        # rounding only: psi from the binomial sum of I_t(k, k), the rest in the same order
+        assert np.allclose(a, r, rtol=1e-12, atol=1e-14 * np.abs(r).max())
 
 
 def test_mass_speed_equals_mass_output() -> None:
