@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/nonlinear.py [--quick] [--only {barenblatt,ratio}] [--out DIR]
+    python benchmarks/nonlinear.py [--quick] [--only {barenblatt,ratio,hopper}] [--out DIR]
 
 1. Against the Barenblatt solution (``Phi = s**n``, n = 0.5, 1, 2, 3): a wide
    silo (L = 0.4 m, walls far from the fronts), Q = 1e-4 m^2/s, b* = 1.3d
@@ -26,8 +26,19 @@ Usage::
    of its own (estimate about 3e-10) beside the estimate.  The JIT warm-up
    (compile or cache load) is reported apart and is not in any timing.
 
-Prints two tables and writes ``nonlinear_work_precision.png`` to DIR
-(default ``benchmarks/out``).  Only the plugins' solver modules are imported.
+3. Hoppers with degenerate closures (``--only hopper``; not in the default
+   run): the paper's hoppers (L = 0.2 m, W = 18 mm, 30/45/60 degrees,
+   heights 9.1d and 29.1d, 201 abscissae) and the 5d-wide narrow hopper
+   (W = 1.5d, 45 degrees, heights 1, 2, 5, 20 d), ``Phi = s**n`` for n = 0.5,
+   1, 2, 3: per tol the estimate, the true max-norm error of v at the
+   abscissae against the mass coordinate at fixed levels (4096 cells,
+   Richardson with 8192: finer than the solver's cap; its change from 2048
+   cells is printed as "ref err"), the time, the cells and the coordinate used; "ToleranceError" where
+   granflow says it cannot reach tol.
+
+Prints the tables and writes ``nonlinear_work_precision.png`` to DIR
+(default ``benchmarks/out``; parts 1 and 2).  Only the plugins' solver modules
+are imported.
 """
 from __future__ import annotations
 
@@ -217,6 +228,83 @@ def part2(quick: bool) -> list[tuple]:
     return rows
 
 
+def hopper_reference(Lw: float, W: float, angle: float, n: float, z: np.ndarray,
+                     x: np.ndarray, level: int) -> np.ndarray:
+    """v (m/s) of the mass coordinate in a hopper at the fixed levels level/2 and level
+    (``32 level`` cells), Richardson-extrapolated, Newton to 1e-12 L (NaN outside)."""
+    from granflow._numerics.grid import default_params
+    from granflow_nonlinear import _mass as M
+    from granflow_nonlinear import solver as S
+
+    p = S._check(Lw, W, 0.0, angle, Q, B, C.power(n), z, x, 1e-6, 16384, None)
+    g = S._geometry(p, S._b_eff(p))
+    k = S._mass_grading(p)
+    zs, _ = default_params(g)
+    Xs = []
+    for s in (level // 2, level):
+        zst, be, oa = M.hopper_steps(z, s, S._r0_orifice(1e-6, n), zs, S._N_BE, g.zt)
+        lev, status, _ = M.mass_level(s, 16, k, L=Lw, W=W, xc=0.0, Q=Q, b_star=B,
+                                      v_star=Q / Lw, c=1.0, n=n, z0=0.0, psi0=None,
+                                      zsteps=zst, be=be, out_at=oa, n_out=oa.max() + 1,
+                                      eps=1e-12, maxit=60, max_split=64,
+                                      walls=(Lw, W, g.cot))
+        if status != 0:
+            raise granflow.ConvergenceError(f"reference march failed (level {s})")
+        Xs.append(lev.X)
+    XR = M.richardson(Xs[1], Xs[0])
+    half = 0.5 * np.minimum(Lw, W + 2.0 * z * g.cot)
+    XR[:, 0] = np.maximum(XR[:, 0], -half)
+    XR[:, -1] = np.minimum(XR[:, -1], half)
+    Dr = M.slopes(XR, 2.0 / (XR.shape[1] - 1))
+    v = M.speed(XR, Dr, k, Q, x)
+    M.wall_fix(XR, k, Q, x, half, np.where(W + 2.0 * z * g.cot < Lw, g.cot, 0.0), v)
+    v[np.abs(x)[None, :] > half[:, None] * (1 + 1e-12)] = np.nan
+    return v
+
+
+def part3(quick: bool) -> list[tuple]:
+    scenes = [(f"{a:g} deg", 0.2, 0.018, a, np.array([9.1 * D, 29.1 * D]),
+               np.linspace(-0.1, 0.1, 201)) for a in (30.0, 45.0, 60.0)]
+    scenes.append(("narrow 5d", 5 * D, 1.5 * D, 45.0, np.array([1, 2, 5, 20]) * D,
+                   np.linspace(-2.5 * D, 2.5 * D, 201)))
+    tols = [1e-2, 1e-3, 1e-4] if quick else [1e-2, 1e-3, 1e-4, 1e-5]
+    rows = []
+    print()
+    print("Hoppers, Phi = s**n: estimate and true error (max over the abscissae, relative to")
+    print("max v per row) against the mass coordinate at 4096 cells; best-of times, one core")
+    print(f"load average at the start: {os.getloadavg()[0]:.2f}")
+    print(f"{'scene':<10} {'n':>4} {'ref err':>8} {'tol':>7} {'est':>9} {'true err':>9} "
+          f"{'est/err':>7} {'time':>10} {'cells':>6} {'coord':>6}")
+    print("-" * 86)
+    for name, Lw, W, angle, z, x in scenes:
+        for n in (0.5, 1.0, 2.0, 3.0):
+            try:
+                r1 = hopper_reference(Lw, W, angle, n, z, x, 128)
+                ref = hopper_reference(Lw, W, angle, n, z, x, 256)
+                rerr = f"{rel_rows(r1, ref):>8.1e}"
+            except granflow.ConvergenceError:
+                ref, rerr = None, f"{'fails':>8}"
+            for tol in tols:
+                def f(tol=tol, n=n, Lw=Lw, W=W, angle=angle, z=z, x=x):
+                    return solve_nonlinear(L=Lw, W=W, angle=angle, Q=Q, b_star=B,
+                                           phi=C.power(n), z=z, x=x, tol=tol)
+
+                try:
+                    sol = f()
+                except granflow.ToleranceError:
+                    print(f"{name:<10} {n:>4g} {rerr} {tol:>7.0e}  ToleranceError")
+                    continue
+                t = best_time(f, 3, 0.1)
+                err = rel_rows(sol.v, ref) if ref is not None else math.nan
+                r = sol.resolution
+                print(f"{name:<10} {n:>4g} {rerr} {tol:>7.0e} {sol.error_estimate:>9.1e} "
+                      f"{err:>9.1e} {sol.error_estimate / err:>7.1f} {t * 1e3:>8.2f}ms "
+                      f"{r['n_cells']:>6} {r.get('coordinate', 'x'):>6}")
+                rows.append((name, n, tol, err, sol.error_estimate, t))
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
+    return rows
+
+
 def plot(rows1, rows2, out: str) -> str | None:
     try:
         import matplotlib
@@ -262,8 +350,9 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer tolerances and repetitions")
     ap.add_argument("--out", default=os.path.join(HERE, "out"), help="directory of the PNG")
-    ap.add_argument("--only", choices=("barenblatt", "ratio"), default=None,
-                    help="run only part 1 (Barenblatt) or part 2 (cost ratio)")
+    ap.add_argument("--only", choices=("barenblatt", "ratio", "hopper"), default=None,
+                    help="run only part 1 (Barenblatt), part 2 (cost ratio) or part 3 "
+                         "(hoppers, degenerate closures)")
     args = ap.parse_args(argv)
     # compile time apart: every kernel of both backends once (numba caches them on
     # disk, cache=True: a later run only loads them); the timings below exclude it
@@ -276,6 +365,9 @@ def main(argv: list[str] | None = None) -> None:
     solve_kinematic(L=0.2, W=0.016, Q=Q, b=B, z=[0.03], x=[0.0])
     print(f"JIT warm-up (cache load or compile, not in the timings): "
           f"{time.perf_counter() - t:.2f} s")
+    if args.only == "hopper":
+        part3(args.quick)
+        return
     rows1 = part1(args.quick) if args.only != "ratio" else []
     rows2 = part2(args.quick) if args.only != "barenblatt" else []
     path = plot(rows1, rows2, args.out)

@@ -36,7 +36,11 @@ max-norm tolerance ``tol`` needs the front to about ``tol**n`` relative.
 Valid while both fronts are inside the walls (the stagnant zone between a
 front and a wall then has ``u = v = 0``, so the walls do not act): the march
 reports a front reaching a wall, and the caller falls back to the grid in
-``x``.
+``x``.  In a hopper (``walls`` of :func:`plan_mass`) the walls instead hold
+the ends of the psi range while ``v > 0`` there and release them as fronts
+(:func:`granflow_nonlinear._mass_kernels.march_mass_walls`); the speed on a
+wall that holds an end is the one-sided limit of :func:`wall_fix`, and the
+steps end on the kink (:func:`hopper_steps`).
 """
 from __future__ import annotations
 
@@ -45,9 +49,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MassLevel", "grading_exponent", "mass_level", "mass_output", "mass_output_power",
-           "orifice_grading", "orifice_steps", "plan_mass", "richardson", "slopes", "speed",
-           "start_nodes"]
+__all__ = ["MassLevel", "grading_exponent", "hopper_steps", "mass_level", "mass_output",
+           "mass_output_power", "orifice_grading", "orifice_steps", "plan_mass", "richardson",
+           "slopes", "speed", "start_nodes", "wall_fix"]
 
 
 def grading_exponent(n: float) -> float | None:
@@ -93,6 +97,7 @@ class MassLevel:
     n_cells: int
     n_steps: int
     stats: np.ndarray
+    pins: np.ndarray | None = None  # (n_rows, 2): an end on its wall (1) or a free front (0)
 
 
 #: use the cell-mean speed instead of the midpoint speed (for experiments)
@@ -215,8 +220,14 @@ def start_nodes(ps: np.ndarray, L: float, Q: float, W: float, xc: float, psi0,
 def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, Q: float,
                b_star: float, v_star: float, c: float, n: float, z0: float,
                psi0, zsteps: np.ndarray, be: np.ndarray, out_at: np.ndarray, n_out: int,
-               eps: float, maxit: int, max_split: int) -> tuple[MassLevel | None, int, np.ndarray]:
-    """March one level; returns (level, status, stats) (status 3: a front met a wall)."""
+               eps: float, maxit: int, max_split: int, walls: tuple | None = None,
+               ) -> tuple[MassLevel | None, int, np.ndarray]:
+    """March one level; returns (level, status, stats) (status 3: a front met a wall).
+
+    ``walls = (L, W, cot)``: the walls at ``-+ min(L, W + 2 z cot) / 2`` hold the
+    fronts (:func:`granflow_nonlinear._mass_kernels.march_mass_walls`) instead
+    of stopping the march.
+    """
     from granflow_nonlinear import _mass_kernels as K
 
     N = 2 * n0 * level
@@ -225,6 +236,13 @@ def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, 
     # the speed at the cell's midpoint in sigma (measured: its Richardson-extrapolated
     # fronts converge at about fourth order for n = 2 and 3, the cell mean's at second)
     wv = wmean if _CELL_MEAN else wmid
+    if walls is not None:
+        out, pins, status, stats = K.march_mass_walls(
+            wv, mass, X0, zsteps, be, out_at, n_out, b_star, v_star, c, n, eps * L, maxit,
+            max_split, float(walls[0]), float(walls[1]), float(walls[2]))
+        if status != 0:
+            return None, status, stats
+        return MassLevel(out, N, zsteps.size - 1, stats, pins), 0, stats
     out, status, stats = K.march_mass(wv, mass, X0, zsteps, be, out_at, n_out, b_star,
                                       v_star, c, n, eps * L, maxit, max_split,
                                       -0.5 * L, 0.5 * L)
@@ -380,6 +398,7 @@ def front_term(X: np.ndarray, D: np.ndarray, dX: np.ndarray, k: float, Q: float,
 def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star: float,
               c: float, n: float, k: float, z0: float, psi0, x: np.ndarray, tol: float,
               steps, n0: int, max_n: int, maxit: int, max_split: int, closure,
+              walls: tuple | None = None, zrows: np.ndarray | None = None,
               ) -> dict | None:
     """Levels 1, 2, 4, ... with Richardson in the mass coordinate; None if a front meets a wall.
 
@@ -405,6 +424,12 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
     ``b* c s**n dv/dx`` (:func:`mass_output_power`); ``closure`` is that
     closure (kept for the callers, not evaluated).  The reported front
     estimate is twice the fronts' change (their error at any order >= 1).
+
+    ``walls = (L, W, cot)`` (a hopper's walls, ``-+ min(L, W + 2 z cot)/2``,
+    with ``zrows`` the output heights above the orifice, m): the walls hold
+    the fronts (:func:`mass_level`), the extrapolated ends are clipped to
+    them, and on a wall that holds an end the speed is the one-sided limit of
+    :func:`wall_fix` (also in the estimate's differences).
     """
     # Newton tolerance on X (relative to L): v near a front moves by about
     # (e / x_f)**min(1, 1/n) for a front error e, so 1e-3 tol in v needs
@@ -417,6 +442,17 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
     ds: list[tuple[float, float]] = []  # (v, front) differences of successive R
     stats_tot = np.zeros(8)
     steps_tot = 0
+    half = dhalf = None
+    if walls is not None:
+        zr = np.asarray(zrows, dtype=float)
+        half = 0.5 * np.minimum(walls[0], walls[1] + 2.0 * zr * walls[2])
+        dhalf = np.where(walls[1] + 2.0 * zr * walls[2] < walls[0], walls[2], 0.0)
+
+    def output(Xo, Do):
+        psi, v, u = mass_output_power(Xo, Do, k, Q, x, b_star, v_star, c, n)
+        if half is not None:
+            wall_fix(Xo, k, Q, x, half, dhalf, v, u, psi)
+        return psi, v, u
     plans: dict = {}  # the step plan of each level (also reported for the answer)
     s = 1
     while True:
@@ -429,7 +465,7 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
                                         v_star=v_star, c=c, n=n, z0=z0, psi0=psi0,
                                         zsteps=zsteps, be=be, out_at=out_at,
                                         n_out=out_at.max() + 1, eps=eps, maxit=maxit,
-                                        max_split=max_split)
+                                        max_split=max_split, walls=walls)
         if status == 3:
             return None
         if status != 0:
@@ -441,8 +477,13 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
         if len(raws) >= 2:
             hc = 2.0 / (raws[-2].shape[1] - 1)
             XR = richardson(raws[-1], raws[-2])
+            if half is not None:
+                XR[:, 0] = np.maximum(XR[:, 0], -half)
+                XR[:, -1] = np.minimum(XR[:, -1], half)
             DR = slopes(XR, hc)
             vR = speed(XR, DR, k, Q, x)
+            if half is not None:
+                wall_fix(XR, k, Q, x, half, dhalf, vR)
             Rs.append((XR, DR, vR))
             if len(Rs) >= 2:
                 Xa, Da, va = Rs[-2]
@@ -455,12 +496,15 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
                 # the front positions too, relative to the half-width of the wet zone
                 fe = float(np.max(np.abs(XR[:, [0, -1]] - Xa[:, [0, -1]])
                                   / (0.5 * (Xa[:, [-1]] - Xa[:, [0]]))))
-                est = max(d * _bound_factor(ds[-1][0] if ds else None, d), ft)
+                if half is None:
+                    est = max(d * _bound_factor(ds[-1][0] if ds else None, d), ft)
+                else:
+                    est = max(d * _wall_bound_factor(ds[-1][0] if ds else None, d), ft)
                 ests.append(max(est, fe))
                 ds.append((d, fe))
                 # fe <= tol/2 bounds the fronts' error by tol at any order >= 1
                 if est <= 0.5 * tol and fe <= 0.5 * tol:
-                    psi, v, u = mass_output_power(Xa, Da, k, Q, x, b_star, v_star, c, n)
+                    psi, v, u = output(Xa, Da)
                     return {"psi": psi, "v": v, "u": u, "est": est, "levels": levels,
                             "level": levels[-3], "n_cells": Xa.shape[1] - 1,
                             "n_steps": int(plans[levels[-3]][0].size - 1),
@@ -469,10 +513,12 @@ def plan_mass(*, L: float, W: float, xc: float, Q: float, b_star: float, v_star:
                             # so the change times 4/3 fell up to 4 % short)
                             "front_term": ft, "front_estimate": 2.0 * fe,
                             "stats": stats_tot, "X": Xa, "n_steps_total": steps_tot}
-                got = _order_accept(ds, XR, DR, vR, Xa, k, Q, tol)
+                # (with walls the extrapolations converge too irregularly to predict
+                # the next one's error: measured orders 0.5 .. 2.7 from level to level)
+                got = None if half is not None else _order_accept(ds, XR, DR, vR, Xa, k, Q, tol)
                 if got is not None:
                     est2, ft2, fe2 = got
-                    psi, v, u = mass_output_power(XR, DR, k, Q, x, b_star, v_star, c, n)
+                    psi, v, u = output(XR, DR)
                     return {"psi": psi, "v": v, "u": u, "est": est2, "levels": levels,
                             "level": levels[-2], "n_cells": XR.shape[1] - 1,
                             "n_steps": int(plans[levels[-2]][0].size - 1),
@@ -500,6 +546,29 @@ def _bound_factor(prev: float | None, cur: float) -> float:
     else:
         q = min(3.0, max(2.0, math.log2(prev / cur)))
     return 1.0 / (1.0 - 2.0 ** -q)
+
+
+#: safety factor of the estimate with walls (:func:`_wall_bound_factor`)
+_WALL_SAFETY = 2.0
+
+
+def _wall_bound_factor(prev: float | None, cur: float) -> float:
+    """:func:`_bound_factor` for a hopper's walls: the observed order clipped to [1, 3],
+    1 before one is observed, times ``_WALL_SAFETY``.
+
+    Where the walls hold the ends and let them go (a hopper) the extrapolations
+    converge irregularly: measured on the paper's hoppers (30, 45, 60 degrees,
+    s**0.5 and s**1, against the grid in x at 16384 cells, itself within
+    1e-7 .. 3e-6) observed orders 0.5 .. 2.7 from level to level, and the bound
+    with the order clipped to [2, 3] fell to 0.54 .. 0.7 of the error (45
+    degrees); with the observed order (clipped to [1, 3]) and the factor 2 it
+    stays 1.4 .. 10.8 times the error (benchmarks/nonlinear.py --only hopper).
+    """
+    if prev is None or not (prev > 0.0 and cur > 0.0):
+        q = 1.0
+    else:
+        q = min(3.0, max(1.0, math.log2(prev / cur)))
+    return _WALL_SAFETY / (1.0 - 2.0 ** -q)
 
 
 def _order_accept(ds, XR, DR, vR, Xa, k, Q, tol):
@@ -533,3 +602,57 @@ def _order_accept(ds, XR, DR, vR, Xa, k, Q, tol):
     if est <= 0.5 * tol and fe <= 0.5 * tol:
         return est, ft, fe
     return None
+
+
+def wall_fix(X: np.ndarray, k: float, Q: float, x: np.ndarray, half: np.ndarray,
+             dhalf: np.ndarray, v: np.ndarray, u: np.ndarray | None = None,
+             psi: np.ndarray | None = None) -> None:
+    """On a wall that holds an end (``X`` there equal to ``-+half``): ``v`` its one-sided limit.
+
+    ``v = Psi' / X_sigma`` is 0/0 at a held end (``X - half ~ (1 - sigma)**k``):
+    the speed at the wall is extrapolated linearly in ``x`` from the mean
+    speeds of the two outermost cells (second order in their width, which the
+    grading makes ``O(h**k)``).  Abscissae on that wall (within ``1e-12`` of
+    the half-width) get that speed, ``u = -+ v * dhalf`` (the velocity tangent
+    to the wall, ``dhalf`` the half-width's slope) and ``psi = -+Q/2``; in place.
+    """
+    N = X.shape[1] - 1
+    cm = _grid(N, k, Q)[4]  # cell masses (m^2/s)
+    tiny = 1e-12 * float(np.max(half))
+    for r in range(X.shape[0]):
+        for side in (0, 1):
+            e = 0 if side == 0 else N
+            sgn = -1.0 if side == 0 else 1.0
+            if not sgn * X[r, e] >= half[r]:
+                continue
+            if side == 0:
+                xa, xb, xc_ = X[r, 0], X[r, 1], X[r, 2]
+                v1, v2 = cm[0] / (xb - xa), cm[1] / (xc_ - xb)
+            else:
+                xa, xb, xc_ = X[r, N], X[r, N - 1], X[r, N - 2]
+                v1, v2 = cm[N - 1] / (xa - xb), cm[N - 2] / (xb - xc_)
+            c1, c2 = 0.5 * (xa + xb), 0.5 * (xb + xc_)
+            vw = max(v1 + (v1 - v2) * (xa - c1) / (c1 - c2), 0.0)
+            on = np.abs(x - sgn * half[r]) <= tiny
+            v[r, on] = vw
+            if u is not None:
+                u[r, on] = -sgn * vw * dhalf[r]
+            if psi is not None:
+                psi[r, on] = sgn * 0.5 * Q
+
+
+def hopper_steps(zout: np.ndarray, level: int, r0: float, zs: float, n_be: int, zt: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`orifice_steps` with a step ending on the hopper's kink ``zt`` (m).
+
+    Below ``zt`` the walls move out at ``cot(theta)``, above it they stand: a
+    held end's speed jumps there, so a step must end on it.
+    """
+    zout = np.asarray(zout, dtype=float)
+    if not (0.0 < zt < zout[-1]) or np.any(zout == zt):
+        return orifice_steps(zout, level, r0, zs, n_be)
+    zall = np.sort(np.concatenate((zout, [zt])))
+    zsteps, be, out_at = orifice_steps(zall, level, r0, zs, n_be)
+    ik = int(np.searchsorted(zall, zt))
+    out_at = np.where(out_at == ik, -1, np.where(out_at > ik, out_at - 1, out_at))
+    return zsteps, be, out_at

@@ -12,9 +12,11 @@ rule with a Rannacher start, growing steps landing on the requested heights
 and the hopper kink, in coordinates mapped onto the moving walls, with
 Richardson error control between nested levels (see
 :mod:`granflow_nonlinear.solver`).  A degenerate power closure in a silo is
-solved in the mass coordinate while its fronts stay inside the walls
-(:mod:`granflow_nonlinear._mass`; ``granflow_resolution`` then records
-``"coordinate": "mass"`` and the fronts).  A vertical channel (angle 90, or
+solved in the mass coordinate while its fronts stay inside the walls, and in
+a hopper with the walls holding the ends of the psi range while ``v > 0``
+there and releasing them as fronts (:mod:`granflow_nonlinear._mass`;
+``granflow_resolution`` then records ``"coordinate": "mass"``, the fronts,
+and for a hopper ``on_wall``).  A vertical channel (angle 90, or
 W = L) is plug flow for every closure.
 
 Output exactly like the kinematic backend: ``psi``, ``v``,

@@ -97,6 +97,38 @@ order 1.5; and for n = 0.5 and 1 the grading exponent is doubled
 ``h**2 log h`` error into a smooth expansion.  Measured on the paper's silo
 with s**0.5 at tol 1e-5: levels 1..32 and 7.6x the kinematic PDE path's time
 before, 1..16 and 2.8x with the steps alone, 1..8 and 1.6x with both.
+
+In a hopper a degenerate power closure is solved in the mass coordinate too
+(:func:`_try_mass_hopper`, flag ``_HOPPER_MASS``): at the orifice psi spans
+the whole bottom, so both ends of the psi range start on the walls; the
+walls hold them while ``v > 0`` there (the closure is not degenerate at a
+wall where the flow touches it, and the velocity is tangent to the wall),
+and release them as free fronts (a stagnant zone between front and wall) when the wall
+would have to pull them (the implied outer flux ``F(v_wall)`` would be
+negative; the release height is located within its step), and take them
+back when they reach it again (``_mass_kernels.march_mass_walls``, TR-BDF2
+steps, L-stable: the held ends' almost massless cells rang under the
+midpoint rule).  Grading: :func:`granflow_nonlinear._mass.grading_exponent`
+alone (``_HOPPER_GRADING`` False; the doubled grading made the held end
+cells narrower than the rounding of X from 1024 cells for s**0.5).  The
+estimate uses the observed order of the extrapolations clipped to [1, 3]
+and a safety factor 2 (``_mass._wall_bound_factor``).  Measured
+(``benchmarks/nonlinear.py --only hopper``) on the paper's hoppers (30, 45,
+60 degrees, heights 9.1d and 29.1d) against the mass coordinate at 4096
+cells from 8192 (beyond the cap; within 1e-7 of 2048 cells): s**0.5 and
+s**1 meet tol 1e-2 .. 1e-5 with estimate / error 1.4 .. 10.8, in 1 ms ..
+0.2 s (1.3 s for s**1 at 45 degrees, tol 1e-5); s**2 meets 1e-2 and 1e-3 at
+30 and 60 degrees (1024 cells, about 1 s; the front term, the
+conditioning, puts the estimate 1.5e3 .. 5e3 above the error at the
+abscissae) and 1e-2 at 45 degrees; s**3 only 1e-2 at 45 degrees (within
+3e-5 of the grid in x at 16384 cells).  On the 5d narrow hopper (ends held
+throughout) s**0.5 .. s**2 meet 1e-2 .. 1e-5 with estimate / error 1.7 ..
+2.4 (2 .. 280 ms); s**3 does not.  Where the mass coordinate cannot meet tol (its
+cap, or a march that does not converge: s**3, and s**2 from 2048 cells,
+where a released end strands its outermost node) the grid in x answers or
+raises its :class:`NonlinearToleranceError`, which then also says why the
+mass coordinate declined (``granflow_resolution`` records it as
+``mass_coordinate_declined`` when the grid in x answers).
 """
 from __future__ import annotations
 
@@ -155,6 +187,11 @@ _MAX_SPLIT = 64
 _UNDERSHOOT = 1e-3
 #: cap on the cells (across the whole stream-function range) of the mass-coordinate path
 _MASS_MAX_N = 4096
+#: degenerate power closures in a hopper: the mass coordinate with the walls holding
+#: the fronts (``_mass_kernels.march_mass_walls``)
+_HOPPER_MASS = True
+#: the grading of :func:`granflow_nonlinear._mass.orifice_grading` there too
+_HOPPER_GRADING = False
 
 
 class NonlinearError(gx.ParameterError):
@@ -632,7 +669,19 @@ def _mass_grading(p: _Problem) -> float | None:
     from granflow_nonlinear._mass import grading_exponent
 
     d = p.closure.to_dict()
-    if p.kind != "silo" or d.get("family") != "power":
+    if d.get("family") != "power":
+        return None
+    if p.kind == "hopper":
+        if not _HOPPER_MASS:
+            return None
+        n = float(d["params"]["n"])
+        k = grading_exponent(n)
+        if k is not None and _HOPPER_GRADING:
+            from granflow_nonlinear._mass import orifice_grading
+
+            k = orifice_grading(k, n)
+        return k
+    if p.kind != "silo":
         return None
     if p.start is None and p.W <= 0.0:
         return None  # a point orifice has no finite start in the mass coordinate
@@ -667,8 +716,9 @@ def _r0_orifice(tol: float, n: float) -> float:
     return _R0_ORIFICE
 
 
-def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
-    """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable).
+def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
+    """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable),
+    or in a hopper (:func:`_try_mass_hopper`; a str: why it declined).
 
     Used while both fronts stay inside the walls at the highest requested
     height (the march reports a front meeting a wall, and the grid in x
@@ -680,6 +730,8 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
     k = _mass_grading(p)
     if k is None:
         return None
+    if p.kind == "hopper":
+        return _try_mass_hopper(p, g, t0, k)
     d = p.closure.to_dict()["params"]
     z0 = p.start[0] if p.start is not None else 0.0
     rows = p.z > z0
@@ -754,6 +806,90 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | None:
                              p.v_star, resd, time.perf_counter() - t0)
 
 
+def _try_mass_hopper(p: _Problem, g, t0: float, k: float) -> NonlinearSolution | str:
+    """The mass coordinate for ``Phi = c s**n`` in a hopper (see :func:`_try_mass`).
+
+    At the orifice the stream function spans the whole bottom (both ends of
+    the psi range on the walls).  The walls hold the ends while ``v > 0``
+    there; an end leaves its wall (a front, with a stagnant zone between it
+    and the wall) when the wall would have to pull it, and returns to it
+    when it reaches it again (``_mass_kernels.march_mass_walls``).  Steps
+    as from a silo's orifice, with one ending on the kink ``z_t``.  Returns
+    a reason (str) instead where the mass coordinate cannot meet tol (its cap,
+    or a march that does not converge: measured for s**3, and s**2 from 2048
+    cells, where an end leaving its wall strands its outermost node); the
+    grid in x then answers or raises.
+    """
+    from granflow._numerics.grid import default_params
+    from granflow_nonlinear._mass import hopper_steps, plan_mass
+
+    d = p.closure.to_dict()["params"]
+    n = float(d["n"])
+    rows = p.z > 0.0
+    nz, nx = p.z.size, p.x.size
+    xl = -0.5 * g.width(p.z)
+    xr = 0.5 * g.width(p.z)
+    psi = np.full((nz, nx), np.nan)
+    v = np.full((nz, nx), np.nan)
+    u = np.full((nz, nx), np.nan)
+    res: dict = {"levels": [], "n_cells": 0, "n_steps": 0, "level": 0, "est": 0.0,
+                 "front_term": 0.0, "front_estimate": 0.0, "stats": np.zeros(8),
+                 "n_steps_total": 0, "X": np.zeros((0, 2))}
+    if rows.any():
+        zpos = p.z[rows]
+        zs, _ = default_params(g)
+        r0 = _r0_orifice(p.tol, n)
+
+        def steps(level: int):
+            return hopper_steps(zpos, level, r0, zs, _N_BE, g.zt)
+
+        max_n = min(_MASS_MAX_N, 2 * p.max_nx)
+        res = plan_mass(L=p.L, W=p.W, xc=0.0, Q=p.Q, b_star=p.b_star, v_star=p.v_star,
+                        c=float(d["scale"]), n=n, k=k, z0=0.0, psi0=None, x=p.x, tol=p.tol,
+                        steps=steps, n0=_mass_n0(p.tol), max_n=max_n, maxit=_MAXIT,
+                        max_split=_MAX_SPLIT, closure=p.closure,
+                        walls=(p.L, p.W, g.cot), zrows=zpos)
+        if res.get("converge_fail") or res.get("failed"):
+            # the grid in x answers (or raises its ToleranceError), told why
+            if res.get("converge_fail"):
+                st = res["stats"]
+                why = (f"the mass-coordinate march did not converge at z = {st[5]:.6g} m "
+                       f"({res['n_cells']} cells)")
+            else:
+                why = (f"the mass coordinate reached an estimated error {res['reached']:.3g} "
+                       f"within its cap of {max_n} cells (levels {res['levels']}; near a front "
+                       f"v ~ (x_f - x)**(1/n), so an error e in v needs the front to about e**n)")
+            return why
+        psi[rows], v[rows], u[rows] = res["psi"], res["v"], res["u"]
+    if not rows.all():  # z = 0: the orifice spans the bottom
+        psi[~rows] = p.Q * p.x / p.W
+        v[~rows] = p.Q / p.W
+        u[~rows] = 0.0
+    out = (p.x[None, :] < xl[:, None] * (1 + 1e-12)) | (p.x[None, :] > xr[:, None] * (1 + 1e-12))
+    psi[out] = v[out] = u[out] = np.nan
+    fronts = np.column_stack((xl, xr))
+    if rows.any():
+        fronts[rows] = res["X"][:, [0, -1]]
+    st = res["stats"]
+    reason = ("hopper, degenerate power closure: X(psi, z) in the mass coordinate, the walls "
+              "holding the ends of the psi range while v > 0 there (fronts free elsewhere), "
+              "Newton-implicit midpoint rule with a Rannacher start, Richardson-extrapolated")
+    resd = {"n_cells": int(res["n_cells"]), "n_steps": int(res["n_steps"]),
+            "n_rannacher": _N_BE, "coordinate": "mass", "grading_k": k,
+            "level": res["level"], "levels": res["levels"], "extrapolated": True,
+            "front_term": float(res["front_term"]),
+            "front_error_estimate": float(res["front_estimate"]),
+            "fronts": fronts.tolist(),
+            "on_wall": (np.abs(fronts) >= np.abs(np.column_stack((xl, xr)))).tolist(),
+            "newton_iterations": int(st[0]), "n_steps_total": int(res["n_steps_total"]),
+            "refined_steps": int(st[1]), "wall_switches": int(st[2]),
+            "max_substeps": int(max(st[7], 1)), "closure": p.closure.to_dict(),
+            "r0": _r0_orifice(p.tol, n), "n0": _mass_n0(p.tol), "symmetric": False,
+            "z_t": g.zt}
+    return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),
+                             p.v_star, resd, time.perf_counter() - t0)
+
+
 def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None = 0.0,
                     Q: float, b_star: float, phi: Any = "constant", z: np.ndarray,
                     x: np.ndarray, tol: float = 1e-3, max_nx: int = _MAX_NX,
@@ -809,10 +945,18 @@ def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None 
                                  time.perf_counter() - t0)
     g = _geometry(p, _b_eff(p))
     got = _try_mass(p, g, t0)
-    if got is not None:
+    mass_why = None
+    if isinstance(got, str):
+        mass_why = got
+    elif got is not None:
         return got
     spec = _kernel_spec(p.closure, _s_top(p))
-    r, psi, v, u, est, extrap, order, levels = _plan(p, g, spec)
+    try:
+        r, psi, v, u, est, extrap, order, levels = _plan(p, g, spec)
+    except NonlinearToleranceError as exc:
+        if mass_why is None:
+            raise
+        raise NonlinearToleranceError(f"{exc} (before that, {mass_why})") from None
     xl, xr = r.x_left, r.x_right
     psi[p.x[None, :] == xl[:, None]] = -0.5 * p.Q
     psi[p.x[None, :] == xr[:, None]] = 0.5 * p.Q
@@ -827,6 +971,8 @@ def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None 
            "closure": p.closure.to_dict(), "r0": _R0, "n0": _N0}
     if g.kind == 1:
         res["z_t"] = g.zt
+    if mass_why is not None:
+        res["mass_coordinate_declined"] = mass_why
     if p.start is not None:
         res["start_z0"] = p.start[0]
     sample = getattr(p.closure, "sample_error", None)
