@@ -8,7 +8,8 @@ best of several repeats, since the machine may be shared):
 
 * compile (or cache-load) time of the kernels, separately;
 * spot moves per second and grain updates per second, without relaxation
-  and with a relaxation sweep after every move, in the paper's 2-D silo
+  and with a relaxation sweep after every move (and with the default
+  relaxation: every 10th move, repeated until no overlap above 1 %), in the paper's 2-D silo
   (L = 67 d, W = 5.33 d, filled to 179 d: about 12,000 disks), against the
   published cost of the original 3-D C++ code (Rycroft et al.: 7.15 us per
   spot move, 115 us per relaxation) and the 2-D targets (0.7 us, 10 us);
@@ -70,40 +71,42 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
     container = gp.Container.from_scene(scene)
     top = gp.fill_height(scene, 10 * d + 2.5 * d)
     rng = np.random.default_rng(seed)
-    px, pz = gp.initial_packing(container, d, top, rng)
+    px, pz, rad = gp.random_packing(container, d, top, rng)
     n = px.size
     alive = np.ones(n, dtype=np.bool_)
     from granflow_spot.model import cell_lists
 
     grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, container.array, d, top)
     return {
-        "px": px, "pz": pz, "rad": np.full(n, 0.5 * d), "alive": alive, "grid": grid,
+        "px": px, "pz": pz, "rad": rad, "alive": alive, "grid": grid,
         "head": head, "nxt": nxt, "prv": prv,
         "pcell": pcell, "geo": container.array, "d": d, "top": top, "rng": rng,
         "exitq": np.zeros(n, np.int64), "buf_idx": np.zeros(n, np.int64),
         "buf_dx": np.zeros(n), "buf_dz": np.zeros(n), "mark": np.zeros(n, np.bool_),
-        "stats": np.zeros(5),
+        "stats": np.zeros(6),
     }
 
 
-def _run(K, s, n_spots: int, relax: int, repeat: int = 1) -> tuple[float, float, float]:
+def _run(K, s, n_spots: int, relax: int, repeat: int = 1,
+         relax_tol: float = 0.0) -> tuple[float, float, float]:
     """Best of ``repeat`` timings (the machine may be shared): (seconds, moves, sweeps)."""
     best = None
     for _ in range(repeat):
-        out = _run_once(K, s, n_spots, relax)
+        out = _run_once(K, s, n_spots, relax, relax_tol)
         if best is None or out[0] / max(out[1], 1) < best[0] / max(best[1], 1):
             best = out
     assert best is not None
     return best
 
 
-def _run_once(K, s, n_spots: int, relax: int) -> tuple[float, float, float]:
+def _run_once(K, s, n_spots: int, relax: int,
+              relax_tol: float = 0.0) -> tuple[float, float, float]:
     d = s["d"]
     s["stats"][:] = 0.0
     t0 = time.perf_counter()
     K.run_spots(s["px"], s["pz"], s["rad"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
                 s["pcell"], s["geo"], d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8,
-                s["top"], s["top"] - 6.5 * d, n_spots, np.inf, s["rng"], s["exitq"], 0,
+                relax_tol, s["top"], s["top"] - 6.5 * d, n_spots, np.inf, s["rng"], s["exitq"], 0,
                 s["stats"], s["buf_idx"], s["buf_dx"], s["buf_dz"], s["mark"])
     dt = time.perf_counter() - t0
     return dt, float(s["stats"][0]), float(s["stats"][1])
@@ -221,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     dt1, moves1, relax1 = _run(K, s, n_spots, 1, repeat)
     per_relax = (dt1 - moves1 * per_move) / relax1
     dt10, moves10, relax10 = _run(K, s, n_spots, 10, repeat)
+    dtd, movesd, relaxd = _run(K, s, n_spots, 10, repeat, relax_tol=0.01)
     g = _grain_updates(K, s, 1)
     rows.append(("spot move (no relaxation)", per_move * 1e6, PUBLISHED_MOVE_US, TARGET_MOVE_US,
                  1.0 / per_move, g / per_move))
@@ -228,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
                  TARGET_RELAX_US, relax1 / dt1, float("nan")))
     rows.append(("move + sweep every 10th", dt10 / moves10 * 1e6, float("nan"), float("nan"),
                  moves10 / dt10, g * moves10 / dt10))
+    rows.append(("move + default relaxation", dtd / movesd * 1e6, float("nan"), float("nan"),
+                 movesd / dtd, g * movesd / dtd))
     print()
     print(f"{'operation':32s} {'us each':>9s} {'C++ 3-D':>9s} {'target':>8s} {'per s':>12s} "
           f"{'grain upd/s':>12s}")
@@ -237,7 +243,9 @@ def main(argv: list[str] | None = None) -> int:
         ok = "" if not math.isfinite(tgt) else ("  ok" if us < tgt else "  MISSED")
         gu_s = f"{gu:12.3g}" if math.isfinite(gu) else f"{'-':>12s}"
         print(f"{name:32s} {us:9.3f} {pub_s} {tgt_s} {rate:12.3g} {gu_s}{ok}")
-    print(f"(a spot holds about {g:.0f} grains; grain updates/s = grains moved per second)")
+    print(f"(a spot holds about {g:.0f} grains; grain updates/s = grains moved per second; "
+          f"the default relaxation, every 10th move until no overlap above 1 %, made "
+          f"{relaxd / (movesd / 10):.2f} sweeps per relaxation, each with one more check)")
 
     # void kernels
     print()

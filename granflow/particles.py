@@ -5,10 +5,12 @@ container and return a tracks dataset. What they share lives here, so that
 each plugin stays a self-contained package (their numba kernels live in the
 plugins' own ``_kernels.py``):
 
-* :class:`Container` -- the walls as a small float array the kernels read;
+* from :mod:`granflow.packing`: :class:`Container` (the walls as a small float
+  array the kernels read), :func:`random_packing` (a disordered packing built
+  by deposition), :func:`deposit` (one grain dropped onto the free surface;
+  also the re-insertion), :func:`jittered_lattice`, :func:`lattice_sites`,
+  :func:`bond_order`;
 * :func:`fill_height` -- how high to fill (the window top plus a margin);
-* :func:`initial_packing` -- a fast, reproducible dense random packing;
-* :func:`deposit` -- re-insertion of a grain at the free surface (drop and roll);
 * :func:`particle_rate` -- the flux conversion from the scene's ``Q``;
 * :func:`spawn_generators` -- ``runs`` independent streams from one seed;
 * :class:`FrameRecorder` -- the in-window positions of every frame, kept in
@@ -37,13 +39,29 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from granflow.exceptions import ParameterError
 from granflow.model import ParameterSpec
+from granflow.packing import (
+    GEO_COS,
+    GEO_COT,
+    GEO_HOPPER,
+    GEO_L2,
+    GEO_SIN,
+    GEO_W2,
+    GEO_XC,
+    PACKING_FRACTION,
+    TRIANGULAR_FRACTION,
+    Container,
+    bond_order,
+    deposit,
+    jittered_lattice,
+    lattice_sites,
+    random_packing,
+)
 
 if TYPE_CHECKING:
     from granflow.scene import Scene
@@ -56,100 +74,21 @@ __all__ = [
     "Progress",
     "assemble_recorded",
     "assemble_tracks",
+    "bond_order",
     "check_run_params",
     "deposit",
     "fill_height",
     "frame_count",
-    "initial_packing",
+    "jittered_lattice",
     "lattice_sites",
     "particle_rate",
     "plain",
+    "random_packing",
     "run_parallel",
     "spawn_generators",
     "velocity_error_estimate",
     "workers_parameter",
 ]
-
-#: Nominal area fraction of a dense random packing of disks (PHYSICS.md).
-PACKING_FRACTION = 0.82
-#: Area fraction of the close-packed triangular lattice, ``pi / (2 sqrt 3)``.
-TRIANGULAR_FRACTION = math.pi / (2.0 * math.sqrt(3.0))
-
-# Indices into Container.array (read by the plugins' kernels).
-GEO_L2, GEO_W2, GEO_XC, GEO_COT, GEO_SIN, GEO_COS, GEO_HOPPER = range(7)
-
-
-@dataclass(frozen=True)
-class Container:
-    """The container's walls in the form the kernels use.
-
-    Attributes
-    ----------
-    array : numpy.ndarray
-        ``[L/2, W/2, x_c, cot(theta), sin(theta), cos(theta), is_hopper]``
-        (m, m, m, 1, 1, 1, 0/1). A silo has a flat floor at ``z = 0`` except
-        over the orifice ``|x - x_c| < W/2``; a hopper has funnel walls
-        ``|x| = W/2 + z cot(theta)`` below the vertical walls ``|x| = L/2``
-        and no floor.
-    """
-
-    array: np.ndarray
-
-    @classmethod
-    def from_scene(cls, scene: Scene) -> Container:
-        """The container of ``scene``'s geometry."""
-        g = scene.geometry
-        hopper = g.kind == "hopper"
-        theta = math.radians(g.angle) if hopper else 0.5 * math.pi
-        cot = 0.0 if (not hopper or g.angle >= 90.0) else 1.0 / math.tan(theta)
-        arr = np.array(
-            [0.5 * g.width, 0.5 * g.orifice, g.orifice_center, cot, math.sin(theta),
-             math.cos(theta) if hopper and g.angle < 90.0 else 0.0, 1.0 if hopper else 0.0],
-            dtype=np.float64,
-        )
-        return cls(arr)
-
-    @property
-    def hopper(self) -> bool:
-        """Whether the walls are a hopper's."""
-        return bool(self.array[GEO_HOPPER])
-
-    def x_bounds(self, z: np.ndarray | float, margin: float) -> tuple[np.ndarray, np.ndarray]:
-        """Allowed range of a centre at heights ``z``, ``margin`` from the side walls (m)."""
-        a = self.array
-        z = np.asarray(z, dtype=float)
-        if self.hopper:
-            half = np.minimum(a[GEO_L2] - margin, a[GEO_W2] + z * a[GEO_COT] - margin / a[GEO_SIN])
-            half = np.maximum(half, 0.0)
-            return -half, half
-        return np.full(z.shape, -a[GEO_L2] + margin), np.full(z.shape, a[GEO_L2] - margin)
-
-    def floor(self, x: np.ndarray | float, margin: float) -> np.ndarray:
-        """Lowest centre height at ``x`` keeping ``margin`` from the floor or funnel (m)."""
-        a = self.array
-        x = np.asarray(x, dtype=float)
-        if self.hopper:
-            if a[GEO_COT] == 0.0:
-                return np.zeros(x.shape)
-            need = np.abs(x) + margin / a[GEO_SIN] - a[GEO_W2]
-            return np.maximum(need / a[GEO_COT], 0.0)
-        over = np.abs(x - a[GEO_XC]) < a[GEO_W2]
-        return np.where(over, 0.0, margin)
-
-    def inside(
-        self, x: np.ndarray, z: np.ndarray, margin: float = 0.0, tol: float = 1e-12
-    ) -> np.ndarray:
-        """True where a centre keeps ``margin`` (less ``tol``) from every wall and ``z >= 0``."""
-        lo, hi = self.x_bounds(z, margin)
-        ok = (x >= lo - tol) & (x <= hi + tol) & (z >= -tol)
-        return ok & (z >= self.floor(x, margin) - tol)
-
-    def area(self, top: float, n: int = 4001) -> float:
-        """Area of the container between ``z = 0`` and ``top`` (m^2)."""
-        z = np.linspace(0.0, top, n)
-        lo, hi = self.x_bounds(z, 0.0)
-        w = hi - lo
-        return float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(z)))
 
 
 def fill_height(scene: Scene, margin: float) -> float:
@@ -160,189 +99,6 @@ def fill_height(scene: Scene, margin: float) -> float:
     """
     return float(min(scene.geometry.height, scene.window_or_container[3] + margin))
 
-
-def lattice_sites(container: Container, spacing: float, top: float, margin: float) -> np.ndarray:
-    """Sites of a triangular lattice (rows horizontal) inside the container.
-
-    Rows are at ``z = margin + j spacing sqrt(3)/2``, ``z <= top``; row ``j``
-    has sites at ``x_c + (k + (j mod 2)/2) spacing``. Only sites keeping
-    ``margin`` from every wall are returned.
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape ``(n, 3)``: ``x``, ``z`` (m) and the row index ``j``.
-    """
-    a = container.array
-    h = spacing * math.sqrt(3.0) / 2.0
-    nrow = int(math.floor((top - margin) / h + 1e-9)) + 1
-    if nrow <= 0:
-        return np.zeros((0, 3))
-    ncol = int(math.ceil(a[GEO_L2] / spacing)) + 2
-    j = np.repeat(np.arange(nrow), 2 * ncol + 1)
-    k = np.tile(np.arange(-ncol, ncol + 1), nrow)
-    x = a[GEO_XC] + (k + 0.5 * (j % 2)) * spacing
-    z = margin + j * h
-    keep = container.inside(x, z, margin, tol=1e-9 * spacing) & (z <= top + 1e-12)
-    return np.column_stack([x[keep], z[keep], j[keep].astype(float)])
-
-
-def initial_packing(
-    container: Container, d: float, top: float, rng: np.random.Generator,
-    fraction: float = PACKING_FRACTION,
-) -> tuple[np.ndarray, np.ndarray]:
-    """A dense random packing of disks of diameter ``d`` filling the container to ``top``.
-
-    A triangular lattice dilated to the area fraction ``fraction`` (spacing
-    ``a = d sqrt(0.9069 / fraction)``), each disk displaced uniformly within a
-    circle of radius ``(a - d) / 2`` about its site: overlap-free by
-    construction, vectorised and reproducible from ``rng``. The lattice is
-    centred on the orifice; its order is destroyed by the flow itself (spot
-    moves shear it; the void models only permute grains over it).
-
-    Returns
-    -------
-    x, z : numpy.ndarray
-        Centres (m), every one at least ``d/2`` from the walls.
-    """
-    if not 0.3 < fraction <= TRIANGULAR_FRACTION:
-        msg = f"packing fraction must be in (0.3, {TRIANGULAR_FRACTION:.4f}], got {fraction!r}"
-        raise ParameterError(msg)
-    a = d * math.sqrt(TRIANGULAR_FRACTION / fraction)
-    jitter = 0.5 * (a - d)
-    sites = lattice_sites(container, a, top - 0.5 * d, 0.5 * a)
-    n = sites.shape[0]
-    r = jitter * np.sqrt(rng.random(n))
-    phi = 2.0 * np.pi * rng.random(n)
-    x = sites[:, 0] + r * np.cos(phi)
-    z = sites[:, 1] + r * np.sin(phi)
-    return x, z
-
-
-def deposit(
-    x: np.ndarray, z: np.ndarray, alive: np.ndarray, container: Container, d: float,
-    rng: np.random.Generator, *, max_iter: int = 64, x0: float | None = None,
-    radii: np.ndarray | None = None, radius: float | None = None,
-) -> tuple[float, float]:
-    """Where a grain dropped at a random ``x`` onto the free surface comes to rest.
-
-    Steepest-descent deposition (Visscher-Bolsterli): the grain falls
-    vertically onto the highest grain below it, then rolls around its contact,
-    downhill, until it rests on two grains (one on each side) or against a
-    side wall. Overlap-free; the deposited layer has an area fraction close to
-    that of a random close packing of disks. Only grains within ``8 d`` of the
-    drop column are consulted. Each contact uses the pair's own contact
-    distance, so polydisperse grains leave no gaps.
-
-    Parameters
-    ----------
-    x, z, alive : numpy.ndarray
-        Current centres (m) and which grains are in the container.
-    container : Container
-    d : float
-        Grain diameter (m); the nominal one when ``radii`` are given.
-    rng : numpy.random.Generator
-    x0 : float, optional
-        Where to drop the grain (m; clipped to the container at the free surface).
-        Default: uniformly at random across the free surface (one draw from ``rng``).
-    radii : numpy.ndarray, optional
-        Radii (m) of the grains in place; default ``d/2`` each.
-    radius : float, optional
-        Radius (m) of the dropped grain; default ``d/2``.
-
-    Returns
-    -------
-    (x, z) : tuple of float
-        The resting position (m).
-    """
-    r0 = 0.5 * d if radius is None else float(radius)
-    zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
-    lo, hi = container.x_bounds(np.array(zmax), r0)
-    lo, hi = float(lo), float(hi)
-    if x0 is None:
-        x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
-    else:
-        x0 = min(max(float(x0), lo), hi) if hi > lo else 0.5 * (lo + hi)
-    near = alive & (np.abs(x - x0) < 8.0 * d)
-    X = x[near]
-    Z = z[near]
-    C = r0 + (np.full(X.size, 0.5 * d) if radii is None else radii[near])  # contact distances
-    C2 = C * C
-
-    def drop(xp: float, zp: float) -> tuple[float, int]:
-        dx2 = C2 - (X - xp) ** 2
-        ok = (dx2 > 0.0) & (Z < zp)
-        floor = float(container.floor(np.array(xp), r0))
-        if not np.any(ok):
-            return floor, -1
-        land = np.where(ok, Z + np.sqrt(np.maximum(dx2, 0.0)), -np.inf)
-        j = int(np.argmax(land))
-        if land[j] <= floor:
-            return floor, -1
-        return float(land[j]), j
-
-    px, (pz, j) = x0, drop(x0, np.inf)
-    for _ in range(max_iter):
-        if j < 0:
-            break
-        cj = float(C[j])
-        s = math.copysign(1.0, px - X[j]) if px != X[j] else (1.0 if rng.random() < 0.5 else -1.0)
-        phi0 = math.atan2(px - X[j], pz - Z[j])  # angle from the upward vertical
-        phi_end = s * 0.5 * math.pi
-        best = abs(phi_end - phi0)
-        event, kk = "fall", -1
-        # another grain met while rolling around j: the circles of radius C[j]
-        # about j and C[k] about k intersect
-        cx = X - X[j]
-        cz = Z - Z[j]
-        dist2 = cx * cx + cz * cz
-        cand = (dist2 < (cj + C) ** 2) & (dist2 > 1e-24)
-        cand[j] = False
-        for k in np.flatnonzero(cand):
-            dk = math.sqrt(dist2[k])
-            a = (cj * cj - C2[k] + dist2[k]) / (2.0 * dk)
-            h2 = cj * cj - a * a
-            if h2 <= 0.0:
-                continue
-            hchord = math.sqrt(h2)
-            mx, mz = a * cx[k] / dk, a * cz[k] / dk
-            for sign in (1.0, -1.0):
-                qx = mx + sign * hchord * (-cz[k] / dk)
-                qz = mz + sign * hchord * (cx[k] / dk)
-                ang = math.atan2(qx, qz)
-                rot = (ang - phi0) * s
-                if 1e-12 < rot < best:
-                    best, event, kk = rot, "grain", int(k)
-        # a side wall met while rolling
-        wall = hi if s > 0 else lo
-        sin_w = (wall - X[j]) / cj
-        if -1.0 <= sin_w <= 1.0:
-            ang = math.asin(sin_w)
-            rot = (ang - phi0) * s
-            if 0.0 <= rot < best:
-                best, event = rot, "wall"
-        ang = phi0 + s * best
-        px, pz = X[j] + cj * math.sin(ang), Z[j] + cj * math.cos(ang)
-        if event == "wall":
-            px = min(max(px, lo), hi)
-            break
-        if event == "grain":
-            if (X[kk] - px) * s > 0.0:
-                break  # resting on j and kk, one on each side
-            j = kk
-            continue
-        # rolled to the equator of j: fall from there
-        pz, j = drop(px, pz - 1e-12 * d)
-    px = min(max(px, lo), hi)
-    pz = max(pz, float(container.floor(np.array(px), r0)))
-    # round-off guard: never overlap a neighbour
-    for _ in range(8):
-        gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
-        if gap2.size == 0 or float(np.min(gap2 / C2)) >= -1e-9:
-            break
-        k = int(np.argmin(gap2 / C2))
-        pz = float(Z[k] + math.sqrt(max(C2[k] - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
-    return px, pz
 
 
 def particle_rate(flow_rate: float, fraction: float, d: float) -> float:

@@ -523,7 +523,11 @@ def diffusion(
     frames a grain takes to cross a cell, ``N`` the samples per cell): about
     0.5 % for the paper's data (2,048 frames, ~3 grains per cell), but
     several per cent for sparse synthetic sets; pass an independent ``field``
-    (another run, a model) to avoid it.
+    (another run, a model) to avoid it. Grains that move together raise this
+    bias by about the number moving as one: in the spot model (blocks of about
+    20 grains) the tracks' own field lowered the plug's ``<dx^2>`` by 22 % with
+    0.6 s records and by 12 % with 1 s (125 frames/s, 1.6 d cells), against
+    the Kinematic Model's field.
     """
     try:
         require_kind(tracks, "tracks", "diffusion()")

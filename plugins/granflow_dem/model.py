@@ -414,7 +414,7 @@ def initial_fill(
     """Grains (reduced units) that, once settled, fill the container to about ``top``.
 
     A jittered triangular lattice of the largest diameter (area fraction 0.80 of
-    largest disks, :func:`granflow.particles.initial_packing`, overlap-free for
+    largest disks, :func:`granflow.particles.jittered_lattice`, overlap-free for
     every diameter), the ``n`` lowest sites kept, ``n`` the count that fills the
     container to ``top`` at a settled area fraction of 0.83; diameters uniform
     in ``d_range``.
@@ -428,7 +428,7 @@ def initial_fill(
     n = max(int(round(_PHI_SETTLED * container.area(top) / mean_area)), 1)
     h = top * _PHI_SETTLED / (_PHI_LATTICE * mean_area / (0.25 * math.pi * d_max**2))
     for _ in range(20):
-        x, z = gp.initial_packing(container, d_max, h, rng, fraction=_PHI_LATTICE)
+        x, z = gp.jittered_lattice(container, d_max, h, rng, fraction=_PHI_LATTICE)
         if x.size >= n:
             break
         h *= 1.25

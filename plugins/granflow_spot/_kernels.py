@@ -28,7 +28,9 @@ from numba import njit
 # Indices of the wall array (granflow.particles.Container.array).
 _L2, _W2, _XC, _COT, _SIN, _COS, _HOP = 0, 1, 2, 3, 4, 5, 6
 # Indices of the statistics array.
-ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS = 0, 1, 2, 3, 4
+ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST = 0, 1, 2, 3, 4, 5
+#: Most relaxation sweeps after one spot step (``run_spots``'s ``relax_tol``).
+MAX_SWEEPS = 400
 
 
 @njit(cache=True, nogil=True)
@@ -216,7 +218,8 @@ def spot_move(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, w, rs,
 
 @njit(cache=True, nogil=True)
 def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
-               cx, cz, radius, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark):
+               cx, cz, radius, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark,
+               keep_below=-1.0):
     """One relaxation sweep about ``(cx, cz)``; returns the exit count.
 
     Every grain within ``radius`` of the centre is movable; each overlapping
@@ -225,8 +228,12 @@ def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
     it on the movable one against a fixed grain outside -- and a movable
     grain overlapping a wall by ``alpha`` times that overlap. All
     displacements are computed first, then applied at once (then the walls
-    are enforced as hard constraints).
+    are enforced as hard constraints). ``stats[ST_WORST]`` is set to the
+    largest overlap met before the sweep, relative to the pair's contact
+    distance (0: none); if it is at most ``keep_below`` nothing is moved (a
+    check, not counted as a sweep).
     """
+    worst = 0.0
     h = grid[2]
     ncx = int(grid[3])
     ncz = int(grid[4])
@@ -269,6 +276,8 @@ def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
                         c2 = cij * cij
                         if r2 < c2 and r2 > 1e-30 * c2:
                             r = math.sqrt(r2)
+                            if cij - r > worst * cij:
+                                worst = (cij - r) / cij
                             f = alpha * (cij - r) / r
                             if mark[j]:
                                 f *= 0.5
@@ -280,6 +289,11 @@ def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
         sz += alpha * (wz - zi)
         buf_dx[k] = sx
         buf_dz[k] = sz
+    stats[ST_WORST] = worst
+    if worst <= keep_below:
+        for k in range(n):
+            mark[buf_idx[k]] = False
+        return n_exit
     for k in range(n):
         i = buf_idx[k]
         mark[i] = False
@@ -306,8 +320,8 @@ def relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
 
 @njit(cache=True, nogil=True)
 def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs, dzs,
-              buf, relax, alpha, z_delete, z_meas, n_spots, disp_target, rng, exitq, n_exit,
-              stats, buf_idx, buf_dx, buf_dz, mark):
+              buf, relax, alpha, relax_tol, z_delete, z_meas, n_spots, disp_target, rng, exitq,
+              n_exit, stats, buf_idx, buf_dx, buf_dz, mark):
     """Run ``n_spots`` spots, one after the other; returns the exit count.
 
     A spot is born at a uniformly random point of the orifice, its centre
@@ -316,9 +330,13 @@ def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs,
     steps ``dz_s`` up and ``N(0, 2 b dz_s)`` sideways, the new centre
     truncated to keep ``buf`` from the walls; each step moves the grains
     within ``rs`` of its midpoint by ``-w`` times the (truncated) step; with
-    ``relax = k > 0`` a relaxation sweep within ``rs + d`` of the spot
-    follows every ``k``-th step. The spot is deleted once its centre is above
-    ``z_delete``. Stops early once ``stats[ST_DISP]`` (the summed downward
+    ``relax = k > 0`` a relaxation follows every ``k``-th step, over the
+    region the spot disturbed since the last one (within ``rs + d + l/2`` of
+    the midpoint between the spot's centres then and now, ``l`` the path
+    length in between; ``rs + d`` about the centre for ``k = 1``'s straight
+    step, up to ``l/2``) by :func:`relax_region` with ``relax_tol``; the
+    same when the spot leaves, for its steps since the last relaxation.
+    The spot is deleted once its centre is above ``z_delete``. Stops early once ``stats[ST_DISP]`` (the summed downward
     grain displacement below ``z_meas``, m) reaches ``disp_target``.
     """
     sig = math.sqrt(2.0 * b * dzs)
@@ -331,6 +349,9 @@ def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs,
         sx = lo + (hi - lo) * rng.random()
         sz = -rs  # born just below the orifice plane: it sweeps the whole exit region
         k = 0
+        ax = sx  # centre at the last relaxation, and the path length since
+        az = sz
+        path = 0.0
         while sz <= z_delete:
             nz = sz + dzs
             nx = sx + sig * rng.normal()
@@ -342,11 +363,43 @@ def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs,
                                n_exit, stats, buf_idx)
             sx = nx
             sz = nz
+            path += math.sqrt(ddx * ddx + dzs * dzs)
             k += 1
-            if relax > 0 and k % relax == 0:
-                n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha,
-                                    sx, sz, radius, z_meas, exitq, n_exit, stats, buf_idx,
-                                    buf_dx, buf_dz, mark)
+            last = sz > z_delete  # the spot leaves: relax what it moved since the last time
+            if relax > 0 and (k % relax == 0 or (last and k % relax != 0)):
+                # every grain moved since the last relaxation lies within rs of the
+                # path, so within rs + path / 2 of the chord's midpoint
+                cx = 0.5 * (ax + sx)
+                cz = 0.5 * (az + sz)
+                reach = radius + 0.5 * path
+                n_exit = relax_region(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo,
+                                      alpha, relax_tol, cx, cz, reach, z_meas, exitq, n_exit,
+                                      stats, buf_idx, buf_dx, buf_dz, mark)
+                ax = sx
+                az = sz
+                path = 0.0
+    return n_exit
+
+
+@njit(cache=True, nogil=True)
+def relax_region(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, tol, cx, cz,
+                 reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark):
+    """One relaxation sweep about ``(cx, cz)``, then more until the region is within ``tol``.
+
+    With ``tol > 0`` sweeps follow (at most ``MAX_SWEEPS`` in all) until a check
+    finds no pair with a movable grain overlapping by more than ``tol`` times its
+    contact distance; ``tol = 0``: exactly one sweep. Returns the exit count.
+    """
+    n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, cx, cz,
+                        reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark)
+    if tol <= 0.0:
+        return n_exit
+    for _ in range(MAX_SWEEPS - 1):
+        n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, cx,
+                            cz, reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz,
+                            mark, tol)
+        if stats[ST_WORST] <= tol:
+            break
     return n_exit
 
 

@@ -6,50 +6,49 @@ sideways, ``dx_s ~ N(0, 2 b dz_s)`` (so ``b = Var(dx_s) / (2 dz_s)``, the
 Kinematic Model's diffusion length), the step truncated so that the spot
 centre keeps a buffer of one grain diameter from the walls. Each step moves
 every grain within ``r_s`` of the step's midpoint by ``-w (dx_s, dz_s)`` as a
-block; with ``relax = k > 0`` every ``k``-th step is followed by one
-relaxation sweep (grains within ``r_s + d`` of the spot movable, overlapping
-pairs pushed apart by ``alpha`` times the overlap, half each when both are
-movable and all on the movable one against a fixed grain; walls push
-likewise; all displacements applied at once). Walls are hard: no move takes
-a grain centre closer than its radius to a wall. A spot is deleted when its
-centre is ``r_s`` above the highest grain.
+block; with ``relax = k > 0`` every ``k``-th step is followed by a
+relaxation of the region the spot disturbed since the last one (grains within
+``r_s + d + l/2`` of the midpoint of the spot's path since then, ``l`` its
+length, movable): sweeps push overlapping pairs apart by ``alpha`` times the
+overlap, half each when both are movable and all on the movable one against a
+fixed grain, walls likewise, all displacements applied at once, and repeat
+until no pair in the region overlaps by more than ``relax_tol`` (default 1 %)
+of its contact distance (at most 400 sweeps; ``relax_tol = 0``: one sweep). A
+leaving spot relaxes its last steps too, so no recorded frame holds a larger
+overlap. Walls are hard: no move takes a grain centre closer than its radius
+to a wall. A spot is deleted when its centre is ``r_s`` above the highest
+grain.
+
+The initial packing is random (:func:`granflow.particles.random_packing`:
+grains deposited one by one, as a silo is filled; area fraction about 0.80,
+bond order ``|psi_6|`` about 0.55). A jittered triangular lattice, used
+before, stayed crystalline in the plug for seconds of flow, so short
+warm-ups measured its break-up. Relaxation compacts the random start to
+about 0.82 within about 1 s of flow, then the packing is steady.
 
 Grains are polydisperse by default: ``polydispersity = p`` draws each diameter
 uniformly in ``d (1 +- p)``, default ``p = 0.2`` (``p = 0``: all of diameter
-``d``). Monodisperse 2-D disks crystallise under relaxation, which is why
-PHYSICS.md's DEM uses 0.9-1.1 d; here the default is the measured choice below.
-The initial packing of a polydisperse run is relaxed over the whole container
-until no pair overlaps by more than 0.1 %, and re-inserted grains are deposited
-with each pair's own contact distance (:func:`granflow.particles.deposit` with ``radii``;
-depositing them as if all were of the largest size left gaps, so the free surface
-climbed, by about 2 d in 1 s of a 20 d silo, and reached the lid of a 75 d one).
-Every dataset holds each grain's ``diameter`` (m) along ``(run?, particle)``:
-judge an overlap against the pair's mean diameter.
+``d``). Monodisperse 2-D disks crystallise under relaxation (PHYSICS.md's DEM
+uses 0.9-1.1 d for the same reason). Re-inserted grains are deposited with
+each pair's own contact distance (:func:`granflow.particles.deposit` with
+``radii``; depositing them as if all were of the largest size left gaps, so
+the free surface climbed and reached the lid of a 75 d silo). Every dataset
+holds each grain's ``diameter`` (m) along ``(run?, particle)``: judge an
+overlap against the pair's mean diameter.
 
-Why ``p = 0.2`` (measured; see ``tests/particles/test_spot.py``). Mean flow at
-z = 20 d in a 30 d silo against the Kinematic Model with the same ``b``
-(relative L2, 3 runs x 1.5 s, seeds 2005, 1, 2): block moves alone
-(``relax=0``) 0.036-0.038; with the default ``relax=10``: ``p = 0`` 0.106,
-0.111; ``p = 0.1`` 0.087, 0.079, 0.085; ``p = 0.2`` 0.074, 0.072, 0.075
-(single runs 0.071-0.079, standard deviation 0.003). With relaxation
-monodisperse disks crystallise in the fast centre (bond order |psi_6|
-0.77-0.88 against 0.4-0.6 with block moves), pack denser there (0.84-0.87
-against 0.71-0.79 at the sides), and relaxation gives back more of each block
-move where the packing is denser (12 % of a spot's downward displacement with
-``relax=10``, 31 % with ``relax=1``), so the profile is flatter (centre 0.83-0.88
-of the kinematic speed; no single ``b`` fits it); ``p = 0.2`` reduces the order
-(|psi_6| 0.5-0.65, measured before the sized deposition) and leaves a centre
-deficit of about 9 % (centre 0.90-0.93 of the kinematic speed). Particle
-diffusion ``b_p / (w b)`` (``b_p = Var(dx) / (2 fall)`` in the plug of a 20 d silo
-at z = 40-60 d, grains falling about 9 d; per run of 0.5 s, standard deviation
-0.12-0.22): ``p = 0`` 0.53 +- 0.03 (21 runs), ``p = 0.1`` 0.37 +- 0.03 (18 runs),
-``p = 0.2`` 0.77 +- 0.05 (19 runs). Only ``p = 0.2`` meets both of the issue's criteria
-(L2 < 0.10; ``b_p / (w b)`` in [0.5, 2]) by more than two standard deviations.
-``b_p`` depends on how far the grains fall: over one frame (0.14 d) it is
-0.48-0.53 for every ``p`` (the block moves less what relaxation gives back);
-after 2-9 d it grows to 0.7-0.8 at ``p = 0.2`` (0.70 after 18 d) and falls to
-0.37 at ``p = 0.1``: relaxation correlates successive displacements, differently
-in differently ordered packings, and no diffusive plateau is reached within 9 d.
+Measured with the defaults (see ``tests/particles/test_spot.py``). Mean flow
+at z = 20 d in a 30 d silo against the Kinematic Model with the same ``b``
+(relative L2, runs of 1.5 s): two runs 0.067, 0.066, 0.068 (seeds 2005, 1,
+2), three runs 0.067; block moves alone (``relax=0``, ``p = 0``) 0.049;
+relaxed monodisperse disks 0.116 (flatter: they crystallise in the fast
+centre, where relaxation gives back more of each block move). Stronger
+relaxation flattens the profile. Particle diffusion ``b_p / (w b)``
+(:func:`granflow.tracks.diffusion` and :func:`~granflow.tracks.peclet` in the
+plug of a 20 d silo, 3-7 d of fall, the Kinematic Model's mean flow removed):
+0.759, per-run standard deviation 0.104 (12 runs); about 0.52 over one frame,
+rising to its plateau after about 3 d of fall. With the former lattice start
+and one sweep per relaxation, ``p = 0.1`` gave 0.37 and ``p = 0`` 0.53 in a
+shorter protocol that measured the lattice's break-up (not re-measured since).
 
 Spots are simulated one after the other (their transit through the packing
 is instantaneous on the 8 ms frame scale). Independent runs can be simulated
@@ -65,8 +64,8 @@ Time: the scene's bulk flux ``Q`` means a grain flux
 ``J = Q phi / (pi d^2/4)`` (``phi`` the area fraction of the simulated
 packing, :func:`granflow.particles.particle_rate`; measured on the initial
 packing for the warm-up, then again at the end of the warm-up below ``z_m``,
-since under relaxation the packing compacts from its initial 0.79 to about
-0.85-0.9 in the flowing region within about 0.5 s; both are reported,
+since under relaxation the packing compacts from its initial 0.80 to about
+0.82 within about 1 s; both are reported,
 ``spot_initial_packing_fraction`` and ``spot_packing_fraction``). The
 simulation clock is
 driven by the measured grain flux: time advances by the grain flux each spot
@@ -82,7 +81,7 @@ Defaults are the 2-D values of PHYSICS.md: ``b = 1.3 d``, ``w = 0.0024``,
 ``r_s = 2.5 d`` (spot diameter 5 d), ``dz_s = 0.1 d``; ``None`` means "that
 many grain diameters of the scene". The container is filled only up to
 ``10 d + r_s`` above the window top (the free surface, where grains are
-re-inserted, stays out of the window), and at most to ``H - 3 d``; a grain
+re-inserted, stays out of the window), and at most to ``H - 5 d``; a grain
 that would come to rest above the lid ``H - d/2`` is dropped again elsewhere
 (up to 16 times at random, then across the whole surface every d/4, the lowest
 kept); a grain is never re-inserted outside the container.
@@ -113,10 +112,14 @@ _BUFFER_IN_D = 1.0
 _MARGIN_IN_D = 10.0
 _CELL_IN_D = 1.25
 #: Measured cost on one core of the development machine (s), for :meth:`estimate`: whole
-#: runs of the paper's silo, everything included (1.0-1.2 us per move with a sweep every
-#: 10th move, 2.8 us with one every move; kernels alone 0.55 us and 2.4 us).
+#: runs of the paper's silo (cell rows near z = 29 d), everything included: 3.56 us per move
+#: with the default relaxation (every 10th move, until no overlap above 1 %; 1.4 sweeps and
+#: one check per relaxation on average), so about 1.0 us per move and 26 us per relaxation.
+#: One sweep per relaxation (relax_tol = 0) costs about a fifth of that (benchmark kernels:
+#: 3.8 us per sweep of a relax=1 region; a relax=10 region is about 2.6 times larger).
 _SECONDS_PER_MOVE = 1.0e-6
-_SECONDS_PER_RELAX = 1.8e-6
+_SECONDS_PER_RELAX = 26e-6
+_SECONDS_PER_SWEEP = 5e-6
 
 
 class SpotModel(ModelBackend):
@@ -146,6 +149,10 @@ class SpotModel(ModelBackend):
                       description="relaxation sweep after every relax-th spot step (0: none)"),
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
+        ParameterSpec(name="relax_tol", units="1", default=0.01, bounds=(0.0, 1.0),
+                      description="each relaxation sweeps until no pair in its region "
+                                  "overlaps by more than relax_tol times its contact "
+                                  "distance (at most 400 sweeps); 0: exactly one sweep"),
         ParameterSpec(name="polydispersity", units="1", default=0.2, bounds=(0.0, 0.2),
                       description="grain diameters uniform in d (1 +- polydispersity); 0: all "
                                   "d. Default 0.2: monodisperse 2-D disks crystallise under "
@@ -187,10 +194,12 @@ class SpotModel(ModelBackend):
                    f"{2.0 * cfg['buffer']!r} m (a spot centre keeps {_BUFFER_IN_D:g} d from "
                    f"each side wall)")
             raise ParameterError(msg)
-        # leave 2 d of headroom under the container top for the rough free surface
+        # leave 5 d of headroom under the container top for the rough free surface
+        # (with 2 d, block moves alone kept the surface at the lid of a 75 d silo filled
+        # to its top, and re-insertion failed within 3 s)
         H = scene.geometry.height
         top = gp.fill_height(scene, _MARGIN_IN_D * d + cfg["r_s"])
-        cfg["top"] = top if top <= H - 2.0 * d else max(H - 2.0 * d, 0.5 * H)
+        cfg["top"] = top if top <= H - 5.0 * d else max(H - 5.0 * d, 0.5 * H)
         cfg["n_frames"] = gp.frame_count(cfg["duration"], cfg["frame_rate"])
         return cfg
 
@@ -198,7 +207,8 @@ class SpotModel(ModelBackend):
     def solve(
         self, scene: Scene, /, *, b: float | None = None, w: float = 0.0024,
         r_s: float | None = None, dz_s: float | None = None, relax: int = 10,
-        alpha: float = 0.8, polydispersity: float = 0.2, frame_rate: float = 125.0,
+        alpha: float = 0.8, relax_tol: float = 0.01, polydispersity: float = 0.2,
+        frame_rate: float = 125.0,
         duration: float = 0.1, warmup: float = 0.02, runs: int = 1, seed: int | None = None,
         workers: int = 1,
     ) -> xr.Dataset:
@@ -217,18 +227,22 @@ class SpotModel(ModelBackend):
         dz_s : float, optional
             Vertical spot step (m), ``<= r_s``; default ``0.1 d``.
         relax : int
-            Relaxation sweep after every ``relax``-th step. Default 10 (the known
-            speed-up: about 4x cheaper than ``relax=1`` here, but overlaps then reach
-            about 5 % of d near the orifice, against 0.3 % with ``relax=1``, the
-            faithful model); 0 for block moves only (the simple spot model).
+            Relaxation after every ``relax``-th step (and when a spot leaves).
+            Default 10; 0 for block moves only (the simple spot model, whose
+            grains overlap freely).
         alpha : float
             Fraction of an overlap removed per sweep, in ``(0, 1]``; default 0.8.
+        relax_tol : float
+            Each relaxation sweeps until a check finds no pair in its region
+            overlapping by more than ``relax_tol`` times its contact distance (at
+            most 400 sweeps); default 0.01, so recorded frames hold no overlap above
+            1 %; 0 for exactly one sweep (overlaps then reach about 1.5 % with
+            ``relax=10``).
         polydispersity : float
             Diameters uniform in ``d (1 +- polydispersity)``, in ``[0, 0.2]``;
             default 0.2. Monodisperse disks (0) crystallise under relaxation and
             flatten the mean flow (PHYSICS.md's DEM uses 0.9-1.1 d for the same
-            reason); 0.1 fixes the mean flow but lowers the particle diffusion to
-            ``b_p / (w b)`` about 0.37; 0.2 meets both (module docstring).
+            reason; module docstring).
         frame_rate : float
             Frames per second (s-1); default 125 (the paper's camera).
         duration : float
@@ -239,9 +253,9 @@ class SpotModel(ModelBackend):
             8 s; see ``benchmarks/particles.py``).
         warmup : float
             Physical time (s) simulated before the first frame (default 0.02 s).
-            With relaxation the packing in the flowing region compacts from its
-            initial area fraction (about 0.79) within about 0.5 s: use
-            ``warmup >= 0.5`` for measurements.
+            With relaxation the random start compacts from an area fraction of
+            about 0.80 to 0.82 within about 1 s of flow: use ``warmup >= 1`` when
+            the clock must match the exit flux to better than about 3 %.
         runs : int
             Independent runs along the ``run`` dimension (present when ``runs > 1``).
         seed : int, optional
@@ -263,7 +277,8 @@ class SpotModel(ModelBackend):
         """
         params = self.check_params({
             "b": b, "w": w, "r_s": r_s, "dz_s": dz_s, "relax": relax, "alpha": alpha,
-            "polydispersity": polydispersity, "frame_rate": frame_rate, "duration": duration,
+            "relax_tol": relax_tol, "polydispersity": polydispersity, "frame_rate": frame_rate,
+            "duration": duration,
             "warmup": warmup, "runs": runs,
             "seed": seed, "workers": workers,
         })
@@ -312,6 +327,7 @@ class SpotModel(ModelBackend):
             "granflow_compute_s": time.perf_counter() - t0,
             "spot_b": cfg["b"], "spot_w": cfg["w"], "spot_r_s": cfg["r_s"],
             "spot_dz_s": cfg["dz_s"], "spot_relax": cfg["relax"], "spot_alpha": cfg["alpha"],
+            "spot_relax_tol": cfg["relax_tol"],
             "spot_polydispersity": cfg["polydispersity"],
             "spot_wall_buffer": cfg["buffer"],
             "spot_fill_height": cfg["top"],
@@ -338,7 +354,8 @@ class SpotModel(ModelBackend):
         spots = J / per_spot * (cfg["warmup"] + cfg["duration"]) * cfg["runs"]
         steps = spots * (cfg["top"] + cfg["r_s"]) / cfg["dz_s"]
         relax_per = 0.0 if cfg["relax"] == 0 else 1.0 / cfg["relax"]
-        seconds = steps * (_SECONDS_PER_MOVE + relax_per * _SECONDS_PER_RELAX) + 0.05
+        per_relax = _SECONDS_PER_RELAX if cfg["relax_tol"] > 0 else _SECONDS_PER_SWEEP
+        seconds = steps * (_SECONDS_PER_MOVE + relax_per * per_relax) + 0.05
         seconds /= min(cfg["workers"], cfg["runs"])
         x0, x1, z0, z1 = scene.window_or_container
         cells = max((x1 - x0) * (z1 - z0) / (1.6 * d) ** 2, 1.0)
@@ -429,35 +446,6 @@ def _reinsert(
     return x_new, z_new
 
 
-def _unjam(
-    K: Any, px: np.ndarray, pz: np.ndarray, rad: np.ndarray, alive: np.ndarray,
-    grid: np.ndarray, head: np.ndarray, nxt: np.ndarray, prv: np.ndarray, pcell: np.ndarray,
-    geo: np.ndarray, container: gp.Container, d_contact: float, rng: np.random.Generator,
-    lid: float, exitq: np.ndarray, buf_idx: np.ndarray, buf_dx: np.ndarray,
-    buf_dz: np.ndarray, mark: np.ndarray,
-) -> None:
-    """Remove the overlaps of a polydisperse initial packing (grains placed on the lattice of d).
-
-    Relaxation sweeps over the whole packing (every grain movable, ``alpha = 0.8``)
-    until no pair overlaps by more than 0.1 % of its contact distance (at most 400
-    sweeps); a grain pushed out through the orifice is re-inserted at the surface.
-    """
-    scratch = np.zeros(5)
-    big = 1e3 * (float(np.max(pz)) + 2.0 * float(geo[gp.GEO_L2]) + 1.0)
-    tol = 1e-3 * float(np.min(rad))
-    for _ in range(400):
-        if float(K.max_overlap(px, pz, rad, alive, grid, head, nxt)) <= tol:
-            break
-        n_exit = K.relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, 0.8, 0.0,
-                              0.0, big, -1.0, exitq, 0, scratch, buf_idx, buf_dx, buf_dz, mark)
-        if n_exit:
-            for i in exitq[:n_exit]:
-                px[i], pz[i] = _reinsert(px, pz, alive, container, d_contact, rng, lid, rad,
-                                         float(rad[i]))
-                alive[i] = True
-            K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
-
-
 def cell_lists(K, px: np.ndarray, pz: np.ndarray, alive: np.ndarray, geo: np.ndarray,
                d: float, top: float) -> tuple[np.ndarray, ...]:
     """The cell lists of the grains: ``(grid, head, nxt, prv, pcell)``.
@@ -489,7 +477,11 @@ def _simulate(
     """One run: pack, warm up, record the window. Returns the recording and diagnostics."""
     d = scene.grain_diameter
     top = cfg["top"]
-    px, pz = gp.initial_packing(container, d, top, rng)
+    poly = cfg["polydispersity"]
+    # a disordered start, deposited grain by grain (granflow.particles.random_packing):
+    # a jittered lattice keeps its order (|psi_6| ~ 1) in the plug for seconds of flow
+    lid = scene.geometry.height - 0.5 * d * (1.0 + poly)  # the largest grain stays inside
+    px, pz, rad = gp.random_packing(container, d, top, rng, polydispersity=poly, lid=lid)
     n = px.size
     if n == 0:
         msg = (f"model 'spot': no grain of diameter d = {d!r} m fits in the container "
@@ -499,16 +491,10 @@ def _simulate(
     alive = np.ones(n, dtype=np.bool_)
     tid = np.arange(n, dtype=np.int64)
     next_id = n
-    poly = cfg["polydispersity"]
-    if poly > 0.0:
-        rad = 0.5 * d * (1.0 + poly * (2.0 * rng.random(n) - 1.0))
-    else:
-        rad = np.full(n, 0.5 * d)
     # diameter of every trajectory id (a re-inserted grain keeps its size, gets a new id)
     diam_of_id = [2.0 * rad]
-    # polydisperse grains are deposited with each pair's own contact distance
-    # (granflow.particles.deposit with radii); the lid keeps the largest grain inside
-    d_contact = 2.0 * float(np.max(rad))
+    # polydisperse grains are re-inserted with each pair's own contact distance
+    # (granflow.particles.deposit with radii)
     sized = rad if poly > 0.0 else None
     geo = container.array
     grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, geo, d, top)
@@ -517,11 +503,7 @@ def _simulate(
     buf_dx = np.zeros(n)
     buf_dz = np.zeros(n)
     mark = np.zeros(n, dtype=np.bool_)
-    stats = np.zeros(5)
-    lid = scene.geometry.height - 0.5 * d_contact
-    if poly > 0.0:
-        _unjam(K, px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, container, d_contact, rng,
-               lid, exitq, buf_idx, buf_dx, buf_dz, mark)
+    stats = np.zeros(6)
     phi = float(np.sum(np.pi * rad * rad)) / container.area(top)
     d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
     J = gp.particle_rate(scene.flow_rate, phi, d_eff)
@@ -539,7 +521,8 @@ def _simulate(
             z_delete = float(np.max(pz[alive])) + cfg["r_s"]
             n_exit = K.run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, cfg["b"],
                                  cfg["w"], cfg["r_s"], cfg["dz_s"], cfg["buffer"], cfg["relax"],
-                                 cfg["alpha"], z_delete, z_meas, 256, target, rng, exitq, 0,
+                                 cfg["alpha"], cfg["relax_tol"], z_delete, z_meas, 256, target,
+                                 rng, exitq, 0,
                                  stats, buf_idx, buf_dx, buf_dz, mark)
             if n_exit:
                 for i in exitq[:n_exit]:

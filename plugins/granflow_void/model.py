@@ -14,7 +14,8 @@ moves down (and sideways) into the place a void leaves. Two variants
     other, exchanging with that grain. ``b = a / (4 sqrt 3)``.
 ``"offlattice"``
     Grains sit on the slots of a dense random packing
-    (:func:`granflow.particles.initial_packing`, area fraction 0.82). A void
+    (:func:`granflow.particles.random_packing`, deposited grain by grain,
+    area fraction about 0.80). A void
     aims ``dz_v`` up and ``dx ~ N(0, 2 b dz_v)`` sideways and moves into the
     place of the grain nearest its aim among those above it; that grain moves
     into the void's place. Snapping the aim to grain positions adds variance,
@@ -290,7 +291,7 @@ def _simulate(
         lat = _lattice(container, cfg["a"], top, float(geo[gp.GEO_XC]))
         sx, sz = lat["x"], lat["z"]
     else:
-        sx, sz = gp.initial_packing(container, d, top, rng)
+        sx, sz, _ = gp.random_packing(container, d, top, rng)
         grid, start, items = _static_cells(sx, sz, 1.0000001 * d, float(geo[gp.GEO_L2]), top)
     n = sx.size
     occ = np.arange(n, dtype=np.int64)

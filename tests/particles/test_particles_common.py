@@ -43,13 +43,13 @@ def test_both_backends_are_registered_by_their_plugins() -> None:
 
 
 @pytest.mark.parametrize("scene", _scenes(), ids=["silo", "hopper"])
-def test_initial_packing_is_dense_overlap_free_inside_and_reproducible(
+def test_jittered_lattice_is_dense_overlap_free_inside_and_reproducible(
     scene: granflow.Scene,
 ) -> None:
     c = gp.Container.from_scene(scene)
     top = 50 * D
-    x, z = gp.initial_packing(c, D, top, np.random.default_rng(3))
-    x2, z2 = gp.initial_packing(c, D, top, np.random.default_rng(3))
+    x, z = gp.jittered_lattice(c, D, top, np.random.default_rng(3))
+    x2, z2 = gp.jittered_lattice(c, D, top, np.random.default_rng(3))
     assert np.array_equal(x, x2) and np.array_equal(z, z2)
     assert np.all(c.inside(x, z, 0.5 * D, tol=1e-12))
     dist, _ = cKDTree(np.c_[x, z]).query(np.c_[x, z], k=2)
@@ -63,7 +63,7 @@ def test_initial_packing_is_dense_overlap_free_inside_and_reproducible(
 def test_deposit_rests_on_the_surface_without_overlap(scene: granflow.Scene) -> None:
     c = gp.Container.from_scene(scene)
     rng = np.random.default_rng(5)
-    x, z = gp.initial_packing(c, D, 40 * D, rng)
+    x, z = gp.jittered_lattice(c, D, 40 * D, rng)
     alive = np.ones(x.size, dtype=bool)
     alive[rng.choice(x.size, 40, replace=False)] = False  # holes do not matter
     xs, zs = list(x[alive]), list(z[alive])

@@ -33,7 +33,7 @@ def _state(scene: granflow.Scene, seed: int):
 
     c = gp.Container.from_scene(scene)
     rng = np.random.default_rng(seed)
-    px, pz = gp.initial_packing(c, D, 20 * D, rng)
+    px, pz = gp.jittered_lattice(c, D, 20 * D, rng)
     # squeeze the packing a little so that relaxation has overlaps to remove
     px *= 0.985
     pz *= 0.985
@@ -47,7 +47,7 @@ def _state(scene: granflow.Scene, seed: int):
         "grid": np.array([-L2 - D, -D, h, ncx, ncz]), "head": np.full(ncx * ncz, -1, np.int64),
         "nxt": np.full(n, -1, np.int64), "prv": np.full(n, -1, np.int64),
         "pcell": np.full(n, -1, np.int64), "geo": c.array, "exitq": np.zeros(n, np.int64),
-        "stats": np.zeros(5), "buf_idx": np.zeros(n, np.int64), "buf_dx": np.zeros(n),
+        "stats": np.zeros(6), "buf_idx": np.zeros(n, np.int64), "buf_dx": np.zeros(n),
         "buf_dz": np.zeros(n), "mark": np.zeros(n, bool),
     }
     K.build_cells(s["px"], s["pz"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
@@ -199,23 +199,63 @@ def test_polydisperse_grains_stay_inside_without_overlap() -> None:
     assert 0.7 < ds.attrs["spot_packing_fraction"] < 0.87
 
 
+def test_default_relaxation_leaves_no_overlap_above_one_percent_in_any_frame() -> None:
+    # The default model (relax=10, relax_tol=0.01): each relaxation sweeps until no
+    # pair in its region overlaps by more than 1 % of its contact distance, and a
+    # leaving spot relaxes its last steps, so no frame holds a larger overlap.
+    # Measured (seed 3): worst 0.998 % over 38 frames. With one sweep per relaxation
+    # (relax_tol=0) frames showed up to 1.5-4 %. (About 5 s.)
+    scene = _silo(30 * D, 48 * D)
+    ds = granflow.solve(scene, model="spot", duration=0.3, warmup=0.05, seed=3)
+    x, z = ds["x"].values, ds["z"].values
+    assert ds.attrs["spot_relax"] == 10 and ds.attrs["spot_relax_tol"] == 0.01
+    assert _worst_relative_overlap(x, z, ds["diameter"].values) <= 0.01
+    assert ds.attrs["spot_max_overlap"] <= 0.012  # in d; contact distances are <= 1.2 d
+
+
+def test_the_initial_packing_is_disordered() -> None:
+    # granflow.particles.random_packing: |psi_6| about 0.55 (a jittered lattice: 1)
+    scene = _silo(20 * D, 40 * D)
+    ds = granflow.solve(scene, model="spot", duration=0.01, warmup=0.0, seed=2)
+    first = np.isfinite(ds["x"].values[:, 0])  # grains present at the first frame
+    x, z = ds["x"].values[first, 0], ds["z"].values[first, 0]
+    psi = gp.bond_order(x, z, 0.5 * ds["diameter"].values[first])
+    assert np.nanmean(psi) < 0.65
+
+
+def test_block_moves_alone_run_for_seconds_in_a_silo_filled_to_its_top() -> None:
+    # relax=0 in a 75 d silo whose window is the whole container: the fill stops 5 d
+    # under the lid. With 2 d of headroom the free surface reached the lid within
+    # 3 s and re-insertion failed (ConvergenceError). (About 10 s.)
+    scene = _silo(20 * D, 75 * D)
+    ds = granflow.solve(scene, model="spot", duration=3.0, warmup=0.0, seed=3, relax=0,
+                        frame_rate=5.0)
+    assert ds.attrs["spot_fill_height"] <= 70 * D + 1e-12
+    counts = np.isfinite(ds["x"].values).sum(axis=0)
+    assert np.all(counts == counts[0])
+    assert np.nanmax(ds["z"].values) < 75 * D
+
+
 def test_polydisperse_reinsertion_keeps_the_free_surface_level() -> None:
     # Re-inserted grains are deposited with each pair's own contact distance. When
     # they were deposited as if all of the largest size (1.2 d), the free surface of
-    # this 75 d silo, filled to 73 d, climbed by about 2 d and reached the lid
-    # within 0.5 s (ConvergenceError). Measured with the sized deposition (seed 4):
-    # the top grain goes from 73.45 d to 73.33 d in 0.5 s (72.7 d after 1 s), the
-    # exit flux is 1.007 of the clock's. Bound: no climb beyond 0.5 d. (About 4 s.)
+    # this 75 d silo climbed by about 2 d and reached the lid within 0.5 s
+    # (ConvergenceError). Measured with the sized deposition (seed 4, filled to
+    # 70 d, after 1 s of warm-up, in which relaxation compacts the random start
+    # from an area fraction of 0.796 to about 0.818): the top grain goes from 68.86 d
+    # to 68.65 d in 0.5 s and the exit flux is 0.993 of the clock's (0.95 with 0.05 s
+    # of warm-up, while the packing still compacts). Bound: no climb beyond 0.5 d.
+    # (About 15 s.)
     L = 20 * D
     scene = _silo(L, 75 * D)
-    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=0.05, seed=4,
+    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=1.0, seed=4,
                         frame_rate=10.0)
     z = ds["z"].values
     top0, top1 = np.nanmax(z[:, 0]), np.nanmax(z[:, -1])
     assert top1 < top0 + 0.5 * D
     assert 0.95 < ds.attrs["spot_flux_check"] < 1.05
     assert _worst_relative_overlap(ds["x"].values[:, -1:], z[:, -1:],
-                                   ds["diameter"].values) < 0.06  # relax=10: up to ~5 %
+                                   ds["diameter"].values) <= 0.01
 
 
 def test_sized_deposition_never_overlaps() -> None:
@@ -282,94 +322,80 @@ def test_window_selects_grains_and_the_fill_stops_above_it() -> None:
 
 
 # -- physics ------------------------------------------------------------------------------
-def _particle_b_runs(ds, region) -> tuple[np.ndarray, float]:
-    """Per-run b_p = Var(dx) / (2 <fall>) of whole-record displacements (m), mean fall (m).
-
-    Grains starting in ``region``, seen at both ends; the mean of each run is
-    subtracted (in a true plug the mean flow has no shear to remove).
-    """
-    x0, x1, z0, z1 = region
-    x = ds["x"].values
-    z = ds["z"].values
-    if x.ndim == 2:
-        x, z = x[None], z[None]
-    b_p, fall = [], []
-    for r in range(x.shape[0]):
-        ok = np.isfinite(x[r, :, 0]) & np.isfinite(x[r, :, -1])
-        ok &= (x[r, :, 0] > x0) & (x[r, :, 0] < x1) & (z[r, :, 0] > z0) & (z[r, :, 0] < z1)
-        assert ok.sum() > 100
-        f = float(np.mean(z[r, ok, 0] - z[r, ok, -1]))
-        b_p.append(np.var(x[r, ok, -1] - x[r, ok, 0]) / (2 * f))
-        fall.append(f)
-    return np.array(b_p), float(np.mean(fall))
-
-
-# Particle diffusion protocol: b_p = Var(dx) / (2 fall) in a true plug, a 20 d silo
-# at z = 40-60 d, where the lowest cosine mode of the mean flow has decayed by
-# exp(-b (2 pi / L)^2 z) < 0.01, so the mean lateral velocity u is zero and
-# PHYSICS.md's random displacement dx = dx' - u dt is the displacement itself (less
-# its run mean); runs of 0.5 s, grains fall about 9 d.
+# Particle diffusion protocol. b_p = <dx^2> / (2 V lag) in the diffusive regime,
+# measured by the library's own metrics (granflow.tracks.diffusion, then peclet with
+# fallen_min = 3 d) in the plug of a 20 d silo (segments starting at |x| < 7 d,
+# z = 35-65 d, where the lowest cosine mode of the mean flow has decayed by
+# exp(-b (2 pi / L)^2 z) < 0.01), runs of 0.6 s after 0.1 s of warm-up; lags up to
+# 0.4 s, about 7 d of fall. The mean flow removed along the paths is the Kinematic
+# Model's (u = 0 in the plug), not the runs' own cell means: in this model grains
+# move in blocks of about 20, so a cell mean shares most of a grain's own random
+# displacement, and subtracting the tracks' own field lowered b_p by 22 % with
+# 0.6 s records (12 % with 1 s) -- see diffusion()'s notes.
 #
-# Noise, measured (default relax=10): the run-to-run standard deviation of one
-# run's b_p / (w b) is 0.22 at polydispersity 0.2, the default (19 runs, seeds 4, 5,
-# 6 and 2006: mean 0.77, standard error 0.05; the distribution has a tail, two of
-# the 19 runs gave 1.2), 0.14 at 0.1 (18 runs: 0.37), 0.12 at 0 (21 runs: 0.53).
-# It does not shrink with the duration:
-# grains within one spot share its displacements, so the cross terms between spots
-# leave a run only about (14 d x 20 d) / (pi r_s^2) ~ 14 independent samples; only
-# more runs (or a larger plug) help. A faithful estimate therefore needs many runs.
+# The start is a random packing (|psi_6| about 0.55): with the old jittered lattice
+# the plug stayed crystalline for seconds and short warm-ups measured its
+# break-up. From the random start the warm-up does not matter: 0.05 s, 0.5 s and
+# 1.5 s of warm-up gave the same plateau within noise (4 runs each, measured with
+# one sweep per relaxation).
 #
-# Expected value: b_p = w b holds for a point-like spot. For a spot of radius
-# r_s = 2.5 d with b = 1.3 d the spot wanders sqrt(4 b r_s) ~ 3.6 d sideways while
-# crossing a grain; an independent-passage Monte Carlo of block moves (numpy, 2e5
-# passages, same steps, buffer and width) gives 0.607 +- 0.003. Relaxation then
-# correlates a grain's successive displacements, differently in differently ordered
-# packings: over one frame (0.14 d of fall) b_p / (w b) is 0.48-0.53 for every
-# polydispersity; after 9 d it is 0.77 (p = 0.2, the default; 0.70 after 18 d, one
-# seed, 3 runs), 0.37 (p = 0.1), 0.53 (p = 0): no diffusive plateau within 9 d. At
-# p = 0 the issue's lower edge 0.5 is 1.1 standard errors below the 21-run mean
-# (0.53 +- 0.027): showing 0.53 > 0.5 at 2 standard errors would take about 70 runs;
-# at the default it is 5 standard errors below the 19-run mean.
-_DIFFUSION_SD_PER_RUN = 0.22
+# Noise, measured with the default model (relax=10, relax_tol=0.01, p=0.2; seeds
+# 1, 2, 3, four runs each): per-run b_p / (w b) 0.60-0.91, mean 0.759, standard
+# deviation 0.104 (standard error of 12 runs 0.030). The local exponent is above 1
+# at short lags: b_p / (w b) is about 0.52 over one frame (0.14 d of fall) and
+# reaches its plateau after about 3 d, as the experiment's crossover after about d.
+# The relaxation sets the plateau: 0.85 with relax_tol=0.005 (12 runs), 0.78 with
+# one sweep per relaxation (both measured before the fill's orifice-edge fix).
+#
+# Expected value: b_p = w b for a point-like spot (PHYSICS.md). For a spot of
+# radius r_s = 2.5 d with b = 1.3 d the spot wanders sqrt(4 b r_s) ~ 3.6 d sideways
+# while crossing a grain; an independent-passage Monte Carlo of block moves alone
+# gives 0.607 +- 0.003; relaxation correlates successive displacements and raises
+# the long-time value.
+_DIFFUSION_SD_PER_RUN = 0.104
 
 
-def _diffusion_run(runs: int, seed: int):
+def _diffusion_ratio(runs: int, seed: int) -> np.ndarray:
+    """Per-run b_p / (w b) of the default model (protocol above)."""
+    from granflow.tracks import diffusion, peclet
+
     L = 20 * D
-    scene = _silo(L, 75 * D, window=(-L / 2, L / 2, 35 * D, 70 * D))
-    ds = granflow.solve(scene, model="spot", duration=0.5, warmup=0.05, seed=seed, runs=runs)
-    b_p, fall = _particle_b_runs(ds, (-7 * D, 7 * D, 40 * D, 60 * D))
-    assert fall > 5 * D
-    return b_p / (ds.attrs["spot_w"] * ds.attrs["spot_b"])
+    scene = _silo(L, 75 * D, window=(-L / 2, L / 2, 30 * D, 70 * D))
+    ds = granflow.solve(scene, model="spot", duration=0.6, warmup=0.1, seed=seed, runs=runs,
+                        workers=2)
+    b, w = ds.attrs["spot_b"], ds.attrs["spot_w"]
+    kin = granflow.Scene(scene.geometry, D, Q, window=scene.window, observables=("velocity",))
+    field = granflow.solve(kin, model="kinematic", b=b)
+    out = []
+    for r in range(runs):
+        diff = diffusion(ds.isel(run=r), window=(-7 * D, 7 * D, 35 * D, 65 * D), max_lag=50,
+                         field=field, n_boot=20)
+        assert float(diff["fallen_d"].max()) > 6.5  # the lags reach well into the plateau
+        out.append(float(peclet(diff, b=b, fallen_min=3.0)["w_x"]) / w)
+    return np.array(out)
 
 
-def test_particle_diffusion_is_of_order_w_times_b() -> None:
-    # Default model, 3 runs (about 15 s): a quick check. The estimate (mean of the
-    # runs) has the standard error 0.22 / sqrt(3) = 0.13 (measured 0.87, 0.76, 0.76
-    # for seeds 4, 5, 6), so it is tested for consistency with the issue's band
-    # [0.5, 2] at two standard errors: mean + 2 SE >= 0.5 and mean - 2 SE <= 2. The
-    # expected 0.77 is only 2.1 standard errors above 0.5, too close to assert the
-    # band itself from 3 runs; the slow test below shows the band with 10 runs.
-    ratio = _diffusion_run(3, 4)
-    se = _DIFFUSION_SD_PER_RUN / math.sqrt(ratio.size)
-    assert ratio.mean() + 2 * se >= 0.5
-    assert ratio.mean() - 2 * se <= 2.0
+def test_particle_diffusion_is_w_times_b_within_the_band() -> None:
+    # Four runs of the default model (about 40 s on two threads). The estimate's
+    # standard error: the larger of the runs' own and the calibrated 0.104 / 2.
+    # The issue's band [0.5, 2] must contain mean +- 2 SE; the expected 0.76 is
+    # about 5 standard errors above 0.5.
+    ratio = _diffusion_ratio(4, 4)
+    se = max(float(ratio.std(ddof=1)), _DIFFUSION_SD_PER_RUN) / math.sqrt(ratio.size)
+    assert ratio.mean() - 2 * se >= 0.5
+    assert ratio.mean() + 2 * se <= 2.0
 
 
 @pytest.mark.slow
-def test_particle_diffusion_band_holds_beyond_two_standard_errors() -> None:
-    # Default model, 10 independent runs (about 60 s on one core). Standard error
-    # from the runs themselves (expected 0.22 / sqrt(10) = 0.07): the whole interval
-    # mean +- 2 SE must lie inside [0.5, 2], i.e. b_p / (w b) is shown to be in the
-    # band, not merely not excluded. Measured: 0.751 +- 0.083 (runs 0.51-1.23), so
-    # mean - 2 SE = 0.585. Seeds 4, 5, 6 (9 runs) gave 0.80 +- 0.06. With the
-    # expected 0.77 +- 0.07, another stream of runs (say after a change to the
-    # kernels) fails the lower check with a probability of about 3 %.
-    ratio = _diffusion_run(10, 2006)
-    mean = float(ratio.mean())
+def test_particle_diffusion_matches_its_calibration_with_twelve_runs() -> None:
+    # Twelve fresh runs (seed 2006, about 2 min): the band at 2 standard errors from
+    # the runs' own scatter, and agreement with the calibrated 0.759 within 3
+    # standard errors (so a change to the kernels that moves b_p shows here).
+    ratio = _diffusion_ratio(12, 2006)
     se = float(ratio.std(ddof=1)) / math.sqrt(ratio.size)
-    assert 0.03 < se < 0.15  # consistent with the calibrated run-to-run scatter
-    assert mean - 2 * se >= 0.5
-    assert mean + 2 * se <= 2.0
+    assert 0.5 * _DIFFUSION_SD_PER_RUN < ratio.std(ddof=1) < 2 * _DIFFUSION_SD_PER_RUN
+    assert ratio.mean() - 2 * se >= 0.5 and ratio.mean() + 2 * se <= 2.0
+    assert abs(ratio.mean() - 0.759) < 3 * math.hypot(se, 0.030)
 
 
 def _kinematic_silo(x: np.ndarray, z: float, L: float, b: float) -> np.ndarray:
@@ -417,42 +443,42 @@ def _mean_flow_error(duration: float, runs: int, n_bins: int, seed: int = 2005,
 
 
 def test_mean_flow_matches_the_kinematic_model() -> None:
-    # The default model (relax=10, diameters 0.8-1.2 d): the mean downward speed at
-    # z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo cosine series with
-    # the same b. One run of 1.5 s (about 10 s). Measured single runs (seeds 2005,
-    # 1, 2, three runs each): relative L2 0.071-0.079, mean 0.075, standard
-    # deviation 0.003, so the issue's bound 0.10 is 8 standard deviations away (the
-    # residual is the model's: a centre deficit of about 9 %; see the model's
-    # docstring). Monodisperse grains give 0.106-0.111 (3 runs), 0.1 gives 0.08-0.09.
-    assert _mean_flow_error(1.5, 1, 15) < 0.10
+    # The default model (relax=10, relax_tol=0.01, diameters 0.8-1.2 d): the mean
+    # downward speed at z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo
+    # cosine series with the same b. Two runs of 1.5 s on two threads (about 30 s).
+    # Measured: 0.067, 0.066, 0.068 (seeds 2005, 1, 2), three runs 0.067. The
+    # residual is mostly the model's: stronger relaxation flattens the profile
+    # (single runs, before the fill's orifice-edge fix: 0.066-0.071 with one sweep
+    # per relaxation, 0.072-0.086 with relax_tol=0.01, 0.090-0.103 with 0.005).
+    # Bound 0.10, the issue's.
+    assert _mean_flow_error(1.5, 2, 15, workers=2) < 0.10
 
 
 @pytest.mark.slow
 def test_mean_flow_of_the_default_model_with_three_runs() -> None:
-    # As above with 3 runs x 1.5 s (about 30 s): measured 0.074, 0.072, 0.075 for
-    # seeds 2005, 1, 2 (standard deviation 0.002); bound 0.10, the issue's.
-    assert _mean_flow_error(1.5, 3, 15) < 0.10
+    # As above with 3 runs x 1.5 s (about 45 s): measured 0.067 (seed 2005).
+    assert _mean_flow_error(1.5, 3, 15, workers=2) < 0.10
 
 
 def test_mean_flow_of_block_moves_matches_the_kinematic_model() -> None:
-    # The simple spot model (relax=0, monodisperse): single 1.5 s runs give relative
-    # L2 0.041, 0.042, 0.044 (seed 2005, 3 runs); 3 runs x 1.5 s give 0.038, 0.036,
-    # 0.038 over seeds 2005, 1, 2; the spot-count noise is about 0.02-0.04 of it.
-    # Bound 0.10, the issue's. (About 3 s.)
+    # The simple spot model (relax=0, monodisperse): one 1.5 s run gives relative L2
+    # 0.049 from the random start (seed 2005; 0.041-0.044 from the former lattice
+    # start); the spot-count noise is about 0.02-0.04 of it. Bound 0.10, the issue's.
+    # (About 3 s.)
     assert _mean_flow_error(1.5, 1, 15, relax=0, polydispersity=0.0) < 0.10
 
 
 @pytest.mark.slow
 def test_mean_flow_of_relaxed_monodisperse_grains_is_flatter_but_close() -> None:
-    # A finding, not a target (about 25 s on one core): with relaxation, equal disks
-    # give a profile at z = 20 d flatter than the kinematic one with the same b
-    # (relative L2 0.106-0.111 with relax=10, 3 runs x 1.5 s; 0.12-0.15 in shorter
-    # runs and with relax=1; centre at 0.83-0.88 of the kinematic speed): they
+    # A finding, not a target (about 25 s): with relaxation, equal disks give a
+    # profile at z = 20 d flatter than the kinematic one with the same b (relative
+    # L2 0.116 for these 2 runs x 1.0 s with the default relaxation; 0.106-0.111
+    # with one sweep per relaxation from the former lattice start): they
     # crystallise in the fast centre (|psi_6| 0.77-0.88 against 0.4-0.6 with block
     # moves) and pack denser there, where relaxation gives back more of each block
     # move. Hence the default polydispersity. The bound 0.25 guards against
     # regressions.
-    assert _mean_flow_error(1.0, 2, 15, relax=10, polydispersity=0.0) < 0.25
+    assert _mean_flow_error(1.0, 2, 15, relax=10, polydispersity=0.0, workers=2) < 0.25
 
 
 # -- parameters ---------------------------------------------------------------------------
@@ -471,6 +497,9 @@ def test_mean_flow_of_relaxed_monodisperse_grains_is_flatter_but_close() -> None
         ({"relax": 1.5}, "'relax'"),
         ({"alpha": 0.0}, "'alpha'"),
         ({"alpha": 1.5}, "'alpha'"),
+        ({"relax_tol": -0.1}, "'relax_tol'"),
+        ({"relax_tol": 2.0}, "'relax_tol'"),
+        ({"relax_tol": float("nan")}, "'relax_tol'"),
         ({"polydispersity": -0.1}, "'polydispersity'"),
         ({"polydispersity": 0.3}, "'polydispersity'"),
         ({"polydispersity": float("nan")}, "'polydispersity'"),
