@@ -169,6 +169,77 @@ def _weights(eta):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def accept(prev2, prev, x, x1):  # pragma: no cover - compiled
+    """After an accepted step: ``prev2 <- prev <- x <- x1`` (in place), the predictor's history."""
+    for j in range(x.shape[0]):
+        prev2[j] = prev[j]
+        prev[j] = x[j]
+        x[j] = x1[j]
+
+
+@numba.njit(cache=True)
+def restart(x, prev, start):  # pragma: no cover - compiled
+    """Back to the step's ``start`` (in place) before it is split into more sub-steps."""
+    for j in range(x.shape[0]):
+        x[j] = start[j]
+        prev[j] = start[j]
+
+
+@numba.njit(cache=True)
+def split(status, nsub, max_split, stats, z0, dz):  # pragma: no cover - compiled
+    """The sub-steps to retry a failed step from ``z0`` (m) of ``dz`` (m) with: ``2 nsub``.
+
+    0 (give up) when the failure is not one of convergence (``status`` 2) or
+    ``nsub`` has reached ``max_split``, with the height and sub-step of the
+    fault in ``stats[5]``, ``stats[6]``; else counts a refined step in ``stats[1]``.
+    """
+    if status == 2 or nsub >= max_split:
+        stats[5] = z0
+        stats[6] = dz / nsub
+        return 0
+    stats[1] += 1.0
+    return 2 * nsub
+
+
+@numba.njit(cache=True)
+def newton_update(dl, x, off):  # pragma: no cover - compiled
+    """Add the Newton update ``dl`` to ``x[off:off + len(dl)]``; its max-norm (-1 if not finite).
+
+    Stops at the first entry that is not finite (the step has failed).
+    """
+    dmax = 0.0
+    for j in range(dl.shape[0]):
+        a = abs(dl[j])
+        if not (a < math.inf):
+            return -1.0
+        if a > dmax:
+            dmax = a
+        x[j + off] += dl[j]
+    return dmax
+
+
+@numba.njit(cache=True)
+def newton_stop(it, dmax, dprev, eps, stats):  # pragma: no cover - compiled
+    """Whether Newton's update ``dmax`` (iteration ``it``, the previous ``dprev``) ends it.
+
+    Below ``eps``; or at the first update when the quadratic-convergence constant
+    ``C = d1 / d0^2`` measured on the last step that took two updates
+    (``stats[4]``, set here) puts the next update below ``eps / 4`` (accepted
+    without a second solve); or once the updates converge quadratically with the
+    next one below ``eps``.
+    """
+    if dmax <= eps:
+        return True
+    if it == 0 and stats[4] > 0.0 and 4.0 * stats[4] * dmax * dmax <= eps:
+        return True
+    if it == 1 and dprev > 0.0:
+        stats[4] = dmax / (dprev * dprev)
+    if it >= 1 and dmax < 0.5 * dprev and dmax * dmax / dprev <= eps:
+        return True
+    return False
+
+
+@numba.njit(cache=True)
 def _step(eta, W, y0, y1, dz, th, Lz, dLz, bstar, vstar, code, p, xb, cb, gb, epsQ, maxit,
           lo, di, up, rhs, w1, w2, w3, w4, dl, fs, fp, y, ih, stats):  # pragma: no cover
     """Solve one theta-step by Newton's method; ``y1`` holds the guess.
@@ -237,28 +308,14 @@ def _step(eta, W, y0, y1, dz, th, Lz, dLz, bstar, vstar, code, p, xb, cb, gb, ep
             up[jj] = -tdz * ju
             rhs[jj] = dz * A - (y1[j] - y0[j])
         thomas2(lo, di, up, rhs, w1, w2, w3, w4, dl)
-        dmax = 0.0
-        for jj in range(m):
-            a = abs(dl[jj])
-            if not (a < math.inf):
-                return 1
-            if a > dmax:
-                dmax = a
-            y1[jj + 1] += dl[jj]
+        dmax = newton_update(dl, y1, 1)
+        if dmax < 0.0:
+            return 1
         stats[0] += 1.0
         if code == 0:
             return 0  # Phi constant: the step is linear, one Newton update is exact
-        if dmax <= epsQ:
+        if newton_stop(it, dmax, dprev, epsQ, stats):
             return 0
-        if it == 0 and stats[4] > 0.0 and 4.0 * stats[4] * dmax * dmax <= epsQ:
-            # quadratic convergence with the constant C = d1 / d0^2 measured on the
-            # last step that took two updates (stats[4]): the next update would be
-            # below epsQ / 4, so this one is accepted without a second solve
-            return 0
-        if it == 1 and dprev > 0.0:
-            stats[4] = dmax / (dprev * dprev)
-        if it >= 1 and dmax < 0.5 * dprev and dmax * dmax / dprev <= epsQ:
-            return 0  # quadratic convergence: the next update would be below epsQ
         dprev = dmax
     return 1
 
@@ -355,26 +412,18 @@ def march_nl(eta, phi0, zsteps, be, out_at, n_out, kind, bstar, vstar, L, W, cot
                                fp, ybuf, ihv, stats)
                 if status != 0:
                     break
-                for j in range(n + 1):
-                    prev2[j] = prev[j]
-                    prev[j] = phi[j]
-                    phi[j] = y1[j]
+                accept(prev2, prev, phi, y1)
                 # a backward-Euler step does not continue a midpoint trajectory
                 dzprev2 = dzprev if not be[k] else 0.0
                 dzprev = h
             if status == 0:
                 break
-            if status == 2 or nsub >= max_split:
-                stats[5] = z0
-                stats[6] = dz / nsub
+            nsub = split(status, nsub, max_split, stats, z0, dz)
+            if nsub == 0:
                 return out, status, stats
-            for j in range(n + 1):
-                phi[j] = start[j]
-                prev[j] = start[j]
+            restart(phi, prev, start)
             dzprev = 0.0
             dzprev2 = 0.0
-            nsub *= 2
-            stats[1] += 1.0
         if nsub > stats[7]:
             stats[7] = nsub
         if out_at[k] >= 0:

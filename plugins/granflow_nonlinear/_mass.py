@@ -38,7 +38,7 @@ front and a wall then has ``u = v = 0``, so the walls do not act): the march
 reports a front reaching a wall, and the caller falls back to the grid in
 ``x``.  In a hopper (``walls`` of :func:`plan_mass`) the walls instead hold
 the ends of the psi range while ``v > 0`` there and release them as fronts
-(:func:`granflow_nonlinear._mass_kernels.march_mass_walls`); the speed on a
+(:func:`granflow_nonlinear._mass_walls_kernels.march_mass_walls`); the speed on a
 wall that holds an end is the one-sided limit of :func:`wall_fix`, and the
 steps end on the kink (:func:`hopper_steps`).
 """
@@ -225,10 +225,11 @@ def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, 
     """March one level; returns (level, status, stats) (status 3: a front met a wall).
 
     ``walls = (L, W, cot)``: the walls at ``-+ min(L, W + 2 z cot) / 2`` hold the
-    fronts (:func:`granflow_nonlinear._mass_kernels.march_mass_walls`) instead
+    fronts (:func:`granflow_nonlinear._mass_walls_kernels.march_mass_walls`) instead
     of stopping the march.
     """
     from granflow_nonlinear import _mass_kernels as K
+    from granflow_nonlinear import _mass_walls_kernels as KW
 
     N = 2 * n0 * level
     _, ps, mass, _, wmean, wmid, off = _grid(N, k, Q)
@@ -237,7 +238,7 @@ def mass_level(level: int, n0: int, k: float, *, L: float, W: float, xc: float, 
     # fronts converge at about fourth order for n = 2 and 3, the cell mean's at second)
     wv = wmean if _CELL_MEAN else wmid
     if walls is not None:
-        out, pins, status, stats = K.march_mass_walls(
+        out, pins, status, stats = KW.march_mass_walls(
             wv, mass, X0, zsteps, be, out_at, n_out, b_star, v_star, c, n, eps * L, maxit,
             max_split, float(walls[0]), float(walls[1]), float(walls[2]))
         if status != 0:

@@ -2,7 +2,7 @@
 
 The mass coordinate ``X(psi, z)`` with walls that hold the ends of the psi
 range while ``v > 0`` there and release them as free fronts
-(``_mass_kernels.march_mass_walls``), checked against a much finer solve of
+(``_mass_walls_kernels.march_mass_walls``), checked against a much finer solve of
 its own (fixed levels, Richardson; :func:`_mass_ref`) and against the grid in
 x (mapped coordinates, an independent discretisation), with the invariants
 (exact flux, ``v >= 0``), the wall condition and the clear error where tol
