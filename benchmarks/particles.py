@@ -83,7 +83,7 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
         "pcell": pcell, "geo": container.array, "d": d, "top": top, "rng": rng,
         "exitq": np.zeros(n, np.int64), "buf_idx": np.zeros(n, np.int64),
         "buf_dx": np.zeros(n), "buf_dz": np.zeros(n), "mark": np.zeros(n, np.bool_),
-        "stats": np.zeros(6),
+        "stats": np.zeros(7),
     }
 
 

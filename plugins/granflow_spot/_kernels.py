@@ -28,9 +28,12 @@ from numba import njit
 # Indices of the wall array (granflow.particles.Container.array).
 _L2, _W2, _XC, _COT, _SIN, _COS, _HOP = 0, 1, 2, 3, 4, 5, 6
 # Indices of the statistics array.
-ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST = 0, 1, 2, 3, 4, 5
+ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST, ST_STALLS = 0, 1, 2, 3, 4, 5, 6
 #: Most relaxation sweeps after one spot step (``run_spots``'s ``relax_tol``).
 MAX_SWEEPS = 400
+#: After 5 STALL sweeps, a relaxation gives up once STALL sweeps cut its worst overlap
+#: by less than 10 %.
+STALL = 20
 
 
 @njit(cache=True, nogil=True)
@@ -388,18 +391,30 @@ def relax_region(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, to
 
     With ``tol > 0`` sweeps follow (at most ``MAX_SWEEPS`` in all) until a check
     finds no pair with a movable grain overlapping by more than ``tol`` times its
-    contact distance; ``tol = 0``: exactly one sweep. Returns the exit count.
+    contact distance, or (after ``5 STALL`` sweeps) until ``STALL`` sweeps cut the
+    worst overlap by less than 10 % (a jammed region; counted in
+    ``stats[ST_STALLS]``); ``tol = 0``: exactly one
+    sweep. Returns the exit count.
     """
     n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, cx, cz,
                         reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark)
     if tol <= 0.0:
         return n_exit
-    for _ in range(MAX_SWEEPS - 1):
+    mark_worst = 1e300  # the worst overlap STALL sweeps ago
+    for it in range(MAX_SWEEPS - 1):
         n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, cx,
                             cz, reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz,
                             mark, tol)
-        if stats[ST_WORST] <= tol:
+        worst = stats[ST_WORST]
+        if worst <= tol:
             break
+        if it >= 5 * STALL and it % STALL == 0:
+            # a region that cannot be relaxed (grains jammed between walls and the fixed
+            # grains around it) stops once STALL sweeps cut its worst overlap by < 10 %
+            if worst > 0.9 * mark_worst:
+                stats[ST_STALLS] += 1.0
+                break
+            mark_worst = worst
     return n_exit
 
 

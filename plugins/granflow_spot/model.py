@@ -13,10 +13,14 @@ length, movable): sweeps push overlapping pairs apart by ``alpha`` times the
 overlap, half each when both are movable and all on the movable one against a
 fixed grain, walls likewise, all displacements applied at once, and repeat
 until no pair in the region overlaps by more than ``relax_tol`` (default 1 %)
-of its contact distance (at most 400 sweeps; ``relax_tol = 0``: one sweep). A
-leaving spot relaxes its last steps too, so no recorded frame holds a larger
-overlap. Walls are hard: no move takes a grain centre closer than its radius
-to a wall. A spot is deleted when its centre is ``r_s`` above the highest
+of its contact distance (at most 400 sweeps; ``relax_tol = 0``: one sweep), or,
+after 100 sweeps, until 20 sweeps cut the worst overlap by less than 10 % (a
+region jammed between walls and the fixed grains around it; counted in
+``spot_relax_stalls``). A leaving spot relaxes its last steps too, so no
+recorded frame of an unjammed flow holds a larger overlap. A packing that jams
+(relaxation gives back nearly all of the block moves, as in a silo 3 d wide)
+raises a ConvergenceError rather than running on. Walls are hard: no move
+takes a grain centre closer than its radius to a wall. A spot is deleted when its centre is ``r_s`` above the highest
 grain.
 
 The initial packing is random (:func:`granflow.particles.random_packing`:
@@ -337,6 +341,7 @@ class SpotModel(ModelBackend):
             "spot_seconds_per_spot": float(np.mean([g["tau"] for g in diags])),
             "spot_moves": float(np.sum([g["moves"] for g in diags])),
             "spot_relaxations": float(np.sum([g["relaxations"] for g in diags])),
+            "spot_relax_stalls": float(np.sum([g["stalls"] for g in diags])),
             "spot_flux_check": float(np.mean([g["flux_check"] for g in diags])),
             "spot_max_overlap": float(np.max([g["max_overlap"] for g in diags])),
         })
@@ -503,7 +508,7 @@ def _simulate(
     buf_dx = np.zeros(n)
     buf_dz = np.zeros(n)
     mark = np.zeros(n, dtype=np.bool_)
-    stats = np.zeros(6)
+    stats = np.zeros(7)
     phi = float(np.sum(np.pi * rad * rad)) / container.area(top)
     d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
     J = gp.particle_rate(scene.flow_rate, phi, d_eff)
@@ -513,6 +518,10 @@ def _simulate(
     # re-measured after the warm-up from the packing's area fraction then (below
     # z_meas), so that the bulk flux integral v dx is Q for the packing recorded.
     clock = {"t0": 0.0, "disp0": 0.0, "rate": J * z_meas}
+
+    # downward grain displacement (m) that one spot's block moves carry below z_meas
+    spot_disp = cfg["w"] * phi * cfg["r_s"] ** 2 / (0.25 * d * d) * z_meas
+    jam = {"spots": 0.0, "disp": 0.0, "stalls": 0.0}
 
     def advance(t_target: float) -> None:
         nonlocal next_id
@@ -538,6 +547,19 @@ def _simulate(
             if stats[4] > 64 and stats[2] <= 0.0:
                 msg = "model 'spot': no grain moved (is the orifice blocked?)"
                 raise granflow.ConvergenceError(msg)
+            # a jammed packing: relaxation gives back (nearly) all of the spots' block
+            # moves, so the clock stops; block moves alone carry spot_disp per spot
+            window_spots = stats[4] - jam["spots"]
+            if window_spots >= 2048:
+                if stats[2] - jam["disp"] < 0.02 * window_spots * spot_disp:
+                    msg = (f"model 'spot': the packing jams: over {window_spots:.0f} spots the "
+                           f"grains moved {(stats[2] - jam['disp']) / (window_spots * spot_disp):.1%}"
+                           f" of what the block moves carry (relaxation gives it back: "
+                           f"{stats[6] - jam['stalls']:.0f} relaxations stalled, relax_tol = "
+                           f"{cfg['relax_tol']!r}); a container this narrow (L = "
+                           f"{scene.geometry.width / d:.3g} d) needs relax_tol=0 or relax=0")
+                    raise granflow.ConvergenceError(msg)
+                jam.update(spots=stats[4], disp=stats[2], stalls=stats[6])
 
     t_warm = cfg["warmup"]
     t = 0.0
@@ -567,6 +589,6 @@ def _simulate(
     flux_check = exits / (J * t_rec) if t_rec > 0 else float("nan")
     over = float(K.max_overlap(px, pz, rad, alive, grid, head, nxt))
     diag = {"phi": phi, "phi_initial": phi_initial, "J": J, "tau": tau, "moves": stats[0],
-            "relaxations": stats[1], "flux_check": flux_check,
+            "relaxations": stats[1], "stalls": stats[6], "flux_check": flux_check,
             "max_overlap": max(over, 0.0) / d, "diameter": np.concatenate(diam_of_id)}
     return rec, diag

@@ -47,7 +47,7 @@ def _state(scene: granflow.Scene, seed: int):
         "grid": np.array([-L2 - D, -D, h, ncx, ncz]), "head": np.full(ncx * ncz, -1, np.int64),
         "nxt": np.full(n, -1, np.int64), "prv": np.full(n, -1, np.int64),
         "pcell": np.full(n, -1, np.int64), "geo": c.array, "exitq": np.zeros(n, np.int64),
-        "stats": np.zeros(6), "buf_idx": np.zeros(n, np.int64), "buf_dx": np.zeros(n),
+        "stats": np.zeros(7), "buf_idx": np.zeros(n, np.int64), "buf_dx": np.zeros(n),
         "buf_dz": np.zeros(n), "mark": np.zeros(n, bool),
     }
     K.build_cells(s["px"], s["pz"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
@@ -211,6 +211,18 @@ def test_default_relaxation_leaves_no_overlap_above_one_percent_in_any_frame() -
     assert ds.attrs["spot_relax"] == 10 and ds.attrs["spot_relax_tol"] == 0.01
     assert _worst_relative_overlap(x, z, ds["diameter"].values) <= 0.01
     assert ds.attrs["spot_max_overlap"] <= 0.012  # in d; contact distances are <= 1.2 d
+
+
+def test_a_jammed_packing_says_so_and_one_sweep_per_relaxation_runs() -> None:
+    # A silo 3 d wide with a 1.2 d orifice: relaxing to 1 % gives back all of the
+    # block moves (measured 1.9 % progress over 2,155 spots), so the clock would
+    # never advance; a clear error names the way out. One sweep per relaxation runs.
+    scene = granflow.Scene(granflow.Silo(3 * D, 1.2 * D, 20 * D), D, 1e-3,
+                           observables=("tracks",))
+    with pytest.raises(granflow.ConvergenceError, match="jams.*relax_tol=0"):
+        granflow.solve(scene, model="spot", duration=0.05, warmup=0.01, seed=1)
+    ds = granflow.solve(scene, model="spot", duration=0.05, warmup=0.01, seed=1, relax_tol=0.0)
+    assert ds.attrs["spot_flux_check"] > 0
 
 
 def test_the_initial_packing_is_disordered() -> None:
