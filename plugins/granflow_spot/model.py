@@ -42,14 +42,14 @@ overlap against the pair's mean diameter.
 
 Measured with the defaults (see ``tests/particles/test_spot.py``). Mean flow
 at z = 20 d in a 30 d silo against the Kinematic Model with the same ``b``
-(relative L2, runs of 1.5 s): two runs 0.067, 0.066, 0.068 (seeds 2005, 1,
-2), three runs 0.067; block moves alone (``relax=0``, ``p = 0``) 0.049;
-relaxed monodisperse disks 0.116 (flatter: they crystallise in the fast
+(relative L2, runs of 1.5 s): two runs 0.066, 0.067, 0.062 (seeds 2005, 1,
+2), three runs 0.066; block moves alone (``relax=0``, ``p = 0``) 0.049;
+relaxed monodisperse disks 0.129 (flatter: they crystallise in the fast
 centre, where relaxation gives back more of each block move). Stronger
 relaxation flattens the profile. Particle diffusion ``b_p / (w b)``
 (:func:`granflow.tracks.diffusion` and :func:`~granflow.tracks.peclet` in the
 plug of a 20 d silo, 3-7 d of fall, the Kinematic Model's mean flow removed):
-0.759, per-run standard deviation 0.104 (12 runs); about 0.52 over one frame,
+0.702, per-run standard deviation 0.101 (12 runs); about 0.52 over one frame,
 rising to its plateau after about 3 d of fall. With the former lattice start
 and one sweep per relaxation, ``p = 0.1`` gave 0.37 and ``p = 0`` 0.53 in a
 shorter protocol that measured the lattice's break-up (not re-measured since).

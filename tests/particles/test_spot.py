@@ -352,8 +352,8 @@ def test_window_selects_grains_and_the_fill_stops_above_it() -> None:
 # one sweep per relaxation).
 #
 # Noise, measured with the default model (relax=10, relax_tol=0.01, p=0.2; seeds
-# 1, 2, 3, four runs each): per-run b_p / (w b) 0.60-0.91, mean 0.759, standard
-# deviation 0.104 (standard error of 12 runs 0.030). The local exponent is above 1
+# 1, 2, 3, four runs each): per-run b_p / (w b) 0.53-0.84, mean 0.702, standard
+# deviation 0.101 (standard error of 12 runs 0.029). The local exponent is above 1
 # at short lags: b_p / (w b) is about 0.52 over one frame (0.14 d of fall) and
 # reaches its plateau after about 3 d, as the experiment's crossover after about d.
 # The relaxation sets the plateau: 0.85 with relax_tol=0.005 (12 runs), 0.78 with
@@ -364,7 +364,7 @@ def test_window_selects_grains_and_the_fill_stops_above_it() -> None:
 # while crossing a grain; an independent-passage Monte Carlo of block moves alone
 # gives 0.607 +- 0.003; relaxation correlates successive displacements and raises
 # the long-time value.
-_DIFFUSION_SD_PER_RUN = 0.104
+_DIFFUSION_SD_PER_RUN = 0.101
 
 
 def _diffusion_ratio(runs: int, seed: int) -> np.ndarray:
@@ -389,9 +389,10 @@ def _diffusion_ratio(runs: int, seed: int) -> np.ndarray:
 
 def test_particle_diffusion_is_w_times_b_within_the_band() -> None:
     # Four runs of the default model (about 40 s on two threads). The estimate's
-    # standard error: the larger of the runs' own and the calibrated 0.104 / 2.
-    # The issue's band [0.5, 2] must contain mean +- 2 SE; the expected 0.76 is
-    # about 5 standard errors above 0.5.
+    # standard error: the larger of the runs' own and the calibrated 0.101 / 2.
+    # The issue's band [0.5, 2] must contain mean +- 2 SE; the expected 0.70 is
+    # 4 standard errors above 0.5, so another stream of 4 runs fails the lower
+    # check with a probability of about 2 %.
     ratio = _diffusion_ratio(4, 4)
     se = max(float(ratio.std(ddof=1)), _DIFFUSION_SD_PER_RUN) / math.sqrt(ratio.size)
     assert ratio.mean() - 2 * se >= 0.5
@@ -401,13 +402,13 @@ def test_particle_diffusion_is_w_times_b_within_the_band() -> None:
 @pytest.mark.slow
 def test_particle_diffusion_matches_its_calibration_with_twelve_runs() -> None:
     # Twelve fresh runs (seed 2006, about 2 min): the band at 2 standard errors from
-    # the runs' own scatter, and agreement with the calibrated 0.759 within 3
+    # the runs' own scatter, and agreement with the calibrated 0.702 within 3
     # standard errors (so a change to the kernels that moves b_p shows here).
     ratio = _diffusion_ratio(12, 2006)
     se = float(ratio.std(ddof=1)) / math.sqrt(ratio.size)
     assert 0.5 * _DIFFUSION_SD_PER_RUN < ratio.std(ddof=1) < 2 * _DIFFUSION_SD_PER_RUN
     assert ratio.mean() - 2 * se >= 0.5 and ratio.mean() + 2 * se <= 2.0
-    assert abs(ratio.mean() - 0.759) < 3 * math.hypot(se, 0.030)
+    assert abs(ratio.mean() - 0.702) < 3 * math.hypot(se, 0.029)
 
 
 def _kinematic_silo(x: np.ndarray, z: float, L: float, b: float) -> np.ndarray:
@@ -458,7 +459,7 @@ def test_mean_flow_matches_the_kinematic_model() -> None:
     # The default model (relax=10, relax_tol=0.01, diameters 0.8-1.2 d): the mean
     # downward speed at z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo
     # cosine series with the same b. Two runs of 1.5 s on two threads (about 30 s).
-    # Measured: 0.067, 0.066, 0.068 (seeds 2005, 1, 2), three runs 0.067. The
+    # Measured: 0.066, 0.067, 0.062 (seeds 2005, 1, 2), three runs 0.066. The
     # residual is mostly the model's: stronger relaxation flattens the profile
     # (single runs, before the fill's orifice-edge fix: 0.066-0.071 with one sweep
     # per relaxation, 0.072-0.086 with relax_tol=0.01, 0.090-0.103 with 0.005).
@@ -468,7 +469,7 @@ def test_mean_flow_matches_the_kinematic_model() -> None:
 
 @pytest.mark.slow
 def test_mean_flow_of_the_default_model_with_three_runs() -> None:
-    # As above with 3 runs x 1.5 s (about 45 s): measured 0.067 (seed 2005).
+    # As above with 3 runs x 1.5 s (about 45 s): measured 0.066 (seed 2005).
     assert _mean_flow_error(1.5, 3, 15, workers=2) < 0.10
 
 
@@ -484,7 +485,7 @@ def test_mean_flow_of_block_moves_matches_the_kinematic_model() -> None:
 def test_mean_flow_of_relaxed_monodisperse_grains_is_flatter_but_close() -> None:
     # A finding, not a target (about 25 s): with relaxation, equal disks give a
     # profile at z = 20 d flatter than the kinematic one with the same b (relative
-    # L2 0.116 for these 2 runs x 1.0 s with the default relaxation; 0.106-0.111
+    # L2 0.129 for these 2 runs x 1.0 s with the default relaxation; 0.106-0.111
     # with one sweep per relaxation from the former lattice start): they
     # crystallise in the fast centre (|psi_6| 0.77-0.88 against 0.4-0.6 with block
     # moves) and pack denser there, where relaxation gives back more of each block
