@@ -171,7 +171,6 @@ def jittered_lattice(
     return x, z
 
 
-
 def _arc_exit(container: Container, xj: float, zj: float, c: float, phi0: float, s: float,
               span: float, r0: float, z_min: float = -np.inf) -> float | None:
     """First rotation in ``(0, span]`` at which a centre rolling about ``(xj, zj)`` leaves the walls.
@@ -367,9 +366,10 @@ def random_packing(
     distance; the orifice is closed while filling). Their number is that
     whose summed area is ``fraction`` of the container's area below ``top``;
     the bulk of such a packing has an area fraction of about 0.80 and a bond
-    order ``|psi_6|`` of about 0.55 (0.77-0.80 and 0.53-0.55 measured in silos
-    and a hopper with ``polydispersity = 0.2``), so the free surface ends close
-    to ``top``. About 0.1 ms per grain. Reproducible from ``rng``.
+    order ``|psi_6|`` of about 0.55 (measured 0.79-0.80 and 0.53-0.56 in a silo
+    and a hopper with ``polydispersity = 0.2``; 0.79-0.80 and 0.29-0.50 with
+    0), so the free surface ends close to ``top``. About 0.17 ms per grain (the
+    paper's silo, 12,000 grains: about 2 s). Reproducible from ``rng``.
 
     Parameters
     ----------

@@ -150,7 +150,8 @@ class SpotModel(ModelBackend):
         ParameterSpec(name="dz_s", units="m", default=None, positive=True,
                       description=f"vertical spot step, <= r_s; default {_DZS_IN_D} d"),
         ParameterSpec(name="relax", type=int, units="1", default=10, bounds=(0, None),
-                      description="relaxation sweep after every relax-th spot step (0: none)"),
+                      description="relaxation after every relax-th spot step and when a spot "
+                                  "leaves (0: none, block moves only)"),
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
         ParameterSpec(name="relax_tol", units="1", default=0.01, bounds=(0.0, 1.0),
@@ -161,8 +162,8 @@ class SpotModel(ModelBackend):
                       description="grain diameters uniform in d (1 +- polydispersity); 0: all "
                                   "d. Default 0.2: monodisperse 2-D disks crystallise under "
                                   "relaxation (PHYSICS.md's DEM uses 0.9-1.1 d for the same "
-                                  "reason); 0.2 is the value that meets the mean-flow and "
-                                  "particle-diffusion criteria (see the backend docstring)"),
+                                  "reason); 0.2 is the measured default (see the backend "
+                                  "docstring)"),
         *gp.recording_parameters(duration=0.1, warmup=0.02),
         gp.workers_parameter(),
     )
