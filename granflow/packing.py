@@ -16,11 +16,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from granflow.exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from granflow.scene import Scene
 
 __all__ = [
     "GEO_COS", "GEO_COT", "GEO_HOPPER", "GEO_L2", "GEO_SIN", "GEO_W2", "GEO_XC",
@@ -142,15 +146,16 @@ def jittered_lattice(
     container: Container, d: float, top: float, rng: np.random.Generator,
     fraction: float = PACKING_FRACTION,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """An ordered, overlap-free start: disks of diameter ``d`` on a jittered lattice up to ``top``.
+    """An ordered, overlap-free start: disks of diameter ``d`` on a jittered lattice.
 
-    Not a random packing (its bond order ``|psi_6|`` is about 1; use
-    :func:`random_packing` for that): a triangular lattice dilated to the area fraction ``fraction`` (spacing
+    Fills the container up to ``top``. Not a random packing (its bond order
+    ``|psi_6|`` is about 1; use :func:`random_packing` for that): a triangular
+    lattice dilated to the area fraction ``fraction`` (spacing
     ``a = d sqrt(0.9069 / fraction)``), each disk displaced uniformly within a
     circle of radius ``(a - d) / 2`` about its site: overlap-free by
     construction, vectorised and reproducible from ``rng``. The lattice is
-    centred on the orifice. For a start that is settled afterwards (the DEM
-    fills its container from it under gravity).
+    centred on the orifice. Meant for a start that is settled afterwards (the
+    DEM fills its container from it under gravity).
 
     Returns
     -------
@@ -173,7 +178,7 @@ def jittered_lattice(
 
 def _arc_exit(container: Container, xj: float, zj: float, c: float, phi0: float, s: float,
               span: float, r0: float, z_min: float = -np.inf) -> float | None:
-    """First rotation in ``(0, span]`` at which a centre rolling about ``(xj, zj)`` leaves the walls.
+    """First rotation in ``(0, span]`` at which a centre rolling about ``(xj, zj)`` leaves.
 
     The centre is at ``(xj + c sin(phi), zj + c cos(phi))``, ``phi = phi0 + s rot``;
     ``None`` if it stays inside (margin ``r0``, and ``z >= z_min``). The allowed
@@ -400,7 +405,8 @@ def random_packing(
         msg = f"fraction must be in (0.3, 0.9], got {fraction!r}"
         raise ParameterError(msg)
     if not (math.isfinite(d) and d > 0.0 and math.isfinite(top) and top > 0.0):
-        msg = f"need a grain diameter d > 0 and a fill height top > 0 (m), got d={d!r}, top={top!r}"
+        msg = (f"need a grain diameter d > 0 and a fill height top > 0 (m), got d={d!r}, "
+               f"top={top!r}")
         raise ParameterError(msg)
     mean_area = 0.25 * math.pi * d * d * (1.0 + polydispersity**2 / 3.0)
     n = int(fraction * container.area(top) / mean_area)

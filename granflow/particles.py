@@ -45,7 +45,7 @@ import numpy as np
 
 from granflow.exceptions import ParameterError
 from granflow.model import ParameterSpec
-from granflow.packing import (
+from granflow.packing import (  # noqa: F401  (GEO_* re-exported for the kernels)
     GEO_COS,
     GEO_COT,
     GEO_HOPPER,

@@ -32,7 +32,8 @@ def _bulk_fraction(c: gp.Container, x, z, r, z0: float, z1: float) -> float:
 
 @pytest.mark.parametrize("kind", ["silo", "hopper"])
 @pytest.mark.parametrize("poly", [0.0, 0.2])
-def test_random_packing_is_dense_disordered_overlap_free_and_inside(kind: str, poly: float) -> None:
+def test_random_packing_is_dense_disordered_overlap_free_and_inside(kind: str,
+                                                                    poly: float) -> None:
     c = _container(kind)
     x, z, r = gp.random_packing(c, D, 50 * D, np.random.default_rng(3), polydispersity=poly)
     x2, z2, r2 = gp.random_packing(c, D, 50 * D, np.random.default_rng(3), polydispersity=poly)
@@ -69,13 +70,14 @@ def test_random_packing_fills_the_paper_silo_without_overlap() -> None:
 
 def test_random_packing_stops_at_the_lid() -> None:
     c = _container("silo")
-    x, z, r = gp.random_packing(c, D, 50 * D, np.random.default_rng(1), lid=30 * D)
+    x, z, _ = gp.random_packing(c, D, 50 * D, np.random.default_rng(1), lid=30 * D)
     assert z.max() <= 30 * D
     assert x.size < 0.8 * c.area(50 * D) / (0.25 * math.pi * D * D)  # filling stopped
 
 
 @pytest.mark.parametrize(("kwargs", "word"), [
-    ({"polydispersity": -0.1}, "polydispersity"), ({"polydispersity": float("nan")}, "polydispersity"),
+    ({"polydispersity": -0.1}, "polydispersity"),
+    ({"polydispersity": float("nan")}, "polydispersity"),
     ({"fraction": 0.95}, "fraction"), ({"fraction": float("nan")}, "fraction"),
 ])
 def test_random_packing_rejects_bad_parameters(kwargs, word) -> None:

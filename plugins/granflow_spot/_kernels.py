@@ -339,8 +339,9 @@ def run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, b, w, rs,
     length in between; ``rs + d`` about the centre for ``k = 1``'s straight
     step, up to ``l/2``) by :func:`relax_region` with ``relax_tol``; the
     same when the spot leaves, for its steps since the last relaxation.
-    The spot is deleted once its centre is above ``z_delete``. Stops early once ``stats[ST_DISP]`` (the summed downward
-    grain displacement below ``z_meas``, m) reaches ``disp_target``.
+    The spot is deleted once its centre is above ``z_delete``. Stops early
+    once ``stats[ST_DISP]`` (the summed downward grain displacement below
+    ``z_meas``, m) reaches ``disp_target``.
     """
     sig = math.sqrt(2.0 * b * dzs)
     radius = rs + d
@@ -393,8 +394,8 @@ def relax_region(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, to
     finds no pair with a movable grain overlapping by more than ``tol`` times its
     contact distance, or (after ``5 STALL`` sweeps) until ``STALL`` sweeps cut the
     worst overlap by less than 10 % (a jammed region; counted in
-    ``stats[ST_STALLS]``); ``tol = 0``: exactly one
-    sweep. Returns the exit count.
+    ``stats[ST_STALLS]``); ``tol = 0``: exactly one sweep. Returns the exit
+    count.
     """
     n_exit = relax_step(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, alpha, cx, cz,
                         reach, z_meas, exitq, n_exit, stats, buf_idx, buf_dx, buf_dz, mark)

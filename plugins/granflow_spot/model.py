@@ -20,8 +20,8 @@ region jammed between walls and the fixed grains around it; counted in
 recorded frame of an unjammed flow holds a larger overlap. A packing that jams
 (relaxation gives back nearly all of the block moves, as in a silo 3 d wide)
 raises a ConvergenceError rather than running on. Walls are hard: no move
-takes a grain centre closer than its radius to a wall. A spot is deleted when its centre is ``r_s`` above the highest
-grain.
+takes a grain centre closer than its radius to a wall. A spot is deleted when
+its centre is ``r_s`` above the highest grain.
 
 The initial packing is random (:func:`granflow.particles.random_packing`:
 grains deposited one by one, as a silo is filled; area fraction about 0.80,
@@ -553,8 +553,9 @@ def _simulate(
             window_spots = stats[4] - jam["spots"]
             if window_spots >= 2048:
                 if stats[2] - jam["disp"] < 0.02 * window_spots * spot_disp:
+                    share = (stats[2] - jam["disp"]) / (window_spots * spot_disp)
                     msg = (f"model 'spot': the packing jams: over {window_spots:.0f} spots the "
-                           f"grains moved {(stats[2] - jam['disp']) / (window_spots * spot_disp):.1%}"
+                           f"grains moved {share:.1%}"
                            f" of what the block moves carry (relaxation gives it back: "
                            f"{stats[6] - jam['stalls']:.0f} relaxations stalled, relax_tol = "
                            f"{cfg['relax_tol']!r}); a container this narrow (L = "
