@@ -147,22 +147,27 @@ def _worst_relative_overlap(x: np.ndarray, z: np.ndarray, diam: np.ndarray) -> f
     return worst
 
 
+def _assert_conserved_inside_without_overlap(scene: granflow.Scene, ds) -> None:
+    """Every grain in every frame (window = container), inside the walls, no overlap > 1 %."""
+    x = ds["x"].values
+    z = ds["z"].values
+    seen = np.isfinite(x)
+    counts = seen.sum(axis=0)
+    assert np.all(counts == counts[0])
+    assert np.all(scene.geometry.contains(x[seen], z[seen]))
+    assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
+    assert ds.attrs["spot_max_overlap"] < 0.01
+
+
 def test_grain_number_conserved_inside_walls_no_overlap_after_relaxation(relaxed_run) -> None:
     # default grains (diameters uniform in 0.8-1.2 d), relax=1: an overlap is judged
     # against the pair's mean diameter (the dataset's ``diameter``)
     scene, ds = relaxed_run
-    x = ds["x"].values
-    z = ds["z"].values
     diam = ds["diameter"].values
-    seen = np.isfinite(x)
     assert np.all(np.isfinite(diam))  # one run: every identifier has its diameter
     assert 0.8 * D - 1e-12 <= diam.min() and diam.max() <= 1.2 * D + 1e-12
     assert diam.std() > 0.05 * D  # polydisperse by default
-    counts = seen.sum(axis=0)  # window = whole container: every grain, every frame
-    assert np.all(counts == counts[0])
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
-    assert _worst_relative_overlap(x, z, diam) < 0.01
-    assert ds.attrs["spot_max_overlap"] < 0.01
+    _assert_conserved_inside_without_overlap(scene, ds)
 
 
 def test_monodisperse_grains_conserved_without_overlap() -> None:
@@ -170,31 +175,17 @@ def test_monodisperse_grains_conserved_without_overlap() -> None:
     scene = _silo(20 * D, 30 * D)
     ds = granflow.solve(scene, model="spot", duration=0.04, warmup=0.01, relax=1, seed=12,
                         polydispersity=0.0)
-    x = ds["x"].values
-    z = ds["z"].values
     assert np.all(ds["diameter"].values == D)
-    seen = np.isfinite(x)
-    counts = seen.sum(axis=0)
-    assert np.all(counts == counts[0])
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
-    assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
-    assert ds.attrs["spot_max_overlap"] < 0.01
+    _assert_conserved_inside_without_overlap(scene, ds)
 
 
 def test_polydisperse_grains_stay_inside_without_overlap() -> None:
-    # diameters uniform in d (1 +- 0.1): the initial packing is unjammed, then relax=1;
-    # the kernel's own pair check uses each pair's contact distance rad_i + rad_j
+    # diameters uniform in d (1 +- 0.1), deposited with each pair's own contact
+    # distance, then relax=1; the kernel's pair check uses rad_i + rad_j
     scene = _silo(20 * D, 30 * D)
     ds = granflow.solve(scene, model="spot", duration=0.04, warmup=0.01, relax=1, seed=12,
                         polydispersity=0.1)
-    x = ds["x"].values
-    z = ds["z"].values
-    seen = np.isfinite(x)
-    counts = seen.sum(axis=0)
-    assert np.all(counts == counts[0])
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
-    assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
-    assert ds.attrs["spot_max_overlap"] < 0.01
+    _assert_conserved_inside_without_overlap(scene, ds)
     assert ds.attrs["spot_polydispersity"] == 0.1
     assert 0.7 < ds.attrs["spot_packing_fraction"] < 0.87
 
