@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 import granflow
-from granflow.fitting import fit_b
+from granflow.analysis.fitting import fit_b
 
 D = granflow.scenes.CHOI2005["grain_diameter"]
 

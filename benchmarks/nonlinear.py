@@ -232,7 +232,7 @@ def hopper_reference(Lw: float, W: float, angle: float, n: float, z: np.ndarray,
                      x: np.ndarray, level: int) -> np.ndarray:
     """v (m/s) of the mass coordinate in a hopper at the fixed levels level/2 and level
     (``32 level`` cells), Richardson-extrapolated, Newton to 1e-12 L (NaN outside)."""
-    from granflow._numerics.grid import default_params
+    from granflow.numerics.grid import default_params
     from granflow_nonlinear import _mass as M
     from granflow_nonlinear import solver as S
 

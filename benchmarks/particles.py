@@ -122,7 +122,7 @@ def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
 
 def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
     """The 3-run paper-silo synthetic experiment; prints its figures, returns pass/fail."""
-    from granflow.tracks import to_field
+    from granflow.analysis.tracks import to_field
 
     d = scene.grain_diameter
     L = scene.geometry.width

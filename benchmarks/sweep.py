@@ -36,8 +36,8 @@ import numpy as np
 
 import granflow
 from granflow import ModelBackend, ParameterSpec
-from granflow.plugin_manager import get_model_registry
-from granflow.sweep import sweep
+from granflow.plugin.manager import get_model_registry
+from granflow.workflows.sweep import sweep
 
 
 class BurnModel(ModelBackend):

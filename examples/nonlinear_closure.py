@@ -22,7 +22,7 @@ import numpy as np
 
 import granflow
 from granflow import closures, metrics
-from granflow.scenes import CHOI2005, choi2005
+from granflow.core.presets import CHOI2005, choi2005
 
 D = CHOI2005["grain_diameter"]
 

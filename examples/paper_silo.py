@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import argparse
 
-from granflow.report import markdown_table
-from granflow.study import run_study
+from granflow.workflows.report import markdown_table
+from granflow.workflows.study import run_study
 
 
 def main() -> None:

@@ -25,31 +25,31 @@ class GranflowAccessor:
 
     def validate(self) -> xr.Dataset:
         """Check the data model (:func:`granflow.validate`); returns the dataset."""
-        from granflow.schema import validate
+        from granflow.core.schema import validate
 
         return validate(self._ds)
 
     def scene(self):  # type: ignore[no-untyped-def]
         """The :class:`granflow.Scene` stored in the attributes."""
-        from granflow.scene import Scene
+        from granflow.core.scene import Scene
 
         return Scene.from_attrs(self._ds.attrs)
 
     def to_netcdf(self, path: str | os.PathLike[str]) -> Path:
         """Write a CF netCDF archive atomically (:func:`granflow.io.to_netcdf`)."""
-        from granflow.io import to_netcdf
+        from granflow.core.io import to_netcdf
 
         return to_netcdf(self._ds, path)
 
     def flux(self) -> xr.DataArray:
         """``integral v dx`` per height (:func:`granflow.metrics.flux`)."""
-        from granflow.metrics import flux
+        from granflow.analysis.metrics import flux
 
         return flux(self._ds)
 
     def variance(self) -> xr.DataArray:
         """``<x^2>_v(z)`` (:func:`granflow.metrics.variance`)."""
-        from granflow.metrics import variance
+        from granflow.analysis.metrics import variance
 
         return variance(self._ds)
 
@@ -58,56 +58,56 @@ class GranflowAccessor:
         bounds: tuple[float, float] | None = None, **fixed_params: Any,
     ) -> xr.Dataset:
         """Fit a model's parameter per height (:func:`granflow.fit_b`)."""
-        from granflow.fitting import fit_b
+        from granflow.analysis.fitting import fit_b
 
         return fit_b(self._ds, z, model=model, joint=joint, bounds=bounds, **fixed_params)
 
     def predict(self, z_from: float, z_to: float, *, model: str = "kinematic",
                 **kwargs: Any) -> xr.Dataset:
         """Profile at ``z_to`` with the parameter fitted at ``z_from`` (:func:`granflow.predict`)."""
-        from granflow.fitting import predict
+        from granflow.analysis.fitting import predict
 
         return predict(self._ds, z_from, z_to, model=model, **kwargs)
 
     def b_from_variance(self, z_max: float) -> xr.Dataset:
         """b from the slope of ``<x^2>_v`` (:func:`granflow.metrics.b_from_variance`)."""
-        from granflow.metrics import b_from_variance
+        from granflow.analysis.metrics import b_from_variance
 
         return b_from_variance(self._ds, z_max)
 
     def local_b(self, threshold: float = 0.05) -> xr.DataArray:
         """``u / (dv/dx)`` per cell (:func:`granflow.metrics.local_b`)."""
-        from granflow.metrics import local_b
+        from granflow.analysis.metrics import local_b
 
         return local_b(self._ds, threshold)
 
     def phi_estimate(self, bins: Any = 10, **kwargs: Any) -> xr.Dataset:
         """Binned local b against ``v/v*`` (:func:`granflow.metrics.phi_estimate`)."""
-        from granflow.metrics import phi_estimate
+        from granflow.analysis.metrics import phi_estimate
 
         return phi_estimate(self._ds, bins, **kwargs)
 
     def flow_rate(self, rows: int = 3) -> xr.Dataset:
         """``v*`` and ``Q`` from the plug rows (:func:`granflow.metrics.flow_rate`)."""
-        from granflow.metrics import flow_rate
+        from granflow.analysis.metrics import flow_rate
 
         return flow_rate(self._ds, rows)
 
     def shocks(self) -> xr.Dataset:
         """Largest relative jump of ``v`` between neighbours (:func:`granflow.metrics.shocks`)."""
-        from granflow.metrics import shocks
+        from granflow.analysis.metrics import shocks
 
         return shocks(self._ds)
 
     def compare(self, other: xr.Dataset, *, var: str = "v") -> xr.Dataset:
         """Per-height errors against another field (:func:`granflow.compare`)."""
-        from granflow.compare import compare
+        from granflow.analysis.compare import compare
 
         return compare(self._ds, other, var=var)
 
     def plot(self, kind: str = "field", **kwargs: Any) -> Any:
         """A figure: ``kind`` in ``field``, ``profiles``, ``variance``, ``local_b``."""
-        from granflow import plots
+        from granflow.viz import fields as plots
 
         kinds = ("field", "profiles", "variance", "local_b")
         if kind not in kinds:
@@ -120,26 +120,26 @@ class GranflowAccessor:
     # -- tracks (granflow.tracks, granflow.ingest, granflow.plots_tracks) ----------
     def to_field(self, cell: float | None = None) -> xr.Dataset:
         """Bin the tracks into a mean-flow field (:func:`granflow.tracks.to_field`)."""
-        from granflow.tracks import to_field
+        from granflow.analysis.tracks import to_field
 
         return to_field(self._ds, cell)
 
     def ensemble_mean(self) -> xr.Dataset:
         """Average a per-run field over runs (:func:`granflow.tracks.ensemble_mean`)."""
-        from granflow.tracks import ensemble_mean
+        from granflow.analysis.tracks import ensemble_mean
 
         return ensemble_mean(self._ds)
 
     def diffusion(self, **kwargs: Any) -> xr.Dataset:
         """Random-displacement MSD vs lag and distance fallen (:func:`granflow.tracks.diffusion`)."""
-        from granflow.tracks import diffusion
+        from granflow.analysis.tracks import diffusion
 
         return diffusion(self._ds, **kwargs)
 
     def peclet(self, *, b: float | None = None, fallen_min: float | None = None,
                **diffusion_kwargs: Any) -> xr.Dataset:
         """Pe, b_p and w (:func:`granflow.tracks.peclet`); on tracks, runs diffusion() first."""
-        from granflow.tracks import diffusion, peclet
+        from granflow.analysis.tracks import diffusion, peclet
 
         ds = self._ds
         if ds.attrs.get("granflow_result") != "diffusion":
@@ -148,18 +148,18 @@ class GranflowAccessor:
 
     def to_trackpy(self, **kwargs: Any) -> Any:
         """The tracks as a trackpy DataFrame (:func:`granflow.ingest.tracks_to_dataframe`)."""
-        from granflow.ingest import tracks_to_dataframe
+        from granflow.analysis.ingest import tracks_to_dataframe
 
         return tracks_to_dataframe(self._ds, **kwargs)
 
     def plot_trajectories(self, **kwargs: Any):  # type: ignore[no-untyped-def]
         """Trajectories over the container (:func:`granflow.plots_tracks.plot_trajectories`)."""
-        from granflow.plots_tracks import plot_trajectories
+        from granflow.viz.tracks import plot_trajectories
 
         return plot_trajectories(self._ds, **kwargs)
 
     def plot_msd(self, **kwargs: Any):  # type: ignore[no-untyped-def]
         """MSD vs distance fallen of a diffusion() result (:func:`granflow.plots_tracks.plot_msd`)."""
-        from granflow.plots_tracks import plot_msd
+        from granflow.viz.tracks import plot_msd
 
         return plot_msd(self._ds, **kwargs)

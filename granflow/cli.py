@@ -232,7 +232,7 @@ def _key_value(text: str) -> tuple[str, str]:
 # ------------------------------------------------------------------- commands
 def cmd_models(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow models``: print the registered backends."""
-    from granflow.plugin_manager import get_model_registry
+    from granflow.plugin.manager import get_model_registry
 
     registry = get_model_registry()
     rows = [_describe_model(registry, name) for name in registry.names()]
@@ -312,8 +312,8 @@ def _format_model(row: dict[str, Any]) -> str:
 
 def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow validate FILE...``: check each file; status 1 if any fails."""
+    from granflow.core.io import open_dataset
     from granflow.exceptions import GranflowError
-    from granflow.io import open_dataset
 
     failed = 0
     for name in args.files:
@@ -339,7 +339,7 @@ def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
 def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow run``: the study (no scene, model or parameters), else solve a scene."""
     import granflow
-    from granflow.io import to_netcdf
+    from granflow.core.io import to_netcdf
 
     if not args.scene and args.model is None and not args.param:
         return _cmd_study(args, out)
@@ -381,8 +381,8 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
 
 def _cmd_study(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow run`` without a scene: the paper's study (:func:`granflow.study.run_study`)."""
-    from granflow.report import markdown_table
-    from granflow.study import run_study
+    from granflow.workflows.report import markdown_table
+    from granflow.workflows.study import run_study
 
     if args.explain:
         out.write(
@@ -400,7 +400,7 @@ def _cmd_study(args: argparse.Namespace, out: TextIO) -> int:
 
 def cmd_bench(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow bench``: run the benchmarks; write ``bench.md`` and the figures."""
-    from granflow.bench import run_bench
+    from granflow.workflows.bench import run_bench
 
     result = run_bench(args.outdir, quick=args.quick, only=args.only, progress=not args.quiet)
     if not args.quiet:
@@ -411,7 +411,7 @@ def cmd_bench(args: argparse.Namespace, out: TextIO) -> int:
 
 def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     """``granflow sweep SWEEP.toml``: run a sweep; print its dimensions and store."""
-    from granflow.sweep import MANIFEST, sweep_from_toml
+    from granflow.workflows.sweep import MANIFEST, sweep_from_toml
 
     progress = False if args.quiet else None
     overrides = {"scheduler": args.scheduler, "workers": args.workers}
@@ -447,7 +447,7 @@ def _explanation(scene: Any, model: str | None, params: dict[str, Any], attrs: d
     if plan_text:
         return str(plan_text)
     from granflow.exceptions import GranflowError
-    from granflow.planner import plan
+    from granflow.plugin.planner import plan
 
     try:
         planned = plan(scene, **params).explanation
@@ -482,7 +482,7 @@ def convert_params(pairs: Sequence[tuple[str, str]], model: str | None) -> dict[
         If ``model`` is not registered.
     """
     from granflow.exceptions import ParameterError
-    from granflow.plugin_manager import get_model_registry
+    from granflow.plugin.manager import get_model_registry
 
     if not pairs:
         return {}
@@ -523,47 +523,8 @@ def convert_params(pairs: Sequence[tuple[str, str]], model: str | None) -> dict[
 
 
 def parse_value(spec: Any, text: str, model: str) -> Any:
-    """Parse ``text`` as a value of ``spec.type`` (bounds are checked by the backend).
-
-    ``none``/``null`` give ``None`` (the backend's default) for non-string
-    parameters; booleans accept true/false, yes/no, on/off, 1/0.
-    """
-    from granflow.exceptions import ParameterError
-
-    kind = spec.type
-    where = f"parameter {spec.name!r} of model {model!r}"
-    low = text.strip().lower()
-    if kind is not str and low in _NONE:
-        return None
-    if spec.choices is not None:
-        for choice in spec.choices:
-            if text == str(choice) or (isinstance(choice, str) and low == choice.lower()):
-                return choice
-        msg = f"{where} must be {spec.allowed()}, got {text!r}"
-        raise ParameterError(msg)
-    try:
-        if kind is bool:
-            if low in _TRUE:
-                return True
-            if low in _FALSE:
-                return False
-            raise ValueError(text)
-        if kind is int:
-            number = float(text)
-            if not number.is_integer():
-                raise ValueError(text)
-            return int(number)
-        if kind is float:
-            return float(text)
-        if kind is str:
-            return text
-    except (ValueError, OverflowError):
-        msg = f"{where} must be {spec.allowed()}, got {text!r}"
-        raise ParameterError(msg) from None
-    try:  # object: a JSON value when it parses, else the string
-        return json.loads(text)
-    except ValueError:
-        return text
+    """Parse ``text`` as a value of ``spec`` (:meth:`granflow.ParameterSpec.parse`)."""
+    return spec.parse(text, model)
 
 
 # ----------------------------------------------------------------------- main

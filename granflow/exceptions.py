@@ -8,18 +8,23 @@ Messages name the field at fault, the value given and what is allowed.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 __all__ = [
     "ConvergenceError",
     "FitError",
     "GranflowError",
     "GranflowPluginWarning",
     "GranflowWarning",
+    "MetricNotFoundError",
     "ModelNotFoundError",
     "ParameterError",
     "PluginConflictError",
     "PluginError",
     "SceneError",
     "SchemaError",
+    "SweepError",
     "ToleranceError",
 ]
 
@@ -49,6 +54,36 @@ class ModelNotFoundError(GranflowError, KeyError):
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it readable
         return str(self.args[0]) if self.args else ""
+
+
+class MetricNotFoundError(GranflowError, KeyError):
+    """No registered metric has the requested name."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+class SweepError(GranflowError):
+    """Some tasks of a sweep failed; the others' results are in the store.
+
+    Attributes
+    ----------
+    failures : list of dict
+        One entry per failed task: ``index``, ``coords``, ``scene``,
+        ``params``, ``error_type``, ``error`` and ``traceback``.
+    store : pathlib.Path or None
+        The store holding the successful results.
+    solved, skipped : int
+        Tasks solved in this call, and tasks found complete in the store.
+    """
+
+    def __init__(self, message: str, failures: list[dict[str, Any]] | None = None,
+                 store: Path | None = None, solved: int = 0, skipped: int = 0) -> None:
+        super().__init__(message)
+        self.failures = failures or []
+        self.store = store
+        self.solved = solved
+        self.skipped = skipped
 
 
 class PluginError(GranflowError):

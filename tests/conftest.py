@@ -17,7 +17,7 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 import granflow
-from granflow.plugin_manager import get_model_registry, refresh_models
+from granflow.plugin.manager import get_model_registry, refresh_models
 
 
 @pytest.fixture

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from granflow.plugin_manager import BUILTIN_PLUGINS
+from granflow.plugin.manager import BUILTIN_PLUGINS
 
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / "granflow"

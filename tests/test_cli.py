@@ -23,7 +23,7 @@ import xarray as xr
 
 import granflow
 from granflow import cli
-from granflow.plugin_manager import BUILTIN_PLUGINS, get_model_registry, refresh_models
+from granflow.plugin.manager import BUILTIN_PLUGINS, get_model_registry, refresh_models
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY_SRC = ROOT / "examples" / "third_party_plugin" / "src"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import granflow
-from granflow.compare import compare
+from granflow.analysis.compare import compare
 
 D = 3.0e-3
 

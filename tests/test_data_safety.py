@@ -208,7 +208,7 @@ def test_replacing_the_file_between_header_check_and_open_is_harmless(
 ) -> None:
     import builtins
 
-    import granflow.io
+    import granflow.core.io
 
     path = granflow.to_netcdf(_build(0), tmp_path / "live.nc")
     newer = granflow.to_netcdf(_build(1), tmp_path / "newer.nc")  # a different size
@@ -419,7 +419,7 @@ def test_interrupted_sweep_keeps_earlier_results(monkeypatch: pytest.MonkeyPatch
 
 
 def test_new_files_get_the_umask_permissions_and_old_ones_keep_theirs(tmp_path: Path) -> None:
-    from granflow._files import atomic_write_bytes
+    from granflow.core._files import atomic_write_bytes
 
     mask = os.umask(0o027)
     try:

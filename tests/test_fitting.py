@@ -12,7 +12,7 @@ from scipy.special import erf
 
 import granflow
 from granflow import ParameterSpec
-from granflow.fitting import fit_b, predict
+from granflow.analysis.fitting import fit_b, predict
 
 D = 3.0e-3
 

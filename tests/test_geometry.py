@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from granflow import Hopper, SceneError, Silo
-from granflow.geometry import geometry_from_dict
+from granflow.core.geometry import geometry_from_dict
 
 
 def test_silo_walls_and_normals():

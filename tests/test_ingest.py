@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import granflow
-from granflow.ingest import tracks_from_arrays, tracks_from_dataframe, tracks_to_dataframe
+from granflow.analysis.ingest import tracks_from_arrays, tracks_from_dataframe, tracks_to_dataframe
 
 PX = 3.0e-3 / 7.7  # the paper's calibration: d = 7.7 px
 FPS = 125.0

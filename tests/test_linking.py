@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import granflow
-from granflow.linking import link
+from granflow.analysis.linking import link
 
 D = 3.0e-3  # grain diameter (m)
 FPS = 125.0

@@ -11,6 +11,7 @@ from scipy.special import erf
 
 import granflow
 from granflow import metrics
+from granflow.analysis import _builtin_metrics
 
 D = 3.0e-3
 B = 1.3 * D
@@ -216,7 +217,7 @@ def without_scene(ds):
     return out
 
 
-DATASET_METRICS = [(name, func) for name, func, _, kinds in metrics.BUILTIN if kinds]
+DATASET_METRICS = [(name, func) for name, func, _, kinds in _builtin_metrics.BUILTIN if kinds]
 
 
 def _call(name, func, ds):
@@ -246,10 +247,10 @@ def test_metrics_reject_plain_datasets():
 
 
 def test_builtin_metrics_are_registered():
-    from granflow.plugin_manager import get_metric_registry
+    from granflow.plugin.manager import get_metric_registry
 
     names = get_metric_registry().names()
-    for name, *_ in metrics.BUILTIN:
+    for name, *_ in _builtin_metrics.BUILTIN:
         assert name in names
     assert get_metric_registry().get("beverloo_fit").kinds == ()
 

@@ -8,7 +8,7 @@ from matplotlib.figure import Figure
 
 import granflow
 from granflow import plots_tracks, tracks
-from granflow.ingest import tracks_from_arrays
+from granflow.analysis.ingest import tracks_from_arrays
 
 FPS = 125.0
 

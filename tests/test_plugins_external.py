@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 import granflow
-from granflow.plugin_manager import (
+from granflow.plugin.manager import (
     BUILTIN_PLUGINS,
     get_model_registry,
     get_plugin_manager,

@@ -20,8 +20,8 @@ from granflow import (
     PluginError,
     SceneError,
 )
-from granflow.planner import plan
-from granflow.registry import ModelRegistry
+from granflow.plugin.planner import plan
+from granflow.plugin.registry import ModelRegistry
 
 
 class Plug(ModelBackend):

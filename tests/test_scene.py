@@ -7,7 +7,7 @@ import pytest
 
 import granflow
 from granflow import Hopper, Scene, SceneError, Silo
-from granflow.scenes import CHOI2005, beverloo_flow_rate, choi2005
+from granflow.core.presets import CHOI2005, beverloo_flow_rate, choi2005
 
 SILO = Silo(0.2, 0.016, 0.9, depth=0.025)
 

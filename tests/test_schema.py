@@ -6,7 +6,7 @@ import xarray as xr
 
 import granflow
 from granflow import SchemaError, field_dataset, tracks_dataset, validate
-from granflow.scenes import choi2005
+from granflow.core.presets import choi2005
 
 X = np.linspace(-0.1, 0.1, 11)
 Z = np.array([0.01, 0.03, 0.05])

@@ -17,8 +17,8 @@ import xarray as xr
 
 import granflow
 from granflow import cli
-from granflow.report import SECTIONS
-from granflow.study import QUICK, STATUS, TINY, StudyConfig, StudyResult, _Progress, run_study
+from granflow.workflows.report import SECTIONS
+from granflow.workflows.study import QUICK, STATUS, TINY, StudyConfig, StudyResult, _Progress, run_study
 
 pytestmark = pytest.mark.skipif(
     not {"spot", "void", "kinematic"} <= set(granflow.models()),
@@ -158,7 +158,7 @@ def test_cli_quick_with_a_scene_is_an_error(
 
 
 def test_bench_finds_the_benchmarks() -> None:
-    from granflow.bench import _command, _scripts, benchmarks_dir
+    from granflow.workflows.bench import _command, _scripts, benchmarks_dir
 
     names = [p.stem for p in _scripts(benchmarks_dir(), None)]
     assert names[0] == "kinematic"
@@ -171,7 +171,7 @@ def test_bench_finds_the_benchmarks() -> None:
 
 @pytest.mark.slow
 def test_bench_quick_one_benchmark(tmp_path: Path) -> None:
-    from granflow.bench import run_bench
+    from granflow.workflows.bench import run_bench
 
     res = run_bench(tmp_path, quick=True, only=["tracks"], progress=False)
     assert not res.failed, res.outputs

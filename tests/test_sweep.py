@@ -23,8 +23,8 @@ import xarray as xr
 import granflow
 from granflow import ModelBackend, ParameterError, ParameterSpec, SceneError
 from granflow.cli import main
-from granflow.plugin_manager import get_model_registry
-from granflow.sweep import MANIFEST, SweepError, read_sweep_toml, sweep, task_seeds
+from granflow.plugin.manager import get_model_registry
+from granflow.workflows.sweep import MANIFEST, SweepError, read_sweep_toml, sweep, task_seeds
 
 distributed = pytest.importorskip("distributed")
 
@@ -379,7 +379,7 @@ def test_cli_sweep_reports_failures_in_one_line(tmp_path, capsys):
 
 
 def test_open_task_gives_one_point_with_its_provenance(silo, tmp_path):
-    from granflow.sweep import open_task
+    from granflow.workflows.sweep import open_task
 
     grid = {"base": silo, "orifice": GRID_W}
     sweep(grid, "kinematic", params={"b": GRID_B}, scheduler="sync", store=tmp_path).close()

@@ -10,7 +10,7 @@ import pytest
 
 import granflow
 from granflow import tracks as gt
-from granflow.ingest import tracks_from_arrays
+from granflow.analysis.ingest import tracks_from_arrays
 
 FPS = 125.0
 DT = 1.0 / FPS

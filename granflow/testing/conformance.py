@@ -19,9 +19,12 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
-import granflow
-from granflow.model import Estimate, ModelBackend
-from granflow.scene import OBSERVABLES, Scene
+from granflow.core import presets
+from granflow.core.scene import OBSERVABLES, Scene
+from granflow.core.schema import validate
+from granflow.exceptions import ParameterError
+from granflow.plugin.backend import Estimate, ModelBackend
+from granflow.plugin.solve import models, solve
 
 __all__ = ["ModelBackendConformance", "conformance_scenes"]
 
@@ -31,9 +34,9 @@ def conformance_scenes(backend: ModelBackend) -> list[Scene]:
     wanted = tuple(o for o in OBSERVABLES if o in backend.observables)[:1]
     scenes = []
     if "silo" in backend.geometries:
-        scenes.append(granflow.scenes.choi2005("silo", observables=wanted, tol=1e-3))
+        scenes.append(presets.choi2005("silo", observables=wanted, tol=1e-3))
     if "hopper" in backend.geometries:
-        scenes.append(granflow.scenes.choi2005("hopper", angle=45, observables=wanted, tol=1e-3))
+        scenes.append(presets.choi2005("hopper", angle=45, observables=wanted, tol=1e-3))
     return scenes
 
 
@@ -58,10 +61,10 @@ class ModelBackendConformance:
     @pytest.fixture
     def backend(self, conformance_model: str) -> ModelBackend:
         model_name = conformance_model
-        models = granflow.models()
-        if model_name not in models:
-            pytest.fail(f"model {model_name!r} is not registered; installed: {sorted(models)}")
-        backend = models[model_name]
+        registered = models()
+        if model_name not in registered:
+            pytest.fail(f"model {model_name!r} is not registered; installed: {sorted(registered)}")
+        backend = registered[model_name]
         reason = backend.unavailable_reason()
         if reason is not None:
             pytest.skip(reason)
@@ -79,11 +82,11 @@ class ModelBackendConformance:
         self, backend: ModelBackend, conformance_params: dict[str, Any]
     ) -> None:
         for scene in conformance_scenes(backend):
-            ds = granflow.solve(scene, model=backend.name, **conformance_params)
-            granflow.validate(ds)
+            ds = solve(scene, model=backend.name, **conformance_params)
+            validate(ds)
             assert ds.attrs["granflow_model"] == backend.name
             assert np.isfinite(ds.attrs["granflow_error_estimate"])
-            assert granflow.Scene.from_attrs(ds.attrs) == scene
+            assert Scene.from_attrs(ds.attrs) == scene
             if ds.attrs["granflow_kind"] == "field":
                 v = ds["v"].values
                 inside = np.isfinite(v)
@@ -103,5 +106,5 @@ class ModelBackendConformance:
 
     def test_rejects_unknown_parameters(self, backend: ModelBackend) -> None:
         scene = conformance_scenes(backend)[0]
-        with pytest.raises(granflow.ParameterError, match="unknown parameter"):
-            granflow.solve(scene, model=backend.name, no_such_parameter=1.0)
+        with pytest.raises(ParameterError, match="unknown parameter"):
+            solve(scene, model=backend.name, no_such_parameter=1.0)

@@ -26,9 +26,9 @@ import xarray as xr
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from granflow.geometry import Geometry, Hopper, Silo
-from granflow.scene import OBSERVABLES, Scene
-from granflow.schema import field_dataset, tracks_dataset
+from granflow.core.geometry import Geometry, Hopper, Silo
+from granflow.core.scene import OBSERVABLES, Scene
+from granflow.core.schema import field_dataset, tracks_dataset
 
 __all__ = [
     "attribute_values",

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from granflow import ParameterError
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 from granflow_dem._lammps import EXIT_DEPTH, DemError, Layout, open_commands, setup_commands
 
 if TYPE_CHECKING:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from granflow.exceptions import GranflowError
+from granflow import GranflowError
 
 __all__ = [
     "DemError",

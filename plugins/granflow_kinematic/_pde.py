@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from granflow._numerics.grid import (  # noqa: F401  (re-exported)
+from granflow.numerics.grid import (  # noqa: F401  (re-exported)
     Geometry,
     default_params,
     make_grid,

@@ -29,8 +29,8 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
-from granflow._numerics.grid import output_grid
-from granflow.solve import to_json
+from granflow.numerics.grid import output_grid
+from granflow.numerics import to_json
 
 if TYPE_CHECKING:
     from granflow import Scene

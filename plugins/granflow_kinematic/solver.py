@@ -75,7 +75,7 @@ from typing import Any
 import numpy as np
 
 import granflow.exceptions
-from granflow._numerics.checks import finite
+from granflow.numerics.checks import finite
 
 __all__ = [
     "KinematicError",
@@ -302,7 +302,7 @@ def _solve_channel(p: _Problem) -> KinematicSolution:
 
 def _rel_diff(a: np.ndarray, b: np.ndarray) -> float:
     """max over rows of max|a - b| / max|b| (NaNs, and rows where b is 0, ignored)."""
-    from granflow._numerics._kernels import rel_diff
+    from granflow.numerics.kernels import rel_diff
 
     return float(rel_diff(a, b))
 
@@ -330,7 +330,7 @@ class _Pick:
 
 def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
     """Running maximum along x (NaN outside the walls kept), clipped to +-Q/2."""
-    from granflow._numerics._kernels import monotone_rows
+    from granflow.numerics.kernels import monotone_rows
 
     return monotone_rows(psi, Q)
 
@@ -504,7 +504,7 @@ def _solve_pde(p: _Problem, reason: str) -> KinematicSolution:
         res["z_t"] = g.zt
     psi, v, u = pick.psi, pick.v, pick.u
     xl, xr = r.x_left, r.x_right
-    from granflow._numerics._kernels import wall_values
+    from granflow.numerics.kernels import wall_values
 
     wall_values(p.x, xl, xr, psi, p.Q)
     return KinematicSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(pick.est), res)

@@ -30,7 +30,7 @@ on a sampling grid (rise_fall, plain callables), extended by constants
 beyond its ends.
 
 The shared model-agnostic kernels (Thomas solves, channel width) come from
-``granflow._numerics._kernels``.
+``granflow._numerics.kernels``.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ import math
 import numba
 import numpy as np
 
-from granflow._numerics._kernels import (  # noqa: F401  (distinct_positive re-exported)
+from granflow.numerics.kernels import (  # noqa: F401  (distinct_positive re-exported)
     _width,
     distinct_positive,
     postprocess,
@@ -467,10 +467,10 @@ def level_nl(zpos, zabs, level, r0, zs, kappa, n_be, eta, phi0, kind, bstar, vst
 
     ``zpos``: the heights above the start (m, sorted, distinct, > 0), ``zabs``
     the same heights above the orifice (the channel widths).  The step plan
-    (:func:`granflow._numerics._kernels.step_plan`, Rannacher sub-steps at the
+    (:func:`granflow._numerics.kernels.step_plan`, Rannacher sub-steps at the
     start and above a hopper's kink), :func:`march_nl`, the mirrored
     full-channel nodes of a symmetric scene, ``b = b* Phi(v/v*)`` at the nodes
-    and :func:`granflow._numerics._kernels.postprocess` into ``psi, v, u``.
+    and :func:`granflow._numerics.kernels.postprocess` into ``psi, v, u``.
 
     Returns ``(n_steps, status, stats, dip)``: ``status`` and ``stats`` as
     :func:`march_nl` (nothing is written unless ``status == 0``); ``dip`` the

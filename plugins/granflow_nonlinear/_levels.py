@@ -17,13 +17,13 @@ import numpy as np
 from granflow_nonlinear import solver as S
 
 if TYPE_CHECKING:
-    from granflow.closures import Closure
+    from granflow.core.closures import Closure
     from granflow_nonlinear.solver import _Level, _Problem
 
 
 def _rel_diff(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> float:
     """Max over the rows ``rows`` of ``max|a - b| / max|b|`` (NaNs ignored; compiled)."""
-    from granflow._numerics._kernels import rel_diff
+    from granflow.numerics.kernels import rel_diff
 
     if rows.all():
         return float(rel_diff(a, b))
@@ -32,7 +32,7 @@ def _rel_diff(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> float:
 
 def _monotone_rows(psi: np.ndarray, Q: float) -> np.ndarray:
     """Running maximum along each row (NaNs kept), clipped to ``[-Q/2, Q/2]`` (compiled)."""
-    from granflow._numerics._kernels import monotone_rows
+    from granflow.numerics.kernels import monotone_rows
 
     return monotone_rows(np.ascontiguousarray(psi), float(Q))
 

@@ -34,7 +34,7 @@ import math
 import numba
 import numpy as np
 
-from granflow._numerics._kernels import thomas2
+from granflow.numerics.kernels import thomas2
 from granflow_nonlinear._kernels import accept, newton_stop, newton_update, restart, split
 
 __all__ = ["march_mass"]

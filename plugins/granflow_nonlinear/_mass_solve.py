@@ -78,7 +78,7 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
     height (the march reports a front meeting a wall, and the grid in x
     takes over); see :mod:`granflow_nonlinear._mass`.
     """
-    from granflow._numerics.grid import default_params, make_steps
+    from granflow.numerics.grid import default_params, make_steps
     from granflow_nonlinear._mass import orifice_steps, plan_mass
 
     k = S._mass_grading(p)
@@ -160,7 +160,7 @@ def _try_mass_hopper(p: _Problem, g, t0: float, k: float) -> NonlinearSolution |
     cells, where an end leaving its wall strands its outermost node); the
     grid in x then answers or raises.
     """
-    from granflow._numerics.grid import default_params
+    from granflow.numerics.grid import default_params
     from granflow_nonlinear._mass import hopper_steps, plan_mass
 
     d = p.closure.to_dict()["params"]

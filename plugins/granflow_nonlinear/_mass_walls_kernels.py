@@ -17,7 +17,7 @@ import math
 import numba
 import numpy as np
 
-from granflow._numerics._kernels import thomas2
+from granflow.numerics.kernels import thomas2
 from granflow_nonlinear._kernels import accept, restart, split
 from granflow_nonlinear._mass_kernels import _flux, assemble, increasing, predict, workspace
 

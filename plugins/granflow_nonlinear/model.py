@@ -36,8 +36,8 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
-from granflow._numerics.grid import output_grid
-from granflow.solve import to_json
+from granflow.numerics.grid import output_grid
+from granflow.numerics import to_json
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -80,7 +80,7 @@ class NonlinearModel(ModelBackend):
 
     def _args(self, scene: Scene, b_star: float | None, phi: Any,
               nx: int | None) -> dict[str, Any]:
-        from granflow.closures import resolve
+        from granflow.core.closures import resolve
 
         g = scene.geometry
         x, z = output_grid(scene, nx)

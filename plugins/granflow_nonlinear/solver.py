@@ -99,8 +99,8 @@ from typing import Any
 
 import numpy as np
 
-import granflow.exceptions as gx
-from granflow._numerics.checks import finite
+import granflow as gx
+from granflow.numerics.checks import finite
 from granflow.closures import Closure, resolve
 
 __all__ = [
@@ -256,7 +256,7 @@ def _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start) -> _Proble
 
 
 def _geometry(p: _Problem, b_eff: float):
-    from granflow._numerics.grid import Geometry
+    from granflow.numerics.grid import Geometry
 
     if p.kind == "silo":
         return Geometry(0, p.L, p.W, p.xc, b_eff, p.Q)
@@ -308,8 +308,8 @@ class _Level:
 
 
 def _run(p: _Problem, g, spec, level: int) -> _Level:
-    from granflow._numerics import _kernels as KS
-    from granflow._numerics.grid import default_params, make_steps
+    from granflow.numerics import kernels as KS
+    from granflow.numerics.grid import default_params, make_steps
 
     from . import _kernels as K
 
@@ -424,8 +424,8 @@ def _setup(g, level: int):
     key = (g, level)
     got = _CACHE.get(key)
     if got is None:
-        from granflow._numerics import _kernels as KS
-        from granflow._numerics.grid import make_grid
+        from granflow.numerics import kernels as KS
+        from granflow.numerics.grid import make_grid
 
         eta = make_grid(g, level, _N0)
         eta_f = np.concatenate([-eta[:0:-1], eta]) if g.symmetric else eta

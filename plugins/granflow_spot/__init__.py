@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 from granflow import hookimpl
 
 if TYPE_CHECKING:
-    from granflow.registry import ModelRegistry
+    from granflow import ModelRegistry
 
 
 @hookimpl

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from granflow.particles import GEO_COS, GEO_COT, GEO_HOPPER, GEO_L2, GEO_SIN, GEO_W2, GEO_XC
+from granflow.numerics.particles import GEO_COS, GEO_COT, GEO_HOPPER, GEO_L2, GEO_SIN, GEO_W2, GEO_XC
 
 __all__ = ["clamp_inside_np", "relax_np", "spot_move_np"]
 

@@ -102,7 +102,7 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 
 if TYPE_CHECKING:
     from granflow import Scene

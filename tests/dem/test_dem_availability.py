@@ -80,7 +80,7 @@ def test_planner_never_needs_lammps(no_lammps: None) -> None:
     scene = _scene()
     choice = granflow.planner.plan(scene) if hasattr(granflow, "planner") else None
     if choice is None:
-        from granflow.planner import plan
+        from granflow.plugin.planner import plan
 
         choice = plan(scene)
     assert choice.model != "dem"

@@ -8,8 +8,8 @@ import pytest
 
 import granflow
 from granflow import cli
-from granflow.report import DEM_SECTION, SECTIONS
-from granflow.study import TINY, StudyResult, _dem_rows, run_dem
+from granflow.workflows.report import DEM_SECTION, SECTIONS
+from granflow.workflows.study import TINY, StudyResult, _dem_rows, run_dem
 
 
 @pytest.fixture
@@ -50,7 +50,7 @@ def test_dem_section_is_skipped_with_a_reason_without_lammps(no_lammps, tmp_path
 @pytest.mark.slow
 def test_tiny_study_with_dem_writes_the_dem_section(tmp_path) -> None:
     pytest.importorskip("lammps")
-    from granflow.study import run_study
+    from granflow.workflows.study import run_study
 
     res = run_study(tmp_path, config=TINY, seed=3, progress=False, dem=True)
     assert "skipped" not in res.dem

@@ -199,7 +199,7 @@ def test_tall_integration_plug_and_conservation():
 
 
 def test_compiled_helpers_match_numpy():
-    from granflow._numerics import _kernels as NK
+    from granflow.numerics import kernels as NK
 
     rng = np.random.default_rng(5)
     a = rng.normal(size=(3, 40))

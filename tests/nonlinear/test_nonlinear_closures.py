@@ -96,7 +96,7 @@ def test_callable_is_recorded_by_name_and_not_reproducible() -> None:
     assert d["reproducible"] is False and "my_phi" in d["callable"]
     with pytest.raises(granflow.ParameterError, match="reproducible"):
         C.from_dict(d)
-    from granflow.solve import params_to_json
+    from granflow.plugin.solve import params_to_json
 
     rec = json.loads(params_to_json({"phi": my_phi}))["phi"]
     assert rec["reproducible"] is False

@@ -17,7 +17,7 @@ import pytest
 
 import granflow
 from granflow import closures as C
-from granflow._numerics.grid import default_params
+from granflow.numerics.grid import default_params
 from granflow_nonlinear import _mass as M
 from granflow_nonlinear import solver as S
 from granflow_nonlinear.solver import NonlinearToleranceError, solve_nonlinear

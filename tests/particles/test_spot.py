@@ -360,7 +360,7 @@ _DIFFUSION_SD_PER_RUN = 0.101
 
 def _diffusion_ratio(runs: int, seed: int) -> np.ndarray:
     """Per-run b_p / (w b) of the default model (protocol above)."""
-    from granflow.tracks import diffusion, peclet
+    from granflow.analysis.tracks import diffusion, peclet
 
     L = 20 * D
     scene = _silo(L, 75 * D, window=(-L / 2, L / 2, 30 * D, 70 * D))

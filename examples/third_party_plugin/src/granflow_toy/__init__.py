@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import granflow
 
 if TYPE_CHECKING:
-    from granflow.registry import ModelRegistry
+    from granflow.plugin.registry import ModelRegistry
 
 __all__ = ["granflow_register_models"]
 __version__ = "0.1.0"

@@ -1,0 +1,450 @@
+"""Packings of disks in a container: walls, lattices, deposition, random packings.
+
+* :class:`Container` -- the walls as a small float array the kernels read;
+* :func:`lattice_sites` -- the sites of a triangular lattice inside the walls;
+* :func:`jittered_lattice` -- a dilated triangular lattice with jitter (ordered;
+  for a start that is settled afterwards, as the DEM does);
+* :func:`deposit` -- one grain dropped onto the free surface, rolling downhill;
+* :func:`random_packing` -- a disordered packing built grain by grain with
+  :func:`deposit`, as a silo is filled;
+* :func:`bond_order` -- the local order ``|psi_6|`` of a packing.
+
+Numpy only; :mod:`granflow.particles` re-exports every name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from granflow.exceptions import ParameterError
+
+if TYPE_CHECKING:
+    from granflow.core.scene import Scene
+
+__all__ = [
+    "GEO_COS", "GEO_COT", "GEO_HOPPER", "GEO_L2", "GEO_SIN", "GEO_W2", "GEO_XC",
+    "PACKING_FRACTION", "TRIANGULAR_FRACTION", "Container", "bond_order", "deposit",
+    "jittered_lattice", "lattice_sites", "random_packing",
+]
+
+#: Nominal area fraction of a dense random packing of disks (PHYSICS.md).
+PACKING_FRACTION = 0.82
+#: Area fraction of the close-packed triangular lattice, ``pi / (2 sqrt 3)``.
+TRIANGULAR_FRACTION = math.pi / (2.0 * math.sqrt(3.0))
+
+# Indices into Container.array (read by the plugins' kernels).
+GEO_L2, GEO_W2, GEO_XC, GEO_COT, GEO_SIN, GEO_COS, GEO_HOPPER = range(7)
+
+
+@dataclass(frozen=True)
+class Container:
+    """The container's walls in the form the kernels use.
+
+    Attributes
+    ----------
+    array : numpy.ndarray
+        ``[L/2, W/2, x_c, cot(theta), sin(theta), cos(theta), is_hopper]``
+        (m, m, m, 1, 1, 1, 0/1). A silo has a flat floor at ``z = 0`` except
+        over the orifice ``|x - x_c| < W/2``; a hopper has funnel walls
+        ``|x| = W/2 + z cot(theta)`` below the vertical walls ``|x| = L/2``
+        and no floor.
+    """
+
+    array: np.ndarray
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> Container:
+        """The container of ``scene``'s geometry."""
+        g = scene.geometry
+        hopper = g.kind == "hopper"
+        theta = math.radians(g.angle) if hopper else 0.5 * math.pi
+        cot = 0.0 if (not hopper or g.angle >= 90.0) else 1.0 / math.tan(theta)
+        arr = np.array(
+            [0.5 * g.width, 0.5 * g.orifice, g.orifice_center, cot, math.sin(theta),
+             math.cos(theta) if hopper and g.angle < 90.0 else 0.0, 1.0 if hopper else 0.0],
+            dtype=np.float64,
+        )
+        return cls(arr)
+
+    @property
+    def hopper(self) -> bool:
+        """Whether the walls are a hopper's."""
+        return bool(self.array[GEO_HOPPER])
+
+    def x_bounds(self, z: np.ndarray | float, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """Allowed range of a centre at heights ``z``, ``margin`` from the side walls (m)."""
+        a = self.array
+        z = np.asarray(z, dtype=float)
+        if self.hopper:
+            half = np.minimum(a[GEO_L2] - margin, a[GEO_W2] + z * a[GEO_COT] - margin / a[GEO_SIN])
+            half = np.maximum(half, 0.0)
+            return -half, half
+        return np.full(z.shape, -a[GEO_L2] + margin), np.full(z.shape, a[GEO_L2] - margin)
+
+    def floor(self, x: np.ndarray | float, margin: float) -> np.ndarray:
+        """Lowest centre height at ``x`` keeping ``margin`` from the floor or funnel (m)."""
+        a = self.array
+        x = np.asarray(x, dtype=float)
+        if self.hopper:
+            if a[GEO_COT] == 0.0:
+                return np.zeros(x.shape)
+            need = np.abs(x) + margin / a[GEO_SIN] - a[GEO_W2]
+            return np.maximum(need / a[GEO_COT], 0.0)
+        over = np.abs(x - a[GEO_XC]) < a[GEO_W2]
+        return np.where(over, 0.0, margin)
+
+    def inside(
+        self, x: np.ndarray, z: np.ndarray, margin: float = 0.0, tol: float = 1e-12
+    ) -> np.ndarray:
+        """True where a centre keeps ``margin`` (less ``tol``) from every wall and ``z >= 0``."""
+        lo, hi = self.x_bounds(z, margin)
+        ok = (x >= lo - tol) & (x <= hi + tol) & (z >= -tol)
+        return ok & (z >= self.floor(x, margin) - tol)
+
+    def area(self, top: float, n: int = 4001) -> float:
+        """Area of the container between ``z = 0`` and ``top`` (m^2)."""
+        z = np.linspace(0.0, top, n)
+        lo, hi = self.x_bounds(z, 0.0)
+        w = hi - lo
+        return float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(z)))
+
+
+
+def lattice_sites(container: Container, spacing: float, top: float, margin: float) -> np.ndarray:
+    """Sites of a triangular lattice (rows horizontal) inside the container.
+
+    Rows are at ``z = margin + j spacing sqrt(3)/2``, ``z <= top``; row ``j``
+    has sites at ``x_c + (k + (j mod 2)/2) spacing``. Only sites keeping
+    ``margin`` from every wall are returned.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n, 3)``: ``x``, ``z`` (m) and the row index ``j``.
+    """
+    a = container.array
+    h = spacing * math.sqrt(3.0) / 2.0
+    nrow = int(math.floor((top - margin) / h + 1e-9)) + 1
+    if nrow <= 0:
+        return np.zeros((0, 3))
+    ncol = int(math.ceil(a[GEO_L2] / spacing)) + 2
+    j = np.repeat(np.arange(nrow), 2 * ncol + 1)
+    k = np.tile(np.arange(-ncol, ncol + 1), nrow)
+    x = a[GEO_XC] + (k + 0.5 * (j % 2)) * spacing
+    z = margin + j * h
+    keep = container.inside(x, z, margin, tol=1e-9 * spacing) & (z <= top + 1e-12)
+    return np.column_stack([x[keep], z[keep], j[keep].astype(float)])
+
+
+
+def jittered_lattice(
+    container: Container, d: float, top: float, rng: np.random.Generator,
+    fraction: float = PACKING_FRACTION,
+) -> tuple[np.ndarray, np.ndarray]:
+    """An ordered, overlap-free start: disks of diameter ``d`` on a jittered lattice.
+
+    Fills the container up to ``top``. Not a random packing (its bond order
+    ``|psi_6|`` is about 1; use :func:`random_packing` for that): a triangular
+    lattice dilated to the area fraction ``fraction`` (spacing
+    ``a = d sqrt(0.9069 / fraction)``), each disk displaced uniformly within a
+    circle of radius ``(a - d) / 2`` about its site: overlap-free by
+    construction, vectorised and reproducible from ``rng``. The lattice is
+    centred on the orifice. Meant for a start that is settled afterwards (the
+    DEM fills its container from it under gravity).
+
+    Returns
+    -------
+    x, z : numpy.ndarray
+        Centres (m), every one at least ``d/2`` from the walls.
+    """
+    if not 0.3 < fraction <= TRIANGULAR_FRACTION:
+        msg = f"packing fraction must be in (0.3, {TRIANGULAR_FRACTION:.4f}], got {fraction!r}"
+        raise ParameterError(msg)
+    a = d * math.sqrt(TRIANGULAR_FRACTION / fraction)
+    jitter = 0.5 * (a - d)
+    sites = lattice_sites(container, a, top - 0.5 * d, 0.5 * a)
+    n = sites.shape[0]
+    r = jitter * np.sqrt(rng.random(n))
+    phi = 2.0 * np.pi * rng.random(n)
+    x = sites[:, 0] + r * np.cos(phi)
+    z = sites[:, 1] + r * np.sin(phi)
+    return x, z
+
+
+def _arc_exit(container: Container, xj: float, zj: float, c: float, phi0: float, s: float,
+              span: float, r0: float, z_min: float = -np.inf) -> float | None:
+    """First rotation in ``(0, span]`` at which a centre rolling about ``(xj, zj)`` leaves.
+
+    The centre is at ``(xj + c sin(phi), zj + c cos(phi))``, ``phi = phi0 + s rot``;
+    ``None`` if it stays inside (margin ``r0``, and ``z >= z_min``). The allowed
+    region is convex, so 64 samples and a bisection find the exit.
+    """
+    rot = np.linspace(0.0, span, 65)[1:]
+    ang = phi0 + s * rot
+    zs = zj + c * np.cos(ang)
+    ok = container.inside(xj + c * np.sin(ang), zs, r0, tol=1e-12 * c) & (zs >= z_min)
+    if ok.all():
+        return None
+    k = int(np.argmin(ok))
+    a, b = (0.0 if k == 0 else float(rot[k - 1])), float(rot[k])
+    for _ in range(40):
+        m = 0.5 * (a + b)
+        am = phi0 + s * m
+        zm = zj + c * math.cos(am)
+        if zm >= z_min and container.inside(np.array([xj + c * math.sin(am)]), np.array([zm]),
+                                            r0, tol=1e-12 * c)[0]:
+            a = m
+        else:
+            b = m
+    return a
+
+
+def deposit(
+    x: np.ndarray, z: np.ndarray, alive: np.ndarray, container: Container, d: float,
+    rng: np.random.Generator, *, max_iter: int = 64, x0: float | None = None,
+    radii: np.ndarray | None = None, radius: float | None = None, closed: bool = False,
+) -> tuple[float, float]:
+    """Where a grain dropped at a random ``x`` onto the free surface comes to rest.
+
+    Steepest-descent deposition (Visscher-Bolsterli): the grain falls
+    vertically onto the highest grain below it, then rolls around its contact,
+    downhill, until it rests on two grains (one on each side) or against a
+    side wall. Overlap-free; the deposited layer has an area fraction close to
+    that of a random close packing of disks. Only grains within ``8 d`` of the
+    drop column are consulted (re-gathered around the grain once it has rolled
+4 d away). Each contact uses the pair's own contact
+    distance, so polydisperse grains leave no gaps.
+
+    Parameters
+    ----------
+    x, z, alive : numpy.ndarray
+        Current centres (m) and which grains are in the container.
+    container : Container
+    d : float
+        Grain diameter (m); the nominal one when ``radii`` are given.
+    rng : numpy.random.Generator
+    x0 : float, optional
+        Where to drop the grain (m; clipped to the container at the free surface).
+        Default: uniformly at random across the free surface (one draw from ``rng``).
+    radii : numpy.ndarray, optional
+        Radii (m) of the grains in place; default ``d/2`` each.
+    radius : float, optional
+        Radius (m) of the dropped grain; default ``d/2``.
+    closed : bool
+        Treat the orifice as closed by a flat plate (as when a silo is filled):
+        no centre below ``radius``. Default False: grains over the orifice may
+        rest at ``z = 0`` (the backends count a grain below it as gone).
+
+    Returns
+    -------
+    (x, z) : tuple of float
+        The resting position (m).
+    """
+    r0 = 0.5 * d if radius is None else float(radius)
+    zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
+    lo, hi = container.x_bounds(np.array(zmax), r0)
+    lo, hi = float(lo), float(hi)
+    if x0 is None:
+        x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
+    else:
+        x0 = min(max(float(x0), lo), hi) if hi > lo else 0.5 * (lo + hi)
+    z_min = r0 if closed else -np.inf  # a closed orifice: the floor is flat
+
+    def floor_at(xp: float) -> float:
+        return max(float(container.floor(np.array(xp), r0)), z_min)
+
+    X = Z = C = C2 = np.zeros(0)
+    xc = x0
+
+    def gather(centre: float) -> None:
+        """The grains within 8 d (in x) of ``centre``, and their contact distances."""
+        nonlocal X, Z, C, C2, xc
+        near = alive & (np.abs(x - centre) < 8.0 * d)
+        X = x[near]
+        Z = z[near]
+        C = r0 + (np.full(X.size, 0.5 * d) if radii is None else radii[near])
+        C2 = C * C
+        xc = centre
+
+    gather(x0)
+
+    def drop(xp: float, zp: float) -> tuple[float, int]:
+        dx2 = C2 - (X - xp) ** 2
+        ok = (dx2 > 0.0) & (Z < zp)
+        floor = floor_at(xp)
+        if not np.any(ok):
+            return floor, -1
+        land = np.where(ok, Z + np.sqrt(np.maximum(dx2, 0.0)), -np.inf)
+        j = int(np.argmax(land))
+        if land[j] <= floor:
+            return floor, -1
+        return float(land[j]), j
+
+    px, (pz, j) = x0, drop(x0, np.inf)
+    for _ in range(max_iter):
+        if j < 0:
+            break
+        if abs(px - xc) > 4.0 * d:  # rolled far: consult the grains around it now
+            gather(px)
+            pz, j = drop(px, pz + 1e-9 * d)
+            continue
+        cj = float(C[j])
+        s = math.copysign(1.0, px - X[j]) if px != X[j] else (1.0 if rng.random() < 0.5 else -1.0)
+        phi0 = math.atan2(px - X[j], pz - Z[j])  # angle from the upward vertical
+        phi_end = s * 0.5 * math.pi
+        best = abs(phi_end - phi0)
+        event, kk = "fall", -1
+        # another grain met while rolling around j: the circles of radius C[j]
+        # about j and C[k] about k intersect
+        cx = X - X[j]
+        cz = Z - Z[j]
+        dist2 = cx * cx + cz * cz
+        cand = (dist2 < (cj + C) ** 2) & (dist2 > 1e-24)
+        cand[j] = False
+        for k in np.flatnonzero(cand):
+            dk = math.sqrt(dist2[k])
+            a = (cj * cj - C2[k] + dist2[k]) / (2.0 * dk)
+            h2 = cj * cj - a * a
+            if h2 <= 0.0:
+                continue
+            hchord = math.sqrt(h2)
+            mx, mz = a * cx[k] / dk, a * cz[k] / dk
+            for sign in (1.0, -1.0):
+                qx = mx + sign * hchord * (-cz[k] / dk)
+                qz = mz + sign * hchord * (cx[k] / dk)
+                ang = math.atan2(qx, qz)
+                rot = (ang - phi0) * s
+                if 1e-12 < rot < best:
+                    best, event, kk = rot, "grain", int(k)
+        # a wall (side, funnel or floor) met while rolling
+        rot = _arc_exit(container, float(X[j]), float(Z[j]), cj, phi0, s, best, r0, z_min)
+        if rot is not None:
+            best, event = rot, "wall"
+        ang = phi0 + s * best
+        px, pz = X[j] + cj * math.sin(ang), Z[j] + cj * math.cos(ang)
+        if event == "wall":
+            break
+        if event == "grain":
+            if (X[kk] - px) * s > 0.0:
+                break  # resting on j and kk, one on each side
+            j = kk
+            continue
+        # rolled to the equator of j: fall from there
+        pz, j = drop(px, pz - 1e-12 * d)
+    for _ in range(3):  # inside the walls at the final height (funnel walls couple x, z)
+        lo_f, hi_f = container.x_bounds(np.array(pz), r0)
+        px = min(max(px, float(lo_f)), float(hi_f))
+        pz = max(pz, floor_at(px))
+    # guard: never overlap a neighbour. A round-off overlap is lifted off its grain;
+    # anything larger (a roll that did not settle within max_iter) falls back to a
+    # vertical drop from above at px, onto the highest grain of that column, which
+    # cannot overlap.
+    gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
+    if gap2.size and float(np.min(gap2 / C2)) < -1e-9:
+        k = int(np.argmin(gap2 / C2))
+        pz = float(Z[k] + math.sqrt(max(C2[k] - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
+        gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
+        if float(np.min(gap2 / C2)) < -1e-9:
+            reach2 = C2 - (X - px) ** 2
+            col = reach2 > 0.0
+            top = float(np.max(Z[col] + np.sqrt(reach2[col]))) if col.any() else -np.inf
+            pz = max(top + 1e-9 * d, floor_at(px))
+    return px, pz
+
+
+
+def random_packing(
+    container: Container, d: float, top: float, rng: np.random.Generator, *,
+    polydispersity: float = 0.0, fraction: float = 0.80, lid: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A disordered, overlap-free packing filling the container to about ``top``, grain by grain.
+
+    As a silo is filled: grains with diameters uniform in
+    ``d (1 +- polydispersity)`` are dropped one at a time at uniformly random
+    ``x`` onto the free surface and roll downhill until they rest on two
+    grains or against a wall (:func:`deposit`, with each pair's own contact
+    distance; the orifice is closed while filling). Their number is that
+    whose summed area is ``fraction`` of the container's area below ``top``;
+    the bulk of such a packing has an area fraction of about 0.80 and a bond
+    order ``|psi_6|`` of about 0.55 (measured 0.79-0.80 and 0.53-0.56 in a silo
+    and a hopper with ``polydispersity = 0.2``; 0.79-0.80 and 0.29-0.50 with
+    0), so the free surface ends close to ``top``. About 0.17 ms per grain (the
+    paper's silo, 12,000 grains: about 2 s). Reproducible from ``rng``.
+
+    Parameters
+    ----------
+    container : Container
+    d : float
+        Nominal grain diameter (m).
+    top : float
+        Nominal fill height (m).
+    rng : numpy.random.Generator
+    polydispersity : float
+        Relative half-width of the diameter distribution, in [0, 0.5).
+    fraction : float
+        Target area fraction that sets the number of grains, in (0.3, 0.9].
+    lid : float, optional
+        Highest centre allowed (m). A grain that would rest above it is dropped
+        again at another random ``x`` (16 tries); if none fits, filling stops
+        there and fewer grains are returned.
+
+    Returns
+    -------
+    x, z, radius : numpy.ndarray
+        Centres and radii (m), in the order deposited (bottom first).
+    """
+    if not (isinstance(polydispersity, int | float) and 0.0 <= polydispersity < 0.5):
+        msg = f"polydispersity must be in [0, 0.5), got {polydispersity!r}"
+        raise ParameterError(msg)
+    if not (isinstance(fraction, int | float) and 0.3 < fraction <= 0.9):
+        msg = f"fraction must be in (0.3, 0.9], got {fraction!r}"
+        raise ParameterError(msg)
+    if not (math.isfinite(d) and d > 0.0 and math.isfinite(top) and top > 0.0):
+        msg = (f"need a grain diameter d > 0 and a fill height top > 0 (m), got d={d!r}, "
+               f"top={top!r}")
+        raise ParameterError(msg)
+    mean_area = 0.25 * math.pi * d * d * (1.0 + polydispersity**2 / 3.0)
+    n = int(fraction * container.area(top) / mean_area)
+    rad = 0.5 * d * (1.0 + polydispersity * (2.0 * rng.random(n) - 1.0))
+    x = np.zeros(n)
+    z = np.zeros(n)
+    alive = np.zeros(n, dtype=bool)
+    for i in range(n):
+        for _ in range(16):
+            x[i], z[i] = deposit(x, z, alive, container, d, rng, radii=rad, radius=float(rad[i]),
+                                 closed=True)
+            if lid is None or z[i] <= lid:
+                break
+        else:
+            return x[:i], z[:i], rad[:i]  # full to the lid
+        alive[i] = True
+    return x, z, rad
+
+
+def bond_order(x: np.ndarray, z: np.ndarray, rad: np.ndarray, reach: float = 1.2) -> np.ndarray:
+    """Local bond-orientational order ``|psi_6|`` of every grain (1: triangular lattice).
+
+    Neighbours are grains closer than ``reach`` times the pair's contact
+    distance; a grain with no neighbour gets NaN.
+    """
+    pts = np.c_[x, z]
+    pairs = cKDTree(pts).query_pairs(2.0 * reach * float(np.max(rad)), output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    dx = x[j] - x[i]
+    dz = z[j] - z[i]
+    near = np.hypot(dx, dz) < reach * (rad[i] + rad[j])
+    i, j, dx, dz = i[near], j[near], dx[near], dz[near]
+    e = np.exp(6j * np.arctan2(dz, dx))
+    s = np.zeros(x.size, dtype=complex)
+    c = np.zeros(x.size)
+    np.add.at(s, i, e)
+    np.add.at(s, j, e)  # the bond angle + pi has the same 6-fold phase
+    np.add.at(c, i, 1.0)
+    np.add.at(c, j, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.abs(s) / np.where(c > 0, c, np.nan)
