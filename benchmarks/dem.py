@@ -52,8 +52,9 @@ def scene() -> granflow.Scene:
 
 def raw_engine(steps: int, repeat: int) -> tuple[int, float]:
     """Grains and best seconds per particle-step of bare LAMMPS runs of ``steps``."""
+    from granflow_dem._fill import _reduced_container, initial_fill
     from granflow_dem._lammps import PythonEngine
-    from granflow_dem.model import DemModel, _reduced_container, initial_fill
+    from granflow_dem.model import DemModel
 
     backend = DemModel()
     sc = scene()

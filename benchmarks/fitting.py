@@ -19,14 +19,14 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import statistics
-import sys
-import time
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
 
-import numpy as np
+import numpy as np  # noqa: E402
 
-import granflow
-from granflow.analysis.fitting import fit_b
+import granflow  # noqa: E402
+from granflow.analysis.fitting import fit_b  # noqa: E402
 
 D = granflow.scenes.CHOI2005["grain_diameter"]
 
@@ -70,7 +70,8 @@ def main(repeats: int = 15) -> int:
         cases.append((f"hopper {angle} deg", granflow.scenes.choi2005("hopper", angle=angle),
                       (2.1 * D, 2.6 * D), 0.200, {}))
     cases.append(("silo, joint", silo, (1.3 * D, 2.3 * D), 0.020, {"joint": True}))
-    header = f"{'case':<16} {'b fitted / d':<16} {'runs':>4} {'median ms':>10} {'best ms':>8} {'target ms':>9}  ok"
+    header = (f"{'case':<16} {'b fitted / d':<16} {'runs':>4} {'median ms':>10} {'best ms':>8} "
+              f"{'target ms':>9}  ok")
     print(header)
     print("-" * len(header))
     ok_all = True
@@ -80,12 +81,16 @@ def main(repeats: int = 15) -> int:
         b = np.atleast_1d(res["b"].values) / D
         ok = med <= target
         ok_all &= ok
-        print(f"{name:<16} {' '.join(f'{x:.3f}' for x in b):<16} {res.attrs['granflow_fit_nfev']:>4} "
-              f"{med * 1e3:>10.1f} {best * 1e3:>8.1f} {target * 1e3:>9.0f}  {'yes' if ok else 'NO'}")
+        fitted = " ".join(f"{x:.3f}" for x in b)
+        print(f"{name:<16} {fitted:<16} {res.attrs['granflow_fit_nfev']:>4} "
+              f"{med * 1e3:>10.1f} {best * 1e3:>8.1f} {target * 1e3:>9.0f}  "
+              f"{'yes' if ok else 'NO'}")
     print()
     print("one granflow.solve call (two heights, nx default):")
-    print(f"{'scene':<16} {'total ms':>9} {'compute ms':>11} {'backend ds ms':>14} {'stamp+validate ms':>18}")
-    for name, scene in (("silo", silo), ("hopper 45", granflow.scenes.choi2005("hopper", angle=45))):
+    print(f"{'scene':<16} {'total ms':>9} {'compute ms':>11} {'backend ds ms':>14} "
+          f"{'stamp+validate ms':>18}")
+    hopper = granflow.scenes.choi2005("hopper", angle=45)
+    for name, scene in (("silo", silo), ("hopper 45", hopper)):
         granflow.solve(scene, model="kinematic", b=1.3 * D)
         total, compute, backend = [], [], []
         for i in range(repeats):
@@ -96,7 +101,8 @@ def main(repeats: int = 15) -> int:
             backend.append(float(out.attrs["granflow_wall_time_s"]))
         t, c, b = (statistics.median(a) * 1e3 for a in (total, compute, backend))
         print(f"{name:<16} {t:>9.2f} {c:>11.2f} {b - c:>14.2f} {t - b:>18.2f}")
-    print(f"\nmachine: {os.cpu_count()} cores; python {sys.version.split()[0]}; granflow {granflow.__version__}")
+    print(f"\nmachine: {os.cpu_count()} cores; python {sys.version.split()[0]}; "
+          f"granflow {granflow.__version__}")
     return 0 if ok_all else 1
 
 

@@ -8,12 +8,13 @@ One row per (hard case, backend, method): the tolerance asked, the error
 reached against an exact reference where one exists (the flat-silo cosine
 series, ``method="series"`` at tol 1e-10, against ``method="pde"`` or
 ``"auto"``; for the nonlinear model with constant Phi, the same series) or a
-finer run otherwise (tol / 100, else tol / 10 when that cannot be met), the wall time, and the invariants (finite
-v, ``v >= -1e-12 Q/W``, ``integral v dx = Q`` at every height from psi at
-the walls, psi monotone; for the particle backends: every particle centre
-inside the walls, the particle number conserved from frame to frame) -- or
-the clear granflow error the backend raised (a ToleranceError saying the
-tolerance cannot be met is a valid answer).
+finer run otherwise (tol / 100, else tol / 10 when that cannot be met), the
+wall time, and the invariants (finite v, ``v >= -1e-12 Q/W``, ``integral v
+dx = Q`` at every height from psi at the walls, psi monotone; for the
+particle backends: every particle centre inside the walls, the particle
+number conserved from frame to frame) -- or the clear granflow error the
+backend raised (a ToleranceError saying the tolerance cannot be met is a
+valid answer).
 
 A row FAILs when an invariant does not hold, the error exceeds the tolerance
 without an error being raised, the backend raised something that is not a
@@ -228,7 +229,8 @@ def kinematic_rows(quick: bool, limit: float) -> list[Row]:
         ("point orifice W = d (L = 67d)", {"L": 67, "W": 1, "heights": [0.5, 5, 50]}, b0, 1e-4),
         ("W -> L (W = 0.99 L)", {"L": 67, "W": 66.33, "heights": [0.5, 5, 50]}, b0, 1e-4),
         ("W = L (plug at once)", {"L": 67, "W": 67, "heights": [0.5, 5, 50]}, b0, 1e-4),
-        ("b << dx (b = 0.01d, dx = d/4)", {"L": 67, "W": 5.33, "heights": [1, 10, 100]}, 0.01, 1e-4),
+        ("b << dx (b = 0.01d, dx = d/4)", {"L": 67, "W": 5.33, "heights": [1, 10, 100]},
+         0.01, 1e-4),
         ("b >> L (b = 100 L)", {"L": 67, "W": 5.33, "heights": [1, 10, 100]}, 6700.0, 1e-4),
         ("b >> L (b = 1e4 L)", {"L": 67, "W": 5.33, "heights": [1, 10, 100]}, 6.7e5, 1e-4),
         (f"tall: z up to {tall[-1]}d", {"L": 67, "W": 5.33, "heights": tall}, b0, 1e-4),
@@ -270,19 +272,31 @@ def kinematic_rows(quick: bool, limit: float) -> list[Row]:
     # hoppers: a finer run is the reference
     zt45 = (67 - 6) * math.tan(math.radians(45)) / 2
     hopper_cases: list[tuple[str, dict[str, Any], float, float]] = [
-        ("hopper 30 deg (paper)", {"L": 67, "W": 6, "angle": 30, "heights": [9.1, 29.1]}, b0, 1e-4),
-        ("hopper near 90 deg (89.9)", {"L": 67, "W": 6, "angle": 89.9, "heights": [1, 10, 100]}, b0, 1e-4),
-        ("hopper at 90 deg (channel)", {"L": 67, "W": 6, "angle": 90, "heights": [1, 10, 100]}, b0, 1e-4),
-        ("hopper near 0 deg (1 deg)", {"L": 67, "W": 6, "angle": 1, "heights": [0.1, 0.5, 10]}, b0, 1e-4),
-        ("hopper near 0 deg (0.5 deg)", {"L": 67, "W": 6, "angle": 0.5, "heights": [0.1, 0.2, 10]}, b0, 1e-4),
-        ("kink at z_t (45 deg)", {"L": 67, "W": 6, "angle": 45,
-                                  "heights": [zt45 * (1 - 1e-9), zt45, zt45 * (1 + 1e-9), zt45 + 1]}, b0, 1e-4),
-        ("hopper W -> L (W = 0.99 L)", {"L": 67, "W": 66.33, "angle": 45, "heights": [0.1, 1, 10]}, b0, 1e-4),
-        ("hopper b << dx (b = 0.01d)", {"L": 67, "W": 6, "angle": 45, "heights": [1, 10, 50]}, 0.01, 1e-4),
-        ("hopper b >> L (b = 100 L)", {"L": 67, "W": 6, "angle": 45, "heights": [1, 10, 50]}, 6700.0, 1e-4),
-        ("hopper tall (z up to 300d, 60 deg)", {"L": 67, "W": 6, "angle": 60, "heights": [10, 100, 300]}, b0, 1e-4),
-        ("very narrow hopper (5d, 45 deg)", {"L": 5, "W": 1.5, "angle": 45, "heights": [0.5, 5, 50]}, b0, 1e-4),
-        ("very wide hopper (1000d, 45 deg)", {"L": 1000, "W": 10, "angle": 45, "heights": [10, 300]}, b0, 1e-4),
+        ("hopper 30 deg (paper)",
+         {"L": 67, "W": 6, "angle": 30, "heights": [9.1, 29.1]}, b0, 1e-4),
+        ("hopper near 90 deg (89.9)",
+         {"L": 67, "W": 6, "angle": 89.9, "heights": [1, 10, 100]}, b0, 1e-4),
+        ("hopper at 90 deg (channel)",
+         {"L": 67, "W": 6, "angle": 90, "heights": [1, 10, 100]}, b0, 1e-4),
+        ("hopper near 0 deg (1 deg)",
+         {"L": 67, "W": 6, "angle": 1, "heights": [0.1, 0.5, 10]}, b0, 1e-4),
+        ("hopper near 0 deg (0.5 deg)",
+         {"L": 67, "W": 6, "angle": 0.5, "heights": [0.1, 0.2, 10]}, b0, 1e-4),
+        ("kink at z_t (45 deg)",
+         {"L": 67, "W": 6, "angle": 45,
+          "heights": [zt45 * (1 - 1e-9), zt45, zt45 * (1 + 1e-9), zt45 + 1]}, b0, 1e-4),
+        ("hopper W -> L (W = 0.99 L)",
+         {"L": 67, "W": 66.33, "angle": 45, "heights": [0.1, 1, 10]}, b0, 1e-4),
+        ("hopper b << dx (b = 0.01d)",
+         {"L": 67, "W": 6, "angle": 45, "heights": [1, 10, 50]}, 0.01, 1e-4),
+        ("hopper b >> L (b = 100 L)",
+         {"L": 67, "W": 6, "angle": 45, "heights": [1, 10, 50]}, 6700.0, 1e-4),
+        ("hopper tall (z up to 300d, 60 deg)",
+         {"L": 67, "W": 6, "angle": 60, "heights": [10, 100, 300]}, b0, 1e-4),
+        ("very narrow hopper (5d, 45 deg)",
+         {"L": 5, "W": 1.5, "angle": 45, "heights": [0.5, 5, 50]}, b0, 1e-4),
+        ("very wide hopper (1000d, 45 deg)",
+         {"L": 1000, "W": 10, "angle": 45, "heights": [10, 300]}, b0, 1e-4),
     ]
     for case, geo, b, tol in hopper_cases:
         sc = scene(geo["L"], geo["W"], geo["heights"], tol, angle=geo["angle"])
@@ -332,7 +346,8 @@ def particle_rows(quick: bool, limit: float) -> list[Row]:
         ("narrow silo (3d, W = 1.2d)", granflow.Silo(3 * D, 1.2 * D, 20 * D)),
         ("off-centre orifice at the wall (10d)", granflow.Silo(10 * D, 2 * D, 20 * D,
                                                                orifice_center=4 * D)),
-        ("hopper 30 deg (corners at orifice and z_t)", granflow.Hopper(20 * D, 4 * D, 30.0, 30 * D)),
+        ("hopper 30 deg (corners at orifice and z_t)",
+         granflow.Hopper(20 * D, 4 * D, 30.0, 30 * D)),
         ("hopper near 90 deg (89)", granflow.Hopper(20 * D, 4 * D, 89.0, 30 * D)),
     ]
     backends: list[tuple[str, str, dict[str, Any]]] = [
@@ -392,7 +407,8 @@ def particle_invariants(ds: Any, geo: granflow.Geometry) -> list[str]:
         problems.append(f"{int(out.sum())} particle positions outside the walls")
     counts = seen.sum(axis=1)  # (run, time)
     if counts.size and np.any(counts != counts[:, :1]):
-        problems.append(f"particle number not conserved ({int(counts.min())}..{int(counts.max())})")
+        problems.append("particle number not conserved "
+                        f"({int(counts.min())}..{int(counts.max())})")
     if counts.size and counts.min() == 0:
         problems.append("no particle seen in some frame")
     return problems

@@ -14,12 +14,13 @@ exact series for the silo, a much finer Richardson-extrapolated PDE run for
 the hoppers), granflow's own estimate, the best-of-N compute time on one core
 after JIT warm-up, and the time ratio to the cheapest peer run reaching the
 requested accuracy (error <= max(true error, tol)) and, in brackets, the
-accuracy granflow delivered (error <= true error).  Peers, on the same problems: a textbook Crank-Nicolson (uniform
-grid and steps, no Rannacher start-up, scipy.linalg.solve_banded; mapped
-coordinates for hoppers) and py-pde (silo only; skipped with a message if
-not importable).  A work-precision PNG (wall time vs true error) is written
-to DIR.  Only ``granflow_kinematic.solver`` (and its private modules) are
-imported from granflow.
+accuracy granflow delivered (error <= true error).  Peers, on the same
+problems: a textbook Crank-Nicolson (uniform grid and steps, no Rannacher
+start-up, scipy.linalg.solve_banded; mapped coordinates for hoppers) and
+py-pde (silo only; skipped with a message if not importable).  A
+work-precision PNG (wall time vs true error) is written to DIR.  Only
+``granflow_kinematic.solver`` (and its private modules) are imported from
+granflow.
 """
 from __future__ import annotations
 
@@ -195,13 +196,14 @@ def pypde_silo(W: float, nx: int, safety: float = 0.4):
 # ------------------------------------------------------------------ main
 def compile_times() -> dict:
     """JIT compile time in a fresh process with an empty numba cache."""
+    plugins = os.path.join(HERE, "..", "plugins")
     code = (
-        "import time,numpy as np,sys;sys.path.insert(0,%r);t=time.perf_counter();"
+        f"import time,numpy as np,sys;sys.path.insert(0,{plugins!r});t=time.perf_counter();"
         "from granflow_kinematic.solver import solve_kinematic as s;"
         "x=np.linspace(-0.1,0.1,51);z=np.array([0.03]);"
         "s(L=0.2,W=0.016,Q=1e-4,b=0.0039,z=z,x=x);t1=time.perf_counter();"
         "s(L=0.2,W=0.018,angle=45,Q=1e-4,b=0.0039,z=z,x=x);t2=time.perf_counter();"
-        "print(t1-t,t2-t1)" % os.path.join(HERE, "..", "plugins"))
+        "print(t1-t,t2-t1)")
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, NUMBA_CACHE_DIR=tmp)
@@ -230,8 +232,9 @@ def tridiag_timing() -> list:
         rhs = rng.random(n)
         cp, x = np.empty(n), np.empty(n)
         ab = np.vstack([np.r_[0, up[:-1]], di, np.r_[lo[1:], 0]])
-        t_nb = best_time(lambda: K.thomas(lo, di, up, rhs, cp, x), 200)
-        t_sb = best_time(lambda: solve_banded((1, 1), ab, rhs), 200)
+        t_nb = best_time(lambda lo=lo, di=di, up=up, rhs=rhs, cp=cp, x=x:
+                         K.thomas(lo, di, up, rhs, cp, x), 200)
+        t_sb = best_time(lambda ab=ab, rhs=rhs: solve_banded((1, 1), ab, rhs), 200)
         out.append((n, t_nb, t_sb))
     return out
 
@@ -273,8 +276,8 @@ def main(argv=None) -> int:
         for n in ns:
             for ratio in (0.5, 2.0):
                 nsteps = max(4, int(ratio * n))
-                t = best_time(lambda: textbook_cn(angle, W, n, nsteps), 2 if n > 400 else 3,
-                              0.0)
+                t = best_time(lambda angle=angle, W=W, n=n, nsteps=nsteps:
+                              textbook_cn(angle, W, n, nsteps), 2 if n > 400 else 3, 0.0)
                 e = rel_err(textbook_cn(angle, W, n, nsteps), ref)
                 peer_pts["textbook CN"].append((e, t))
         if have_pypde and angle == 0:
@@ -295,7 +298,7 @@ def main(argv=None) -> int:
             for tol in tols:
                 kw = dict(L=L, W=W, angle=angle, Q=Q, b=B, z=Z, x=X, tol=tol, method=meth)
                 sol = solve_kinematic(**kw)
-                t = best_time(lambda: solve_kinematic(**kw), reps)
+                t = best_time(lambda kw=kw: solve_kinematic(**kw), reps)
                 e = rel_err(sol.v, ref)
                 pts.append((e, t))
                 ratios = []

@@ -33,8 +33,8 @@ Usage::
    1, 2, 3: per tol the estimate, the true max-norm error of v at the
    abscissae against the mass coordinate at fixed levels (4096 cells,
    Richardson with 8192: finer than the solver's cap; its change from 2048
-   cells is printed as "ref err"), the time, the cells and the coordinate used; "ToleranceError" where
-   granflow says it cannot reach tol.
+   cells is printed as "ref err"), the time, the cells and the coordinate
+   used; "ToleranceError" where granflow says it cannot reach tol.
 
 Prints the tables and writes ``nonlinear_work_precision.png`` to DIR
 (default ``benchmarks/out``; parts 1 and 2).  Only the plugins' solver modules
@@ -58,12 +58,11 @@ import numpy as np  # noqa: E402
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "plugins"))
 
+import granflow  # noqa: E402
+from granflow import closures as C  # noqa: E402
 from granflow_kinematic.solver import solve_kinematic  # noqa: E402
 from granflow_nonlinear._exact import barenblatt, barenblatt_front  # noqa: E402
 from granflow_nonlinear.solver import solve_nonlinear  # noqa: E402
-
-import granflow  # noqa: E402
-from granflow import closures as C  # noqa: E402
 
 D = 3e-3
 Q = 1e-4
@@ -234,15 +233,16 @@ def hopper_reference(Lw: float, W: float, angle: float, n: float, z: np.ndarray,
     (``32 level`` cells), Richardson-extrapolated, Newton to 1e-12 L (NaN outside)."""
     from granflow.numerics.grid import default_params
     from granflow_nonlinear import _mass as M
-    from granflow_nonlinear import solver as S
+    from granflow_nonlinear import _problem as P
+    from granflow_nonlinear._mass_solve import _mass_grading, _r0_orifice
 
-    p = S._check(Lw, W, 0.0, angle, Q, B, C.power(n), z, x, 1e-6, 16384, None)
-    g = S._geometry(p, S._b_eff(p))
-    k = S._mass_grading(p)
+    p = P._check(Lw, W, 0.0, angle, Q, B, C.power(n), z, x, 1e-6, 16384, None)
+    g = P._geometry(p, P._b_eff(p))
+    k = _mass_grading(p)
     zs, _ = default_params(g)
     Xs = []
     for s in (level // 2, level):
-        zst, be, oa = M.hopper_steps(z, s, S._r0_orifice(1e-6, n), zs, S._N_BE, g.zt)
+        zst, be, oa = M.hopper_steps(z, s, _r0_orifice(1e-6, n), zs, P._N_BE, g.zt)
         lev, status, _ = M.mass_level(s, 16, k, L=Lw, W=W, xc=0.0, Q=Q, b_star=B,
                                       v_star=Q / Lw, c=1.0, n=n, z0=0.0, psi0=None,
                                       zsteps=zst, be=be, out_at=oa, n_out=oa.max() + 1,

@@ -58,7 +58,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np
 
 import granflow
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 
 PUBLISHED_MOVE_US = 7.15
 PUBLISHED_RELAX_US = 115.0

@@ -23,10 +23,10 @@ import time
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import numpy as np
+import numpy as np  # noqa: E402
 
-import granflow
-from granflow import linking, tracks
+import granflow  # noqa: E402
+from granflow import linking, tracks  # noqa: E402
 
 
 def packing(n: int, d: float, width: float, z0: float,

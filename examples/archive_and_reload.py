@@ -17,8 +17,8 @@ import tempfile
 from pathlib import Path
 
 import granflow
-from granflow.core.presets import CHOI2005, choi2005
 from granflow.analysis.tracks import ensemble_mean, to_field
+from granflow.core.presets import CHOI2005, choi2005
 
 
 def main() -> None:

@@ -22,8 +22,8 @@ import numpy as np
 
 import granflow
 from granflow import metrics
-from granflow.core.presets import beverloo_flow_rate, choi2005
 from granflow.analysis.tracks import to_field
+from granflow.core.presets import beverloo_flow_rate, choi2005
 
 D = 3.0e-3
 

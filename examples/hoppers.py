@@ -49,7 +49,8 @@ def main() -> None:
     parser.add_argument("-o", "--outdir", default=".", help="folder for hoppers.png")
     args = parser.parse_args()
     rng = np.random.default_rng(2005)
-    cases = [("silo", 0.0)] + [("hopper", a) for a in ((45.0,) if args.quick else (30.0, 45.0, 60.0))]
+    cases = [("silo", 0.0)] + [("hopper", a)
+                               for a in ((45.0,) if args.quick else (30.0, 45.0, 60.0))]
     z1, z2 = CHOI2005["z1"], CHOI2005["z2"]
     from matplotlib.figure import Figure
 

@@ -1,6 +1,6 @@
-"""The paper's study on a synthetic experiment, from Python (what ``granflow run`` does).
+"""The paper's study on a synthetic experiment, from Python (what ``granflow study`` does).
 
-Runs :func:`granflow.study.run_study`: spot-model tracks of the paper's silo
+Runs :func:`granflow.workflows.study.run_study`: spot-model tracks of the paper's silo
 and hoppers, fields on 1.6 d cells, kinematic fits of ``b`` at
 ``z1 = 9.1 d`` and ``z2 = 29.1 d``, flow rates, diffusion; then prints the
 summary table (paper beside granflow, inputs marked) and where the report is.
@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from granflow.workflows.report import markdown_table
-from granflow.workflows.study import run_study
+from granflow.workflows.study import markdown_table, run_study
 
 
 def main() -> None:

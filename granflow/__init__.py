@@ -3,6 +3,34 @@
 One labelled xarray data model for experiments and simulations, model
 backends registered through pluggy, shared comparison metrics, an xarray
 accessor (``ds.granflow``) and CF-compliant netCDF archives.
+
+Layout
+------
+The package is built in layers; a module imports only from its own layer
+and the layers before it, never from a later one and never from this
+package root (``tests/test_architecture.py`` walks every import)::
+
+    granflow/exceptions.py   the error tree (and _version.py)
+    granflow/core/           data model: geometry, scene, presets, schema and
+                             validation, dataset constructors, provenance,
+                             closures, netCDF io, env flags, progress
+    granflow/plugin/         plugin host: hook specs, registry, manager,
+                             ModelBackend/ParameterSpec, solve/models, planner
+    granflow/numerics/       the PUBLIC backend toolkit: channel grids,
+                             tridiagonal kernels, range checks, packing,
+                             deposition, particle helpers
+    granflow/analysis/       metrics, compare, fitting, tracks, diffusion,
+                             linking, readers (ingest); built-in metrics
+    granflow/viz/            figures
+    granflow/workflows/      the paper study, sweeps, benchmarks runner
+                             (and granflow/testing/: conformance suite,
+                             hypothesis strategies)
+    granflow/cli/, accessor.py   the command line and ``ds.granflow``
+
+Backends (``plugins/granflow_*`` and third-party ones) import only
+:mod:`granflow`, its public namespaces (``granflow.scenes``,
+``granflow.closures``, ``granflow.metrics``, ``granflow.tracks``, ...),
+:mod:`granflow.numerics` and :mod:`granflow.testing`.
 """
 
 from __future__ import annotations
@@ -57,6 +85,18 @@ for _cls in (Closure, ConvergenceError, Estimate, FitError, Geometry, GranflowEr
              Silo, SweepError, ToleranceError):
     _cls.__module__ = "granflow"
 del _cls
+
+
+def __getattr__(name: str) -> object:
+    """Old module paths as attributes (``granflow.schema``): see :mod:`granflow._aliases`."""
+    import importlib
+
+    from granflow._aliases import ALIASES
+
+    if f"granflow.{name}" in ALIASES:
+        return importlib.import_module(f"granflow.{name}")
+    msg = f"module 'granflow' has no attribute {name!r}"
+    raise AttributeError(msg)
 
 del _accessor, _aliases
 

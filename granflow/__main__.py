@@ -1,5 +1,6 @@
-"""``python -m granflow``: the command line."""
+"""``python -m granflow``: the command line (:func:`granflow.cli.main`)."""
 
 from granflow.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -52,7 +52,7 @@ ALIASES: dict[str, tuple[str, bool]] = {
     "granflow.compare": ("granflow.analysis.compare", True),
     "granflow.fitting": ("granflow.analysis.fitting", True),
     "granflow.study": ("granflow.workflows.study", True),
-    "granflow.report": ("granflow.workflows.report", True),
+    "granflow.report": ("granflow.workflows.study.report", True),
     "granflow.bench": ("granflow.workflows.bench", True),
 }
 

@@ -64,13 +64,16 @@ class GranflowAccessor:
 
     def predict(self, z_from: float, z_to: float, *, model: str = "kinematic",
                 **kwargs: Any) -> xr.Dataset:
-        """Profile at ``z_to`` with the parameter fitted at ``z_from`` (:func:`granflow.predict`)."""
+        """Profile at ``z_to`` with the parameter fitted at ``z_from``.
+
+        See :func:`granflow.predict`.
+        """
         from granflow.analysis.fitting import predict
 
         return predict(self._ds, z_from, z_to, model=model, **kwargs)
 
     def b_from_variance(self, z_max: float) -> xr.Dataset:
-        """b from the slope of ``<x^2>_v`` (:func:`granflow.metrics.b_from_variance`)."""
+        """B from the slope of ``<x^2>_v`` (:func:`granflow.metrics.b_from_variance`)."""
         from granflow.analysis.metrics import b_from_variance
 
         return b_from_variance(self._ds, z_max)
@@ -131,7 +134,10 @@ class GranflowAccessor:
         return ensemble_mean(self._ds)
 
     def diffusion(self, **kwargs: Any) -> xr.Dataset:
-        """Random-displacement MSD vs lag and distance fallen (:func:`granflow.tracks.diffusion`)."""
+        """Random-displacement MSD vs lag and distance fallen.
+
+        See :func:`granflow.tracks.diffusion`.
+        """
         from granflow.analysis.tracks import diffusion
 
         return diffusion(self._ds, **kwargs)
@@ -159,7 +165,10 @@ class GranflowAccessor:
         return plot_trajectories(self._ds, **kwargs)
 
     def plot_msd(self, **kwargs: Any):  # type: ignore[no-untyped-def]
-        """MSD vs distance fallen of a diffusion() result (:func:`granflow.plots_tracks.plot_msd`)."""
+        """MSD vs distance fallen of a diffusion() result.
+
+        See :func:`granflow.plots_tracks.plot_msd`.
+        """
         from granflow.viz.tracks import plot_msd
 
         return plot_msd(self._ds, **kwargs)

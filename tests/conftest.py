@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 os.environ.setdefault("GRANFLOW_STRICT_PLUGINS", "1")
 
@@ -16,8 +17,11 @@ settings.register_profile("default", derandomize=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
-import granflow
-from granflow.plugin.manager import get_model_registry, refresh_models
+#: the bad-input catalogue's shared fixtures (tests/bad_input_helpers.py)
+pytest_plugins = ["bad_input_helpers"]
+
+import granflow  # noqa: E402 - once the env flag and the hypothesis profile are set
+from granflow.plugin.manager import get_model_registry, refresh_models  # noqa: E402
 
 
 @pytest.fixture
@@ -61,3 +65,27 @@ def fresh_plugins():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20051)
+
+
+#: seconds the ``watchdog`` fixture allows one test
+WATCHDOG_S = 20
+
+
+class Hang(Exception):  # noqa: N818 - a test signal, not a granflow error
+    """Raised by the watchdog when a call does not return in time."""
+
+
+@pytest.fixture
+def watchdog():
+    """Fail (rather than hang) a test running longer than ``WATCHDOG_S`` (the bad-input tests)."""
+
+    def fire(signum, frame):  # type: ignore[no-untyped-def]
+        raise Hang(f"no answer within {WATCHDOG_S} s (hang)")
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.alarm(WATCHDOG_S)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)

@@ -41,7 +41,8 @@ def require_kind(ds: xr.Dataset, kind: str, what: str) -> None:
     how = {
         "field": "build one with granflow.field_dataset(...), granflow.solve(scene, ...) or "
         "tracks.granflow.to_field()",
-        "tracks": "build one with granflow.tracks_dataset(...), granflow.tracks_from_dataframe(...), "
+        "tracks": "build one with granflow.tracks_dataset(...), "
+        "granflow.tracks_from_dataframe(...), "
         "granflow.link(...) or a particle backend (granflow.solve with observables=('tracks',))",
     }[kind]
     msg = f"{what} needs a granflow {kind} dataset, got granflow_kind={got!r}; {how}"
@@ -85,6 +86,9 @@ def require_field(ds: xr.Dataset, what: str, var: str = "v") -> Scene:
     require_kind(ds, "field", what)
     scene = require_scene(ds, what)
     if var not in ds.data_vars:
-        msg = f"{what} needs the variable {var!r} in the field dataset (variables: {list(ds.data_vars)})"
+        msg = (
+            f"{what} needs the variable {var!r} in the field dataset "
+            f"(variables: {list(ds.data_vars)})"
+        )
         raise SchemaError(msg)
     return scene

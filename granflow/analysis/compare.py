@@ -111,7 +111,10 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
         require_kind(ds, "field", f"compare() argument {name}")
         require_scene(ds, f"compare() argument {name}")
         if var not in ds.data_vars:
-            msg = f"compare() argument {name} has no variable {var!r} (variables: {list(ds.data_vars)})"
+            msg = (
+                f"compare() argument {name} has no variable {var!r} "
+                f"(variables: {list(ds.data_vars)})"
+            )
             raise SchemaError(msg)
         nz, nx = int(ds.sizes.get("z", 0)), int(ds.sizes.get("x", 0))
         if nz == 0 or nx == 0:
@@ -143,7 +146,9 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
     out = xr.Dataset(
         {
             "l2": l2.assign_attrs(units=units, long_name=f"rms difference of {var} per row"),
-            "max": np.abs(diff).max("x").assign_attrs(units=units, long_name=f"largest |difference| of {var}"),
+            "max": np.abs(diff).max("x").assign_attrs(
+                units=units, long_name=f"largest |difference| of {var}"
+            ),
             "relative": (l2 / np.sqrt(scale_sq)).where(scale_sq > 0, 0.0).where(n > 0)
             .assign_attrs(units="1", long_name="l2 / rms of the two fields"),
             "n": n.assign_attrs(units="1", long_name="cells compared"),
@@ -151,8 +156,12 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
     )
     tot_sq = (diff**2).where(both).mean(("z", "x"))
     tot_scale = (0.5 * (va**2 + vb**2)).where(both).mean(("z", "x"))
-    out["l2_total"] = np.sqrt(tot_sq).assign_attrs(units=units, long_name="rms difference over all rows")
-    out["max_total"] = np.abs(diff).max(("z", "x")).assign_attrs(units=units, long_name="largest |difference|")
+    out["l2_total"] = np.sqrt(tot_sq).assign_attrs(
+        units=units, long_name="rms difference over all rows"
+    )
+    out["max_total"] = np.abs(diff).max(("z", "x")).assign_attrs(
+        units=units, long_name="largest |difference|"
+    )
     out["relative_total"] = (np.sqrt(tot_sq / tot_scale)).where(tot_scale > 0, 0.0).assign_attrs(
         units="1", long_name="l2_total / rms of the two fields")
     errors = [regrid(s) for s in (_std_err(a, var), _std_err(b, var)) if s is not None]
@@ -160,9 +169,13 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
         var_sum = sum(e.fillna(0.0) ** 2 for e in errors)
         ok = both & (var_sum > 0)
         terms = (diff**2 / var_sum).where(ok)
-        out["chi2"] = terms.sum("x").assign_attrs(units="1", long_name="sum (a - b)^2 / (sa^2 + sb^2)")
+        out["chi2"] = terms.sum("x").assign_attrs(
+            units="1", long_name="sum (a - b)^2 / (sa^2 + sb^2)"
+        )
         out["chi2_reduced"] = terms.mean("x").assign_attrs(units="1", long_name="chi2 per cell")
-        out["chi2_total"] = terms.sum(("z", "x")).assign_attrs(units="1", long_name="chi2 over all rows")
+        out["chi2_total"] = terms.sum(("z", "x")).assign_attrs(
+            units="1", long_name="chi2 over all rows"
+        )
     out.attrs = {
         "granflow_result": "compare",
         "variable": var,

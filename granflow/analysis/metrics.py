@@ -130,9 +130,13 @@ def b_from_variance(ds: xr.Dataset, z_max: float) -> xr.Dataset:
     slope_err = np.sqrt(s2 / sxx)
     out = xr.Dataset(
         {
-            "b": (0.5 * slope).assign_attrs(units="m", long_name="diffusion length from d<x^2>_v/dz / 2"),
+            "b": (0.5 * slope).assign_attrs(
+                units="m", long_name="diffusion length from d<x^2>_v/dz / 2"
+            ),
             "b_stderr": (0.5 * slope_err).assign_attrs(units="m", long_name="standard error of b"),
-            "intercept": intercept.assign_attrs(units="m2", long_name="<x^2>_v extrapolated to z = 0"),
+            "intercept": intercept.assign_attrs(
+                units="m2", long_name="<x^2>_v extrapolated to z = 0"
+            ),
             "n_rows": n.assign_attrs(units="1", long_name="rows in the linear fit"),
         }
     )
@@ -368,8 +372,12 @@ def flow_rate(ds: xr.Dataset, rows: int = 3) -> xr.Dataset:
     out = xr.Dataset(
         {
             "v_star": vstar.assign_attrs(units="m s-1", long_name="plug speed Q / L"),
-            "Q": (vstar * g.width).assign_attrs(units="m2 s-1", long_name="bulk flow rate per unit depth"),
-            "flatness": flat.assign_attrs(units="1", long_name="(max v - min v) / mean v in the plug rows"),
+            "Q": (vstar * g.width).assign_attrs(
+                units="m2 s-1", long_name="bulk flow rate per unit depth"
+            ),
+            "flatness": flat.assign_attrs(
+                units="1", long_name="(max v - min v) / mean v in the plug rows"
+            ),
         }
     )
     out.attrs = {"z_rows": np.asarray(z[use], dtype=float), "z_rows_units": "m"}
@@ -415,7 +423,10 @@ def beverloo_fit(
     q = np.asarray(Q, dtype=float).ravel()
     w = np.asarray(W, dtype=float).ravel() / float(d)
     if q.shape != w.shape or q.size < 2 or not (np.all(np.isfinite(q)) and np.all(q > 0)):
-        msg = f"Q and W must be equal-length arrays of positive flow rates and widths, got Q={Q!r}, W={W!r}"
+        msg = (
+            "Q and W must be equal-length arrays of positive flow rates and widths, "
+            f"got Q={Q!r}, W={W!r}"
+        )
         raise FitError(msg)
     if dim not in (2, 3):
         msg = f"dim must be 2 or 3, got {dim!r}"
@@ -511,9 +522,13 @@ def shocks(ds: xr.Dataset) -> xr.Dataset:
     x_jump = x_jump.drop_vars("x", errors="ignore")
     out = xr.Dataset(
         {
-            "jump": jump.assign_attrs(units="1", long_name="largest |dv| between neighbours / max v"),
+            "jump": jump.assign_attrs(
+                units="1", long_name="largest |dv| between neighbours / max v"
+            ),
             "x_jump": x_jump.assign_attrs(units="m", long_name="position of the largest jump"),
-            "max_jump": jump.max("z").assign_attrs(units="1", long_name="largest jump over all rows"),
+            "max_jump": jump.max("z").assign_attrs(
+                units="1", long_name="largest jump over all rows"
+            ),
         }
     )
     return out

@@ -23,7 +23,8 @@ def atomic_path(target: Path, suffix: str = "") -> Iterator[Path]:
         msg = f"cannot write {str(target)!r}: it is a directory"
         raise IsADirectoryError(msg)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp",
+                               dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:

@@ -93,6 +93,9 @@ def check_values(s: np.ndarray, values: np.ndarray, name: str | Callable[[], str
     return values
 
 
+#: What :meth:`Closure.kernel_spec` returns: ``(code, params, breaks, coefs, integrals)``.
+KernelSpec = tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 class Closure(abc.ABC):
     """A closure ``Phi(s)`` (dimensionless), ``s = v/v* >= 0``.
 
@@ -121,8 +124,7 @@ class Closure(abc.ABC):
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description, inverted by :func:`from_dict`."""
 
-    def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> tuple[
-            int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> KernelSpec:
         """``(code, params, breaks, coefs, integrals)`` for a compiled evaluator.
 
         Codes: 0 constant (``params[0]``), 1 power (``params[0] s**params[1]``),
@@ -165,7 +167,7 @@ class Closure(abc.ABC):
     #: points, a table that stays in the processor's cache)
     _exact_derivative: bool = False
 
-    def _hermite_spec(self, s_top: float, rtol: float):
+    def _hermite_spec(self, s_top: float, rtol: float) -> KernelSpec | None:
         """:meth:`kernel_spec` by cubic Hermite interpolation with exact slopes, or None.
 
         None when a slope is not finite, an interpolated value is negative, or
@@ -250,7 +252,7 @@ class _Constant(Closure):
     def to_dict(self) -> dict[str, Any]:
         return {"family": "constant", "params": {"value": self.value}}
 
-    def kernel_spec(self, s_top: float):
+    def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> KernelSpec:
         return KERNEL_CONSTANT, np.array([self.value, 0.0, 0.0, 0.0]), _EMPTY1, _EMPTY2, _EMPTY1
 
 
@@ -274,7 +276,7 @@ class _Power(Closure):
     def to_dict(self) -> dict[str, Any]:
         return {"family": "power", "params": {"n": self.n, "scale": self.scale}}
 
-    def kernel_spec(self, s_top: float):
+    def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> KernelSpec:
         return KERNEL_POWER, np.array([self.scale, self.n, 0.0, 0.0]), _EMPTY1, _EMPTY2, _EMPTY1
 
 
@@ -327,7 +329,7 @@ class _PPolyClosure(Closure):
 
         return ppoly_eval(self._x, self._c, np.maximum(np.asarray(s, dtype=float), 0.0))[1]
 
-    def kernel_spec(self, s_top: float, rtol: float = 1e-9):
+    def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> KernelSpec:
         return KERNEL_PPOLY, np.zeros(4), self._x, self._c, _ppoly_integrals(self._x, self._c)
 
 

@@ -98,7 +98,7 @@ class Silo(Geometry):
     height: float
     depth: float | None = None
     orifice_center: float = 0.0
-    angle: ClassVar[float] = 0.0
+    angle: ClassVar[float] = 0.0  # type: ignore[misc]  # a silo's walls are vertical
 
     def __post_init__(self) -> None:
         L = check_positive("width", self.width)
@@ -179,7 +179,7 @@ class Hopper(Geometry):
     angle: float
     height: float
     depth: float | None = None
-    orifice_center: ClassVar[float] = 0.0
+    orifice_center: ClassVar[float] = 0.0  # type: ignore[misc]  # hoppers are centred
 
     def __post_init__(self) -> None:
         L = check_positive("width", self.width)
@@ -214,7 +214,10 @@ class Hopper(Geometry):
         return -half, half
 
     def wall_normals(self, z: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Outward unit normals: ``(+-sin theta, -cos theta)`` on the funnel, ``(+-1, 0)`` above."""
+        """Outward unit normals.
+
+        ``(+-sin theta, -cos theta)`` on the funnel, ``(+-1, 0)`` above.
+        """
         z = _as_z(z)
         theta = math.radians(self.angle)
         funnel = z < self.kink_height

@@ -49,7 +49,7 @@ from granflow.core._files import atomic_write
 from granflow.core.schema import SCHEMA_VERSION, validate
 from granflow.exceptions import SchemaError
 
-__all__ = ["ENCODING_ATTR", "open_dataset", "to_netcdf"]
+__all__ = ["ENCODING_ATTR", "decode", "open_dataset", "to_netcdf"]
 
 #: Global attribute recording how attributes were encoded (JSON).
 ENCODING_ATTR = "granflow_encoding"
@@ -78,7 +78,8 @@ def _encode_value(where: str, name: str, value: Any) -> tuple[Any, Any]:
         return value, None  # numpy number scalars come back with their dtype
     if isinstance(value, str):
         if "\x00" in value:
-            raise SchemaError(f"{where} attribute {name!r} contains a NUL character; netCDF strings cannot")
+            raise SchemaError(f"{where} attribute {name!r} contains a NUL character; "
+                              "netCDF strings cannot")
         try:
             value.encode("utf-8")
         except UnicodeEncodeError:
@@ -102,7 +103,10 @@ def _encode_value(where: str, name: str, value: Any) -> tuple[Any, Any]:
             text = json.dumps(value, allow_nan=False, ensure_ascii=False)
             back = json.loads(text)
         except (TypeError, ValueError) as exc:
-            msg = f"{where} attribute {name!r} cannot be stored as JSON ({exc}); allowed: {_ALLOWED}"
+            msg = (
+                f"{where} attribute {name!r} cannot be stored as JSON ({exc}); "
+                f"allowed: {_ALLOWED}"
+            )
             raise SchemaError(msg) from None
         tag = type(value).__name__
         if (tuple(back) if tag == "tuple" else back) != value:
@@ -112,7 +116,10 @@ def _encode_value(where: str, name: str, value: Any) -> tuple[Any, Any]:
             )
             raise SchemaError(msg)
         return text, tag
-    msg = f"{where} attribute {name!r} has unsupported type {type(value).__name__}; allowed: {_ALLOWED}"
+    msg = (
+        f"{where} attribute {name!r} has unsupported type {type(value).__name__}; "
+        f"allowed: {_ALLOWED}"
+    )
     raise SchemaError(msg)
 
 
@@ -140,7 +147,8 @@ def _decode_value(value: Any, tag: Any) -> Any:
 def _encode_attrs(where: str, attrs: Mapping[Any, Any], tags: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, value in attrs.items():
-        if not isinstance(name, str) or not name or "/" in name or name.startswith("_") or name in _RESERVED:
+        if (not isinstance(name, str) or not name or "/" in name or name.startswith("_")
+                or name in _RESERVED):
             msg = (
                 f"{where} attribute name {name!r} is not allowed: names must be non-empty strings "
                 f"without '/', not starting with '_', and not one of {sorted(_RESERVED)}"
@@ -205,12 +213,14 @@ def _encode(ds: xr.Dataset) -> tuple[xr.Dataset, dict[str, dict[str, Any]]]:
         encoding[name] = enc
     if "time" in out.dims and "time" in out.variables and out["time"].attrs.get("units") == "s":
         time_attrs = out.variables["time"].attrs
-        manifest["cf"]["time"] = {"units": "s", **({} if "comment" in time_attrs else {"comment": None})}
+        manifest["cf"]["time"] = {
+            "units": "s", **({} if "comment" in time_attrs else {"comment": None})
+        }
         time_attrs["units"] = _TIME_UNITS
         time_attrs.setdefault("comment", _TIME_COMMENT)
-    tags: dict[str, Any] = {}
-    out.attrs = _encode_attrs("global", ds.attrs, tags)
-    manifest["attrs"][""] = tags
+    global_tags: dict[str, Any] = {}
+    out.attrs = _encode_attrs("global", ds.attrs, global_tags)
+    manifest["attrs"][""] = global_tags
     out.attrs[ENCODING_ATTR] = json.dumps(manifest, sort_keys=True)
     return out, encoding
 
@@ -300,8 +310,12 @@ def _check_header(path: Path) -> None:
         raise SchemaError(msg)
 
 
-def _decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
-    """Undo :func:`_encode` on a dataset just read from ``path``."""
+def decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
+    """Undo granflow's attribute encoding on a dataset just read from ``path``, and check it.
+
+    Used by :func:`open_dataset` and by readers that open netCDF files
+    themselves (the sweep store); ``path`` only names the file in errors.
+    """
     where = str(path)
     attrs = dict(ds.attrs)
     kind = attrs.get("granflow_kind")
@@ -316,7 +330,8 @@ def _decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
         v_int = int(np.asarray(version).item())
     except (TypeError, ValueError):
         raise SchemaError(
-            f"{where!r}: global attribute 'granflow_schema_version' must be an integer, got {version!r}"
+            f"{where!r}: global attribute 'granflow_schema_version' must be an integer, "
+            f"got {version!r}"
         ) from None
     if v_int > SCHEMA_VERSION:
         msg = (
@@ -335,8 +350,8 @@ def _decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
                     var_attrs.pop(key, None)
                 else:
                     var_attrs[key] = original
-        for name, var in ds.variables.items():
-            tags = all_tags.get(str(name), {})
+        for vname, var in ds.variables.items():
+            tags = all_tags.get(str(vname), {})
             var.attrs = {k: _decode_value(v, tags.get(k)) for k, v in var.attrs.items()}
             var.encoding = {}
         tags = all_tags.get("", {})
@@ -374,14 +389,18 @@ def open_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
         with xr.open_dataset(
             path, engine="netcdf4", decode_times=False, decode_timedelta=False, cache=False
         ) as raw:
-            ds = _decode(raw, path)
+            ds = decode(raw, path)
             ds = ds.load()
     except SchemaError:
         raise
     except Exception as exc:  # netCDF4/HDF5 raise OSError, RuntimeError, IndexError ...
-        msg = f"cannot read {str(path)!r}: the file is damaged or truncated ({type(exc).__name__}: {exc})"
+        msg = (
+            f"cannot read {str(path)!r}: the file is damaged or truncated "
+            f"({type(exc).__name__}: {exc})"
+        )
         raise SchemaError(msg) from None
     try:
         return validate(ds)
     except SchemaError as exc:
         raise SchemaError(f"{str(path)!r}: {exc}") from None
+

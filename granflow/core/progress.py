@@ -130,10 +130,10 @@ class Progress:
                 parts.append(f"({self.done:.4g} of {self.total:.4g} {self.unit})")
         elif self.unit:
             parts.append(f"{self.done:.4g} {self.unit}")
-        parts.append(f"{format_seconds(self.elapsed)} elapsed")
+        text = " ".join(parts + [f"{format_seconds(self.elapsed)} elapsed"])
         if 0.0 < self.done < self.total:
-            parts.append(f"about {format_seconds(self.remaining())} left")
-        return " ".join(parts)
+            text += f", about {format_seconds(self.remaining())} left"
+        return text
 
     def update(self, done: float) -> None:
         """Report that ``done`` of ``total`` is finished."""
@@ -160,6 +160,21 @@ class Progress:
             self._parts[part] = float(done)
             total = sum(self._parts.values())
         self.update(total)
+
+    def write(self, message: str) -> None:
+        """Write ``message`` as a line of its own (a log line during a long task).
+
+        On a terminal the live line is cleared first and drawn again below the
+        message; elsewhere, and when the reporter is disabled, the message is
+        simply written. Callers decide whether to write at all.
+        """
+        with self._lock:
+            out = self.stream
+            if self.enabled and self.live and self._drawn and not self._closed:
+                out.write("\r" + message + "\x1b[K\n" + self.line() + "\x1b[K")
+            else:
+                out.write(message + "\n")
+            out.flush()
 
     def _write(self) -> None:
         out = self.stream

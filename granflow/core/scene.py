@@ -23,7 +23,7 @@ from granflow.core._validate import check_positive, check_real
 from granflow.core.geometry import Geometry, geometry_from_dict
 from granflow.exceptions import SceneError
 
-__all__ = ["OBSERVABLES", "SCENE_ATTRS", "Scene"]
+__all__ = ["OBSERVABLES", "SCENE_ATTRS", "Scene", "locate_toml_error"]
 
 #: Observables a scene may ask for.
 OBSERVABLES: tuple[str, ...] = ("velocity", "stream_function", "tracks", "diffusion")
@@ -167,7 +167,10 @@ class Scene:
         try:
             values = tuple(observables)
         except TypeError:
-            msg = f"observables must be a sequence of names from {OBSERVABLES}, got {observables!r}"
+            msg = (
+                f"observables must be a sequence of names from {OBSERVABLES}, "
+                f"got {observables!r}"
+            )
             raise SceneError(msg) from None
         if not values:
             msg = f"observables must not be empty; choose from {OBSERVABLES}"
@@ -201,7 +204,7 @@ class Scene:
 
     def replace(self, **changes: Any) -> Scene:
         """A copy with some fields changed (validated again)."""
-        data = {
+        data: dict[str, Any] = {
             "geometry": self.geometry,
             "grain_diameter": self.grain_diameter,
             "flow_rate": self.flow_rate,
@@ -249,7 +252,10 @@ class Scene:
             raise SceneError(msg)
         unknown = set(items) - _SCENE_KEYS
         if unknown:
-            msg = f"unknown scene key(s) {sorted(unknown)}; allowed: {sorted(_SCENE_KEYS | {'geometry'})}"
+            msg = (
+                f"unknown scene key(s) {sorted(unknown)}; "
+                f"allowed: {sorted(_SCENE_KEYS | {'geometry'})}"
+            )
             raise SceneError(msg)
         for key in ("grain_diameter", "flow_rate"):
             if key not in items:
@@ -366,10 +372,10 @@ class Scene:
         try:
             return cls.from_dict(data)
         except SceneError as exc:
-            raise SceneError(_locate(str(exc), text, path)) from None
+            raise SceneError(locate_toml_error(str(exc), text, path)) from None
 
 
-def _locate(message: str, text: str, path: Path) -> str:
+def locate_toml_error(message: str, text: str, path: Path) -> str:
     """Prefix ``message`` with the file and the line of the first key it names."""
     names = re.findall(r"'([A-Za-z_][\w]*)'|\b([a-z_]+)(?:\[\d+\])?\b must", message)
     for quoted, bare in names:
@@ -378,3 +384,4 @@ def _locate(message: str, text: str, path: Path) -> str:
             if re.match(rf"\s*{re.escape(key)}\s*=", line):
                 return f"{path}, line {lineno} ({key}): {message}"
     return f"{path}: {message}"
+

@@ -314,7 +314,8 @@ def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
         round-off (or beyond 6 standard errors when ``v_std`` and ``count``
         are present; cells with fewer than 4 samples are not checked; off
         with ``check_sign=False``, which the metrics use: a measured field
-        without uncertainties may scatter below zero in stagnant cells), missing scene attributes, unknown schema version.
+        without uncertainties may scatter below zero in stagnant cells),
+        missing scene attributes, unknown schema version.
     """
     return _validate(ds, check_sign=check_sign, scene=None)
 
@@ -341,7 +342,9 @@ def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Da
         except (TypeError, ValueError):
             v_int = None
         if v_int is None:
-            problems.append(f"attribute 'granflow_schema_version' must be an integer, got {version!r}")
+            problems.append(
+                f"attribute 'granflow_schema_version' must be an integer, got {version!r}"
+            )
         elif v_int > SCHEMA_VERSION:
             problems.append(
                 f"attribute 'granflow_schema_version' is {v_int}, newer than this granflow "
@@ -353,7 +356,9 @@ def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Da
             )
     conventions = str(attrs.get("Conventions", ""))
     if "CF-" not in conventions:
-        problems.append(f"attribute 'Conventions' must name CF (e.g. 'CF-1.10'), got {conventions!r}")
+        problems.append(
+            f"attribute 'Conventions' must name CF (e.g. 'CF-1.10'), got {conventions!r}"
+        )
     missing_scene = [SCENE_ATTRS[k] for k in _REQUIRED_SCENE if SCENE_ATTRS[k] not in attrs]
     if missing_scene:
         problems.append(
@@ -375,11 +380,15 @@ def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Da
         _check_positions(ds, problems, scene)
         if attrs.get("featureType") != "trajectory":
             problems.append(
-                f"attribute 'featureType' must be 'trajectory' for tracks, got {attrs.get('featureType')!r}"
+                "attribute 'featureType' must be 'trajectory' for tracks, "
+                f"got {attrs.get('featureType')!r}"
             )
     if problems:
         lines = "\n  - ".join(problems)
-        msg = f"dataset does not follow the granflow data model ({len(problems)} problem(s)):\n  - {lines}"
+        msg = (
+            f"dataset does not follow the granflow data model ({len(problems)} problem(s)):"
+            f"\n  - {lines}"
+        )
         raise SchemaError(msg)
     return ds
 
@@ -395,9 +404,9 @@ def _check_layout(
     for dim in required_dims:
         if dim not in ds.dims:
             problems.append(f"dimension {dim!r} is missing (dims are {tuple(ds.dims)})")
-    for dim in ds.dims:
-        if dim not in order:
-            problems.append(f"unexpected dimension {dim!r}; allowed: {order}")
+    for present in ds.dims:
+        if present not in order:
+            problems.append(f"unexpected dimension {present!r}; allowed: {order}")
     for name in order:
         if name not in ds.coords:
             if name in ds.dims:
@@ -421,7 +430,8 @@ def _check_layout(
             problems.append(f"variable {name!r} is missing")
     want_dims = tuple(d for d in order if d in ds.dims)
     variables = ds.variables
-    for name in ds.data_vars:
+    for hashable in ds.data_vars:
+        name = str(hashable)
         var = variables[name]
         dims = var.dims
         if name in table and dims != want_dims:
@@ -480,7 +490,9 @@ def _check_positions(ds: xr.Dataset, problems: list[str], scene: Scene | None) -
         return  # reported as a dims problem
     seen = np.isfinite(x) & np.isfinite(z)
     if np.any(np.isinf(x) | np.isinf(z)):
-        problems.append("variables 'x'/'z' have infinite positions; use NaN where a particle is unseen")
+        problems.append(
+            "variables 'x'/'z' have infinite positions; use NaN where a particle is unseen"
+        )
     if x.size and not seen.any():
         problems.append("variables 'x' and 'z' hold no finite position (every particle is unseen)")
         return

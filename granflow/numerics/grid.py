@@ -47,6 +47,7 @@ class Geometry:
 
     @property
     def symmetric(self) -> bool:
+        """Whether the orifice is centred (``xc == 0``), so only ``eta in [0, 1/2]`` is solved."""
         return self.xc == 0.0
 
     def width(self, z: np.ndarray | float, below: bool = True) -> np.ndarray:
@@ -78,11 +79,11 @@ def make_grid(g: Geometry, level: int, n0: int = 16) -> np.ndarray:
     """
     lo = 0.0 if g.symmetric else -0.5
     if g.kind == 0:
-        pts = [lo, 0.5]
+        breaks = [lo, 0.5]
         for e in ((g.xc - 0.5 * g.W) / g.L, (g.xc + 0.5 * g.W) / g.L):
             if lo < e < 0.5:
-                pts.append(e)
-        pts = np.unique(np.array(pts))
+                breaks.append(e)
+        pts = np.unique(np.array(breaks))
         # merge break points closer than 1e-6 base cells (a near-point orifice)
         # (the two edges become the orifice centre, where the data take the
         # mean of their one-sided limits)

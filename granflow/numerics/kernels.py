@@ -142,8 +142,10 @@ def deriv_weights(xn):  # pragma: no cover
 
 @numba.njit(cache=True)
 def deriv2_weights(xn, start):  # pragma: no cover
-    """Five-point second-derivative weights (third order or better) on the
-    stencils ``start[j] .. start[j]+4`` of :func:`deriv_weights`."""
+    """Five-point second-derivative weights (third order or better).
+
+    On the stencils ``start[j] .. start[j]+4`` of :func:`deriv_weights`.
+    """
     n = xn.shape[0]
     w2 = np.empty((n, 5))
     A = np.empty((5, 5))
@@ -423,8 +425,11 @@ def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
 
 @numba.njit(cache=True)
 def row_widths(z, kind, L, W, cot, zt):  # pragma: no cover
-    """``(Lz, dLz)`` at heights z (m): as ``Geometry.width`` and ``Geometry.dwidth``
-    (the funnel side, ``dLz = 2 cot``, at ``z = zt``)."""
+    """``(Lz, dLz)`` at heights z (m).
+
+    As ``Geometry.width`` and ``Geometry.dwidth`` (the funnel side,
+    ``dLz = 2 cot``, at ``z = zt``).
+    """
     n = z.shape[0]
     Lz = np.empty(n)
     dLz = np.empty(n)
@@ -463,8 +468,10 @@ def rel_diff(a, b):  # pragma: no cover
 
 @numba.njit(cache=True)
 def monotone_rows(psi, Q):  # pragma: no cover
-    """Running maximum along each row (NaNs skipped and kept), clipped to
-    ``[-Q/2, Q/2]``; returns a new array."""
+    """Running maximum along each row, clipped to ``[-Q/2, Q/2]``.
+
+    NaNs are skipped and kept; returns a new array.
+    """
     out = psi.copy()
     for r in range(out.shape[0]):
         run = -math.inf

@@ -217,7 +217,7 @@ def deposit(
     side wall. Overlap-free; the deposited layer has an area fraction close to
     that of a random close packing of disks. Only grains within ``8 d`` of the
     drop column are consulted (re-gathered around the grain once it has rolled
-4 d away). Each contact uses the pair's own contact
+    4 d away). Each contact uses the pair's own contact
     distance, so polydisperse grains leave no gaps.
 
     Parameters
@@ -247,12 +247,12 @@ def deposit(
     """
     r0 = 0.5 * d if radius is None else float(radius)
     zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
-    lo, hi = container.x_bounds(np.array(zmax), r0)
-    lo, hi = float(lo), float(hi)
+    lo_a, hi_a = container.x_bounds(np.array(zmax), r0)
+    lo, hi = float(lo_a), float(hi_a)
     if x0 is None:
         x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
     else:
-        x0 = min(max(float(x0), lo), hi) if hi > lo else 0.5 * (lo + hi)
+        x0 = float(min(max(float(x0), lo), hi)) if hi > lo else 0.5 * (lo + hi)
     z_min = r0 if closed else -np.inf  # a closed orifice: the floor is flat
 
     def floor_at(xp: float) -> float:
@@ -322,9 +322,9 @@ def deposit(
                 if 1e-12 < rot < best:
                     best, event, kk = rot, "grain", int(k)
         # a wall (side, funnel or floor) met while rolling
-        rot = _arc_exit(container, float(X[j]), float(Z[j]), cj, phi0, s, best, r0, z_min)
-        if rot is not None:
-            best, event = rot, "wall"
+        rot_wall = _arc_exit(container, float(X[j]), float(Z[j]), cj, phi0, s, best, r0, z_min)
+        if rot_wall is not None:
+            best, event = rot_wall, "wall"
         ang = phi0 + s * best
         px, pz = X[j] + cj * math.sin(ang), Z[j] + cj * math.cos(ang)
         if event == "wall":
@@ -346,8 +346,8 @@ def deposit(
     # cannot overlap.
     gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
     if gap2.size and float(np.min(gap2 / C2)) < -1e-9:
-        k = int(np.argmin(gap2 / C2))
-        pz = float(Z[k] + math.sqrt(max(C2[k] - (X[k] - px) ** 2, 0.0)) + 1e-9 * d)
+        kn = int(np.argmin(gap2 / C2))
+        pz = float(Z[kn] + math.sqrt(max(C2[kn] - (X[kn] - px) ** 2, 0.0)) + 1e-9 * d)
         gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
         if float(np.min(gap2 / C2)) < -1e-9:
             reach2 = C2 - (X - px) ** 2

@@ -34,15 +34,13 @@ depth of the quasi-2-D cell); its bulk mean velocity then integrates to
 from __future__ import annotations
 
 import math
-import sys
-import threading
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from granflow.core.progress import Progress
 from granflow.exceptions import ParameterError
 from granflow.numerics.packing import (  # noqa: F401  (GEO_* re-exported for the kernels)
     GEO_COS,
@@ -61,7 +59,6 @@ from granflow.numerics.packing import (  # noqa: F401  (GEO_* re-exported for th
     lattice_sites,
     random_packing,
 )
-from granflow.core.progress import Progress
 from granflow.plugin.backend import ParameterSpec
 
 if TYPE_CHECKING:
@@ -135,7 +132,9 @@ def spawn_generators(seed: int | None, runs: int) -> tuple[int, list[np.random.G
     (netCDF attributes, JSON, :meth:`granflow.ParameterSpec.check`).
     """
     if seed is None:
-        seed = int(np.random.SeedSequence().entropy % (2**53))
+        entropy = np.random.SeedSequence().entropy
+        assert isinstance(entropy, int)  # a fresh SeedSequence draws one int
+        seed = entropy % (2**53)
     children = np.random.SeedSequence(int(seed)).spawn(runs)
     return int(seed), [np.random.Generator(np.random.PCG64(c)) for c in children]
 
@@ -176,7 +175,9 @@ def assemble_tracks(
     n_frames = frames_x[0].shape[0] if runs else 0
     x_out = np.full((runs, ids.size, n_frames), np.nan)
     z_out = np.full((runs, ids.size, n_frames), np.nan)
-    t_idx = np.broadcast_to(np.arange(n_frames)[:, None], frames_x[0].shape) if runs else None
+    if not runs:
+        return x_out, z_out, ids.astype(np.int64)
+    t_idx = np.broadcast_to(np.arange(n_frames)[:, None], frames_x[0].shape)
     for r in range(runs):
         m = masks[r]
         rows = np.searchsorted(ids, frames_id[r][m])

@@ -106,7 +106,9 @@ class ParameterSpec:
                 msg = f"{where} must be a string, got {value!r}"
                 raise ParameterError(msg)
             return value
-        if isinstance(value, bool) or not isinstance(value, int | float) and not _is_np_number(value):
+        if isinstance(value, bool) or (
+            not isinstance(value, int | float) and not _is_np_number(value)
+        ):
             msg = f"{where} must be {self.allowed()}, got {value!r} of type {type(value).__name__}"
             raise ParameterError(msg)
         if self.type is int:
@@ -297,7 +299,9 @@ class ModelBackend(abc.ABC):
         known = {p.name: p for p in cls.parameters}
         unknown = [k for k in params if k not in known]
         if unknown:
-            listing = "; ".join(f"{p.name} ({p.allowed()}, default {p.default!r})" for p in cls.parameters)
+            listing = "; ".join(
+                f"{p.name} ({p.allowed()}, default {p.default!r})" for p in cls.parameters
+            )
             msg = (
                 f"unknown parameter(s) {', '.join(map(repr, unknown))} for model {cls.name!r}; "
                 f"its parameters: {listing or '(none)'}"

@@ -1,4 +1,7 @@
-"""What is registered and what can answer a scene: the catalogue the planner and ``solve`` share."""
+"""What is registered and what can answer a scene.
+
+The catalogue the planner and ``solve`` share.
+"""
 
 from __future__ import annotations
 
@@ -28,8 +31,14 @@ def incapable(backend: ModelBackend, scene: Scene) -> str | None:
     """Why ``backend`` cannot answer ``scene`` (geometry, observables), or ``None`` if it can."""
     kind = scene.geometry.kind
     if kind not in backend.geometries:
-        return f"it does not support the {kind} geometry (supports: {', '.join(sorted(backend.geometries))})"
+        return (
+            f"it does not support the {kind} geometry "
+            f"(supports: {', '.join(sorted(backend.geometries))})"
+        )
     missing = [o for o in scene.observables if o not in backend.observables]
     if missing:
-        return f"it cannot produce {', '.join(missing)} (produces: {', '.join(sorted(backend.observables))})"
+        return (
+            f"it cannot produce {', '.join(missing)} "
+            f"(produces: {', '.join(sorted(backend.observables))})"
+        )
     return None

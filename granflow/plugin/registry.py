@@ -13,7 +13,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from granflow.core.scene import OBSERVABLES
-from granflow.exceptions import MetricNotFoundError, ModelNotFoundError, PluginConflictError, PluginError
+from granflow.exceptions import (
+    MetricNotFoundError,
+    ModelNotFoundError,
+    PluginConflictError,
+    PluginError,
+)
 from granflow.plugin.backend import ModelBackend, ParameterSpec
 
 __all__ = ["MetricRegistry", "MetricSpec", "ModelRegistry"]
@@ -66,7 +71,8 @@ class ModelRegistry:
         """The backend instance called ``name`` (created on first use)."""
         if name not in self._classes:
             msg = (
-                f"no model called {name!r}; registered: {', '.join(sorted(self._classes)) or '(none)'}"
+                f"no model called {name!r}; "
+                f"registered: {', '.join(sorted(self._classes)) or '(none)'}"
                 " (a third-party model needs its plugin installed)"
             )
             raise ModelNotFoundError(msg)
@@ -109,15 +115,24 @@ def _check_backend(backend: Any, provider: str) -> None:
         raise PluginError(msg)
     obs = set(backend.observables)
     if not obs or not obs <= set(OBSERVABLES):
-        msg = f"{where}: backend {name!r} observables {sorted(obs)} must be a non-empty subset of {OBSERVABLES}"
+        msg = (
+            f"{where}: backend {name!r} observables {sorted(obs)} "
+            f"must be a non-empty subset of {OBSERVABLES}"
+        )
         raise PluginError(msg)
     geoms = set(backend.geometries)
     if not geoms or not geoms <= _GEOMETRIES:
-        msg = f"{where}: backend {name!r} geometries {sorted(geoms)} must be a non-empty subset of {sorted(_GEOMETRIES)}"
+        msg = (
+            f"{where}: backend {name!r} geometries {sorted(geoms)} "
+            f"must be a non-empty subset of {sorted(_GEOMETRIES)}"
+        )
         raise PluginError(msg)
     for spec in backend.parameters:
         if not isinstance(spec, ParameterSpec):
-            msg = f"{where}: backend {name!r} parameters must be granflow.ParameterSpec, got {spec!r}"
+            msg = (
+                f"{where}: backend {name!r} parameters must be granflow.ParameterSpec, "
+                f"got {spec!r}"
+            )
             raise PluginError(msg)
     names = [p.name for p in backend.parameters]
     if len(set(names)) != len(names):
@@ -126,12 +141,18 @@ def _check_backend(backend: Any, provider: str) -> None:
     sig = inspect.signature(backend.solve)
     params = list(sig.parameters.values())[1:]  # drop self
     if not params or params[0].kind is not inspect.Parameter.POSITIONAL_ONLY:
-        msg = f"{where}: {name!r}.solve must take the scene as its first, positional-only argument: solve(self, scene, /, *, ...)"
+        msg = (
+            f"{where}: {name!r}.solve must take the scene as its first, positional-only "
+            "argument: solve(self, scene, /, *, ...)"
+        )
         raise PluginError(msg)
     keywords = []
     for p in params[1:]:
         if p.kind in (inspect.Parameter.VAR_KEYWORD, inspect.Parameter.VAR_POSITIONAL):
-            msg = f"{where}: {name!r}.solve must list its parameters explicitly, not *{p.name}/**{p.name}"
+            msg = (
+                f"{where}: {name!r}.solve must list its parameters explicitly, "
+                f"not *{p.name}/**{p.name}"
+            )
             raise PluginError(msg)
         if p.kind is not inspect.Parameter.KEYWORD_ONLY:
             msg = f"{where}: {name!r}.solve parameter {p.name!r} must be keyword-only (after '*')"
@@ -190,7 +211,10 @@ class MetricRegistry:
     def get(self, name: str) -> MetricSpec:
         """The metric called ``name``."""
         if name not in self._specs:
-            msg = f"no metric called {name!r}; registered: {', '.join(sorted(self._specs)) or '(none)'}"
+            msg = (
+                f"no metric called {name!r}; "
+                f"registered: {', '.join(sorted(self._specs)) or '(none)'}"
+            )
             raise MetricNotFoundError(msg)
         return self._specs[name]
 

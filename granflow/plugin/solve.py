@@ -84,7 +84,10 @@ def solve(scene: Scene, model: str | None = None, **params: Any) -> xr.Dataset:
     result = backend.solve(scene, **checked)
     wall = time.perf_counter() - t0
     if not isinstance(result, xr.Dataset):
-        msg = f"model {model!r} ({registry.provider(model)}) returned {type(result).__name__}, not an xarray.Dataset"
+        msg = (
+            f"model {model!r} ({registry.provider(model)}) returned {type(result).__name__}, "
+            "not an xarray.Dataset"
+        )
         raise PluginError(msg)
     return stamp(result, model=model, params=checked, wall_time=wall, plan=plan_note)
 
@@ -105,7 +108,10 @@ def stamp(
         raise PluginError(msg) from None
     attrs = result.attrs
     if "granflow_error_estimate" not in attrs:
-        msg = f"model {model!r} did not record 'granflow_error_estimate' in its result's attributes"
+        msg = (
+            f"model {model!r} did not record 'granflow_error_estimate' "
+            "in its result's attributes"
+        )
         raise PluginError(msg)
     error = float(attrs["granflow_error_estimate"])
     if math.isnan(error):

@@ -60,6 +60,7 @@ class ModelBackendConformance:
 
     @pytest.fixture
     def backend(self, conformance_model: str) -> ModelBackend:
+        """The registered backend under test (fails if missing, skips if unavailable)."""
         model_name = conformance_model
         registered = models()
         if model_name not in registered:
@@ -71,6 +72,7 @@ class ModelBackendConformance:
         return backend
 
     def test_capabilities_are_well_formed(self, backend: ModelBackend) -> None:
+        """Name, description, observables and parameter specs are well formed."""
         assert re.fullmatch(r"[a-z][a-z0-9_]*", backend.name)
         assert backend.description, "describe the backend in one line"
         assert set(backend.observables) <= set(OBSERVABLES)
@@ -81,6 +83,7 @@ class ModelBackendConformance:
     def test_solves_its_scenes_with_a_valid_result(
         self, backend: ModelBackend, conformance_params: dict[str, Any]
     ) -> None:
+        """Every scene the backend claims solves to a valid, picklable result."""
         for scene in conformance_scenes(backend):
             ds = solve(scene, model=backend.name, **conformance_params)
             validate(ds)
@@ -97,6 +100,7 @@ class ModelBackendConformance:
     def test_estimate_is_an_estimate(
         self, backend: ModelBackend, conformance_params: dict[str, Any]
     ) -> None:
+        """``estimate`` returns an :class:`Estimate` with positive time, non-negative error."""
         for scene in conformance_scenes(backend):
             params = backend.check_params(dict(conformance_params))
             est = backend.estimate(scene, **params)
@@ -105,6 +109,7 @@ class ModelBackendConformance:
             assert est.error >= 0
 
     def test_rejects_unknown_parameters(self, backend: ModelBackend) -> None:
+        """An unknown keyword is a :class:`ParameterError`."""
         scene = conformance_scenes(backend)[0]
         with pytest.raises(ParameterError, match="unknown parameter"):
             solve(scene, model=backend.name, no_such_parameter=1.0)

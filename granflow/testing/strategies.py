@@ -72,7 +72,8 @@ def scenes(draw: st.DrawFn, geometry: st.SearchStrategy[Geometry] | None = None)
     H = geom.height
     heights = draw(
         st.none()
-        | st.lists(_pos(0.0, H), min_size=1, max_size=4, unique=True).map(lambda h: tuple(sorted(h)))
+        | st.lists(_pos(0.0, H), min_size=1, max_size=4, unique=True)
+        .map(lambda h: tuple(sorted(h)))
     )
     window = None
     if draw(st.booleans()):
@@ -107,8 +108,8 @@ def attribute_values() -> st.SearchStrategy[Any]:
         st.floats(allow_infinity=True, allow_nan=True),
         st.booleans(),
         st.none(),
-        st.sampled_from([np.float32(1.5), np.int32(-7), np.int64(3), np.float64(np.nan), np.uint8(2),
-                         np.bool_(True)]),
+        st.sampled_from([np.float32(1.5), np.int32(-7), np.int64(3), np.float64(np.nan),
+                         np.uint8(2), np.bool_(True)]),
     )
     arrays = hnp.arrays(
         st.sampled_from([np.float64, np.float32, np.int32, np.int64, np.bool_]),
@@ -127,7 +128,8 @@ def provenance_attrs(draw: st.DrawFn) -> dict[str, Any]:
     """Simulation provenance attributes plus a few extra ones of awkward types."""
     attrs: dict[str, Any] = {}
     if draw(st.booleans()):
-        params = draw(st.dictionaries(_KEY, st.integers(-9, 9) | _pos(-1, 1) | st.booleans(), max_size=3))
+        params = draw(st.dictionaries(_KEY, st.integers(-9, 9) | _pos(-1, 1) | st.booleans(),
+                                      max_size=3))
         attrs.update(
             granflow_model=draw(st.sampled_from(["kinematic", "nonlinear", "void", "spot"])),
             granflow_params=json.dumps(params),
@@ -153,7 +155,8 @@ def field_datasets(
     dims: list[int] = []
     run = time = None
     if draw(st.booleans()):
-        run = np.asarray(sorted(draw(st.lists(st.integers(0, 99), min_size=1, max_size=3, unique=True))))
+        run = np.asarray(sorted(draw(st.lists(st.integers(0, 99), min_size=1, max_size=3,
+                                              unique=True))))
         dims.append(run.size)
     if draw(st.booleans()):
         time = draw(coordinates(draw(st.integers(1, 3)), 0.0, 100.0))
@@ -186,8 +189,8 @@ def field_datasets(
     )
     ds.attrs.update(draw(provenance_attrs()))
     if draw(st.booleans()):
-        ds["v"].attrs.update(draw(st.dictionaries(_KEY.map(lambda k: f"user_{k}"), attribute_values(),
-                                                  max_size=2)))
+        ds["v"].attrs.update(draw(st.dictionaries(_KEY.map(lambda k: f"user_{k}"),
+                                                  attribute_values(), max_size=2)))
     return ds
 
 
@@ -201,7 +204,8 @@ def tracks_datasets(
     run = None
     shape: tuple[int, ...] = (n_p, n_t)
     if draw(st.booleans()):
-        run = np.asarray(sorted(draw(st.lists(st.integers(0, 99), min_size=1, max_size=3, unique=True))))
+        run = np.asarray(sorted(draw(st.lists(st.integers(0, 99), min_size=1, max_size=3,
+                                              unique=True))))
         shape = (run.size, n_p, n_t)
     particle = draw(
         st.none()

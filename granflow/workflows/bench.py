@@ -21,6 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from granflow.core.progress import Progress, format_seconds
 from granflow.exceptions import GranflowError
 
 __all__ = ["ORDER", "BenchResult", "benchmarks_dir", "run_bench"]
@@ -61,7 +62,7 @@ class BenchResult:
 
     @property
     def failed(self) -> bool:
-        """Did any benchmark fail or time out?"""
+        """Whether any benchmark failed or timed out."""
         return any(r["status"] != "ok" for r in self.rows)
 
 
@@ -114,6 +115,36 @@ def _command(script: Path, quick: bool, figdir: Path) -> list[str]:
     return cmd
 
 
+def _run_one(script: Path, quick: bool, figdir: Path, out: Path, env: dict[str, str],
+             limit: float, result: BenchResult) -> None:
+    """Run one benchmark script; append its row, output and figures to ``result``."""
+    name = script.stem
+    cmd = _command(script, quick, figdir)
+    before = set(figdir.rglob("*.png"))
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, cwd=out, env=env, capture_output=True, text=True,
+                              timeout=limit, check=False)
+        status = ("ok" if proc.returncode == 0
+                  else f"exit {proc.returncode} (failed or missed its targets)")
+        text = proc.stdout
+        if proc.returncode != 0:
+            text += "\n--- stderr ---\n" + proc.stderr[-4000:]
+    except subprocess.TimeoutExpired as exc:
+        status = f"timed out after {limit:g} s"
+        text = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
+    wall = time.perf_counter() - t0
+    new = sorted(set(figdir.rglob("*.png")) - before)
+    result.figures += new
+    shown = " ".join(c if c != sys.executable else "python" for c in cmd)
+    if "-c" in cmd:
+        shown = f"python -c '... {name}.{_CALLS[name][1 if quick else 0]}'"
+    result.rows.append({"benchmark": name, "status": status, "wall time [s]": f"{wall:.1f}",
+                        "command": f"`{shown}`",
+                        "figures": ", ".join(f"`{p.relative_to(out)}`" for p in new) or "-"})
+    result.outputs[name] = text
+
+
 def run_bench(
     outdir: str | os.PathLike[str] = "granflow-bench",
     *,
@@ -133,7 +164,8 @@ def run_bench(
     only : list of str, optional
         Run only these benchmarks (names without ``.py``).
     progress : bool
-        One line per benchmark on stderr.
+        One line per benchmark on stderr; on a terminal, also a live line with
+        the benchmarks done and the time left.
     timeout : float, optional
         Seconds allowed per benchmark (default 600 quick, 3600 full).
 
@@ -141,7 +173,7 @@ def run_bench(
     -------
     BenchResult
     """
-    from granflow.workflows.report import markdown_table
+    from granflow.workflows.study.report import markdown_table
 
     folder = benchmarks_dir()
     out = Path(outdir)
@@ -154,36 +186,20 @@ def run_bench(
     env.setdefault("MPLBACKEND", "Agg")
     result = BenchResult()
     t_all = time.perf_counter()
-    for script in _scripts(folder, only):
-        name = script.stem
-        cmd = _command(script, quick, figdir)
-        before = set(figdir.rglob("*.png"))
-        t0 = time.perf_counter()
-        try:
-            proc = subprocess.run(cmd, cwd=out, env=env, capture_output=True, text=True,
-                                  timeout=limit, check=False)
-            status = ("ok" if proc.returncode == 0
-                      else f"exit {proc.returncode} (failed or missed its targets)")
-            text = proc.stdout
-            if proc.returncode != 0:
-                text += "\n--- stderr ---\n" + proc.stderr[-4000:]
-        except subprocess.TimeoutExpired as exc:
-            status = f"timed out after {limit:g} s"
-            text = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        wall = time.perf_counter() - t0
-        new = sorted(set(figdir.rglob("*.png")) - before)
-        result.figures += new
-        shown = " ".join(c if c != sys.executable else "python" for c in cmd)
-        if "-c" in cmd:
-            shown = f"python -c '... {name}.{_CALLS[name][1 if quick else 0]}'"
-        result.rows.append({"benchmark": name, "status": status, "wall time [s]": f"{wall:.1f}",
-                            "command": f"`{shown}`",
-                            "figures": ", ".join(f"`{p.relative_to(out)}`" for p in new) or "-"})
-        result.outputs[name] = text
-        if progress:
-            sys.stderr.write(f"granflow bench [{time.perf_counter() - t_all:6.1f} s] {name}: "
-                             f"{status} in {wall:.1f} s\n")
-            sys.stderr.flush()
+    scripts = _scripts(folder, only)
+    bar = Progress("granflow bench", len(scripts), unit="benchmarks",
+                   enabled=None if progress else False)
+    bar.update(0)
+    try:
+        for script in scripts:
+            _run_one(script, quick, figdir, out, env, limit, result)
+            if progress:
+                row = result.rows[-1]
+                bar.write(f"granflow bench [{time.perf_counter() - t_all:6.1f} s] "
+                          f"{row['benchmark']}: {row['status']} in {row['wall time [s]']} s")
+            bar.advance()
+    finally:
+        bar.close(f"{len(result.rows)} benchmarks in {format_seconds(bar.elapsed)}")
     result.table = markdown_table(result.rows)
     lines = [
         "# granflow benchmarks\n",

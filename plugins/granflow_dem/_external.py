@@ -33,7 +33,9 @@ import numpy as np
 
 from granflow import ParameterError
 from granflow.numerics import particles as gp
+from granflow_dem._fill import initial_fill
 from granflow_dem._lammps import EXIT_DEPTH, DemError, Layout, open_commands, setup_commands
+from granflow_dem._measure import bulk_packing, count_outside
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -196,8 +198,6 @@ def simulate_external(
     progress: gp.Progress, offset: int,
 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, Any]]:
     """One run through an external ``lmp``: same protocol, LAMMPS-side re-insertion."""
-    from granflow_dem.model import bulk_packing, count_outside, initial_fill
-
     cmd = _command(cfg["executable"], cfg["mpi_ranks"])
     x0, z0, diameter = initial_fill(container, cfg["top"], cfg["d_range"], rng)
     seed = int(rng.integers(1, 2**30))

@@ -26,11 +26,11 @@ height (a pile jammed looser than assumed) are removed (``dem_trimmed``); the
 orifice opens; every
 ``0.1 tau`` a grain that has fallen ``1.5 d`` below the orifice plane is
 re-inserted at rest on top of the pile by steepest-descent deposition
-(:func:`granflow.particles.deposit` with the largest diameter as the
+(:func:`granflow.numerics.particles.deposit` with the largest diameter as the
 contact distance, hence without overlap), keeping the flow steady; after
 ``warmup`` seconds, ``duration`` seconds are recorded at ``frame_rate``.
 A re-inserted grain starts a new trajectory. Only trajectories seen in the
-scene's window are returned (:func:`granflow.particles.assemble_tracks`).
+scene's window are returned (:func:`granflow.numerics.particles.assemble_tracks`).
 
 Measured discharge (result attributes, each with a ``_err`` standard error
 from block averages: the recording is cut into 8 blocks per run and the
@@ -74,6 +74,9 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow.numerics import particles as gp
+from granflow_dem._fill import _PHI_LATTICE, _PHI_SETTLED, _reduced_container
+from granflow_dem._measure import discharge
+from granflow_dem._simulate import _simulate
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -82,21 +85,11 @@ __all__ = ["G", "DemModel"]
 
 #: Gravitational acceleration used to convert reduced units to SI (m s-2).
 G = 9.81
-#: Settled packing fraction assumed to size the initial fill (2-D polydisperse disks).
-_PHI_SETTLED = 0.83
-#: Area fraction of the initial lattice of largest-size disks.
-_PHI_LATTICE = 0.80
 #: Fill margin above the window top (d), and headroom under the container top (d).
 _MARGIN_IN_D = 10.0
 _HEADROOM_IN_D = 4.0
-#: Settling stops once the mean kinetic energy per grain is below this (m g d).
-_KE_SETTLED = 1e-5
 #: Default longest settling time (tau).
 _SETTLE_TAU = 40.0
-#: Re-insertion check interval (tau).
-_CHUNK_TAU = 0.1
-#: Blocks per run for the block-average errors.
-BLOCKS = 8
 #: Measured cost of the Python-module engine on one core of the development
 #: machine (s per particle-step), for :meth:`DemModel.estimate`.
 _SECONDS_PER_PARTICLE_STEP = 1.0e-7
@@ -307,7 +300,7 @@ class DemModel(ModelBackend):
         used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
         per_run = cfg["steps_settle"] + cfg["steps_warm"] + (cfg["n_frames"] - 1) * cfg[
             "steps_frame"]
-        progress = gp.Progress("dem", cfg["runs"] * per_run)
+        progress = gp.Progress("dem", cfg["runs"] * per_run, unit="steps")
         t0 = time.perf_counter()
         records = []
         diags = []
@@ -399,340 +392,3 @@ class DemModel(ModelBackend):
 def _finite_max(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return max(finite) if finite else math.nan
-
-
-def _reduced_container(scene: Scene) -> gp.Container:
-    """The scene's container with lengths in grain diameters."""
-    arr = gp.Container.from_scene(scene).array.copy()
-    arr[[gp.GEO_L2, gp.GEO_W2, gp.GEO_XC]] /= scene.grain_diameter
-    return gp.Container(arr)
-
-
-def initial_fill(
-    container: gp.Container, top: float, d_range: tuple[float, float], rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Grains (reduced units) that, once settled, fill the container to about ``top``.
-
-    A jittered triangular lattice of the largest diameter (area fraction 0.80 of
-    largest disks, :func:`granflow.particles.jittered_lattice`, overlap-free for
-    every diameter), the ``n`` lowest sites kept, ``n`` the count that fills the
-    container to ``top`` at a settled area fraction of 0.83; diameters uniform
-    in ``d_range``.
-
-    Returns
-    -------
-    x, z, diameter : numpy.ndarray
-    """
-    d_min, d_max = d_range
-    mean_area = 0.25 * math.pi * (d_min**2 + d_min * d_max + d_max**2) / 3.0
-    n = max(int(round(_PHI_SETTLED * container.area(top) / mean_area)), 1)
-    h = top * _PHI_SETTLED / (_PHI_LATTICE * mean_area / (0.25 * math.pi * d_max**2))
-    for _ in range(20):
-        x, z = gp.jittered_lattice(container, d_max, h, rng, fraction=_PHI_LATTICE)
-        if x.size >= n:
-            break
-        h *= 1.25
-    order = np.argsort(z, kind="stable")[:n]
-    x, z = x[order], z[order]
-    diameter = rng.uniform(d_min, d_max, x.size)
-    return x, z, diameter
-
-
-def reinsert(
-    x: np.ndarray, z: np.ndarray, diameter: np.ndarray, alive: np.ndarray, slots: np.ndarray,
-    container: gp.Container, lid: float, rng: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """New resting places on top of the pile for the grains ``slots`` (reduced units).
-
-    Each grain in turn is dropped at a random ``x`` and deposited by steepest
-    descent (:func:`granflow.particles.deposit`) with the largest diameter as
-    the contact distance, so it overlaps no grain whatever the diameters; a
-    grain that would rest above ``lid`` is dropped again (16 tries, lowest kept).
-
-    Returns
-    -------
-    x_new, z_new : numpy.ndarray
-        The new centres of ``slots``.
-    overlap : float
-        The largest overlap ``(d_i + d_j)/2 - r_ij`` of a re-inserted grain with
-        any other grain (d); negative when none touches.
-
-    Raises
-    ------
-    DemError
-        When the pile has reached the lid: no room to re-insert.
-    """
-    from granflow_dem._lammps import DemError
-
-    alive = alive.copy()
-    d_max = float(np.max(diameter))
-    radii = 0.5 * np.asarray(diameter, dtype=float)
-    x_new = np.empty(slots.size)
-    z_new = np.empty(slots.size)
-    worst = -math.inf
-    for k, i in enumerate(slots):
-        alive[i] = False
-        best = (math.nan, math.inf)
-        for _ in range(16):
-            # each pair at its own contact distance (the nominal d_max only
-            # sets the neighbourhood searched)
-            xi, zi = gp.deposit(x, z, alive, container, d_max, rng, radii=radii,
-                                radius=float(radii[i]))
-            if zi < best[1]:
-                best = (xi, zi)
-            if zi <= lid:
-                break
-        if best[1] > lid:
-            msg = (f"model 'dem': no room to re-insert a grain under the container top "
-                   f"(the pile reached {best[1]:.4g} d, the lid is at {lid:.4g} d); use a "
-                   "taller container or a lower window")
-            raise DemError(msg)
-        x[i], z[i] = best
-        alive[i] = True
-        x_new[k], z_new[k] = best
-        others = alive.copy()
-        others[i] = False
-        r = np.hypot(x[others] - x[i], z[others] - z[i])
-        if r.size:
-            worst = max(worst, float(np.max(0.5 * (diameter[others] + diameter[i]) - r)))
-    return x_new, z_new, worst
-
-
-def _simulate(
-    lay: Any, container: gp.Container, cfg: dict[str, Any], rng: np.random.Generator,
-    progress: gp.Progress, offset: int,
-) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, Any]]:
-    """One run on the Python-module engine: fill, settle, open, warm up, record."""
-    from granflow_dem._lammps import EXIT_DEPTH, DemError, PythonEngine, open_commands
-
-    x0, z0, diameter = initial_fill(container, cfg["top"], cfg["d_range"], rng)
-    n = x0.size
-    mass = diameter**2
-    t_engine = time.perf_counter()
-    engine = PythonEngine(lay, x0, z0, diameter)
-    done = 0
-    particle_steps = 0.0
-    try:
-        # fill and settle with the orifice closed
-        chunk_settle = max(round(0.5 / cfg["dt"]), 1)
-        settled_steps = 0
-        ke = math.inf
-        while settled_steps < cfg["steps_settle"]:
-            s = min(chunk_settle, cfg["steps_settle"] - settled_steps)
-            engine.run(s)
-            settled_steps += s
-            _, _, vx, vz = engine.state()
-            ke = float(0.5 * np.sum(mass * (vx * vx + vz * vz)) / n)
-            progress.update(offset + settled_steps)
-            if ke < _KE_SETTLED:
-                break
-        done = cfg["steps_settle"]
-        particle_steps += n * settled_steps
-        # a pile that jammed looser than assumed (friction, narrow channels) stands
-        # above the fill height: remove the grains above it, so the free surface
-        # starts at the fill height (a fresh engine; the removed grains' contacts
-        # are at the surface, where tangential history is negligible)
-        x, z, _, _ = engine.state()
-        keep = z <= cfg["top"]
-        if not keep.all():
-            lammps_before = engine.run_seconds
-            engine.close()
-            x0, z0, diameter = x[keep], z[keep], diameter[keep]
-            n = x0.size
-            mass = diameter**2
-            engine = PythonEngine(lay, x0, z0, diameter)
-            engine.run_seconds += lammps_before
-        trimmed = int(np.count_nonzero(~keep))
-        engine.command_list(open_commands(lay))
-        tid = np.arange(n, dtype=np.int64)
-        state = {"next_id": n, "reinserted": 0, "overlap": -math.inf, "step": 0}
-        lid = cfg["top_lid"]
-        chunk = max(round(_CHUNK_TAU / cfg["dt"]), 1)
-        exits_t: list[float] = []
-        exits_a: list[float] = []
-
-        def advance(steps: int, record: bool) -> None:
-            left = steps
-            while left > 0:
-                s = min(chunk, left)
-                engine.run(s)
-                left -= s
-                state["step"] += s
-                x, z, _, _ = engine.state()
-                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
-                    msg = (f"model 'dem': LAMMPS positions became NaN (unstable contacts; "
-                           f"lower dt = {cfg['dt']!r} tau)")
-                    raise DemError(msg)
-                gone = np.flatnonzero(z < -EXIT_DEPTH)
-                if gone.size:
-                    if record:
-                        exits_t.extend([state["step"] * cfg["dt"]] * gone.size)
-                        exits_a.extend((0.25 * math.pi * diameter[gone] ** 2).tolist())
-                    alive = z >= -EXIT_DEPTH
-                    xn, zn, over = reinsert(x, z, diameter, alive, gone, container, lid, rng)
-                    engine.place(gone, xn, zn)
-                    tid[gone] = np.arange(state["next_id"], state["next_id"] + gone.size)
-                    state["next_id"] += gone.size
-                    state["reinserted"] += gone.size
-                    state["overlap"] = max(state["overlap"], over)
-                progress.update(offset + done + state["step"])
-
-        advance(cfg["steps_warm"], record=False)
-        warm_end = state["step"]
-        n_frames = cfg["n_frames"]
-        rec_x = np.empty((n_frames, n))
-        rec_z = np.empty((n_frames, n))
-        rec_id = np.empty((n_frames, n), dtype=np.int64)
-        rec_alive = np.ones((n_frames, n), dtype=np.bool_)
-        for k in range(n_frames):
-            if k:
-                advance(cfg["steps_frame"], record=True)
-            x, z, _, _ = engine.state()
-            rec_x[k], rec_z[k], rec_id[k] = x, z, tid
-            rec_alive[k] = z >= -EXIT_DEPTH
-        particle_steps += n * state["step"]
-    finally:
-        lammps_s = engine.run_seconds
-        engine.close()
-    outside = count_outside(rec_x, rec_z, diameter, container)
-    t_rec = (state["step"] - warm_end) * cfg["dt"]
-    diag = {
-        "n": n, "settle_time": settled_steps * cfg["dt"], "ke": ke,
-        "reinserted": state["reinserted"], "insert_overlap": state["overlap"],
-        "exit_t": np.asarray(exits_t) - warm_end * cfg["dt"], "exit_area": np.asarray(exits_a),
-        "t_rec": t_rec, "phi": bulk_packing(rec_x, rec_z, diameter, container, cfg["top"]),
-        "particle_steps": particle_steps, "engine_s": time.perf_counter() - t_engine,
-        "lammps_s": lammps_s, "outside": outside, "trimmed": trimmed,
-    }
-    return (rec_x, rec_z, rec_id, rec_alive), diag
-
-
-def _segment_distance(
-    px: np.ndarray, pz: np.ndarray, a: tuple[float, float], b: tuple[float, float],
-) -> np.ndarray:
-    """Distance from points to the segment ``a``-``b`` (reduced units)."""
-    ex, ez = b[0] - a[0], b[1] - a[1]
-    t = np.clip(((px - a[0]) * ex + (pz - a[1]) * ez) / (ex * ex + ez * ez), 0.0, 1.0)
-    return np.hypot(px - a[0] - t * ex, pz - a[1] - t * ez)
-
-
-def count_outside(
-    fx: np.ndarray, fz: np.ndarray, diameter: np.ndarray, container: gp.Container,
-    tol: float = 0.01, far: float = 1e6,
-) -> int:
-    """Recorded positions outside the container, other than grains leaving through the orifice.
-
-    The container's walls as segments (reduced units): the side walls; for a
-    silo the top of the bottom plate and the plate's faces in the slit
-    (``-1 d <= z <= 0``); for a hopper the funnel walls from the orifice edges
-    ``(+-W/2, 0)`` to the vertical walls, and the wedges' undersides. A centre
-    is inside when it lies on the container's side of them (above the plate or
-    funnel, or in the slit below the orifice) and keeps its radius, less ``tol``
-    d of contact overlap, from every segment. Below the plate a leaving grain
-    falls freely.
-    """
-    from granflow_dem._lammps import PLATE
-
-    a = container.array
-    half, w2, xc = float(a[gp.GEO_L2]), float(a[gp.GEO_W2]), float(a[gp.GEO_XC])
-    r = np.broadcast_to(0.5 * diameter, fx.shape) - tol
-    x = np.asarray(fx, dtype=float)
-    z = np.asarray(fz, dtype=float)
-    if container.hopper:
-        cot = float(a[gp.GEO_COT])
-        side = w2 if cot == 0.0 else half
-        u = np.abs(x)  # mirror: both funnel walls alike
-        dist = side - u
-        if cot > 0.0:
-            z_t = (half - w2) / cot
-            dist = np.minimum(dist, _segment_distance(u, z, (w2, 0.0), (half, z_t)))
-            dist = np.minimum(dist, _segment_distance(u, z, (w2, 0.0), (w2 + far, 0.0)))
-            interior = np.where(z >= 0.0, u <= w2 + z * cot, u < w2)
-        else:
-            interior = u <= side
-        below = z < -PLATE  # falling below the orifice plane (no wall there)
-    else:
-        u = np.abs(x - xc)
-        dist = half - np.abs(x)
-        for sign in (-1.0, 1.0):  # plate tops and the slit's faces
-            edge = xc + sign * w2
-            outer = sign * (half + far)
-            dist = np.minimum(dist, _segment_distance(x, z, (edge, 0.0), (outer, 0.0)))
-            dist = np.minimum(dist, _segment_distance(x, z, (edge, 0.0), (edge, -PLATE)))
-        interior = np.where(z >= 0.0, np.abs(x) <= half, u < w2)
-        below = z < -PLATE
-    ok = below | (interior & (dist >= r))
-    return int(np.count_nonzero(~ok))
-
-
-def bulk_packing(
-    fx: np.ndarray, fz: np.ndarray, diameter: np.ndarray, container: gp.Container, top: float,
-) -> np.ndarray:
-    """Area fraction per frame in the bulk: heights 0.3-0.8 of the fill, 1.5 d from the walls.
-
-    Centres inside the box are counted with their whole area (unbiased for a
-    homogeneous packing); reduced units.
-    """
-    z_a, z_b = 0.3 * top, 0.8 * top
-    lo, hi = container.x_bounds(np.array(z_a), 1.5)
-    lo, hi = float(lo), float(hi)
-    if hi <= lo or z_b <= z_a:
-        return np.full(fx.shape[0], np.nan)
-    inside = (fx >= lo) & (fx <= hi) & (fz >= z_a) & (fz <= z_b)
-    area = 0.25 * math.pi * diameter**2
-    return (inside * area).sum(axis=1) / ((hi - lo) * (z_b - z_a))
-
-
-def _blocks(values_t: np.ndarray, weights: np.ndarray, t_rec: float) -> np.ndarray:
-    """Rates (sum of weights per unit time) in ``BLOCKS`` equal blocks of ``[0, t_rec]``."""
-    edges = np.linspace(0.0, t_rec, BLOCKS + 1)
-    sums, _ = np.histogram(values_t, bins=edges, weights=weights)
-    return sums / (t_rec / BLOCKS)
-
-
-def _mean_err(blocks: np.ndarray) -> tuple[float, float]:
-    blocks = blocks[np.isfinite(blocks)]
-    if blocks.size == 0:
-        return math.nan, math.nan
-    err = float(np.std(blocks, ddof=1) / math.sqrt(blocks.size)) if blocks.size > 1 else math.nan
-    return float(np.mean(blocks)), err
-
-
-def discharge(diags: list[dict[str, Any]], cfg: dict[str, Any], d: float) -> dict[str, float]:
-    """Number, grain-area and bulk flux (SI) with block-average standard errors.
-
-    Each run's recording is cut into :data:`BLOCKS` equal blocks; the rates of
-    all blocks of all runs are treated as independent samples (mean, and the
-    standard error ``std / sqrt(n_blocks)``). ``Q = area flux / phi`` with
-    ``phi`` the bulk area fraction; its relative error adds those of the two
-    in quadrature.
-    """
-    tau = cfg["tau"]
-    nb, ab, pb = [], [], []
-    for g in diags:
-        t = g["exit_t"]
-        nb.append(_blocks(t, np.ones(t.size), g["t_rec"]))
-        ab.append(_blocks(t, g["exit_area"], g["t_rec"]))
-        phi = g["phi"]
-        k = phi.size // BLOCKS
-        if k >= 1:
-            pb.append(phi[: k * BLOCKS].reshape(BLOCKS, k).mean(axis=1))
-        else:
-            pb.append(phi)
-    J, J_err = _mean_err(np.concatenate(nb))
-    A, A_err = _mean_err(np.concatenate(ab))
-    phi, phi_err = _mean_err(np.concatenate(pb))
-    J, J_err = J / tau, J_err / tau
-    A, A_err = A * d * d / tau, A_err * d * d / tau
-    Q = A / phi if phi > 0 else math.nan
-    rel = math.hypot(A_err / A, phi_err / phi) if A > 0 and phi > 0 else math.nan
-    return {
-        "dem_number_flux": J, "dem_number_flux_err": J_err,
-        "dem_area_flux": A, "dem_area_flux_err": A_err,
-        "dem_packing_fraction": phi, "dem_packing_fraction_err": phi_err,
-        "dem_flow_rate": Q, "dem_flow_rate_err": Q * rel if A > 0 else math.nan,
-        "dem_blocks": BLOCKS * len(diags),
-        # an arch across the orifice stops a 2-D flow: no exit in a run's last block
-        "dem_clogged": int(any(b[-1] == 0 for b in nb)),
-        "dem_number_flux_blocks": np.concatenate(nb) / tau,
-    }

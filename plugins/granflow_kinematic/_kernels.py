@@ -4,7 +4,7 @@ Small pure functions over arrays, compiled with ``@numba.njit(cache=True)``.
 This is the only module of the backend that imports numba at import time;
 ``solver`` and ``_pde`` import it lazily.  The model-agnostic kernels
 (Thomas solves, the step builder, derivative weights, the monotone Hermite
-output) live in the core's ``granflow._numerics.kernels`` and are
+output) live in the core's ``granflow.numerics.kernels`` and are
 re-exported here.
 
 Geometry conventions (see PHYSICS.md): the PDE is solved for the stream

@@ -169,8 +169,10 @@ _CACHE: dict = {}
 
 
 def _setup(g: Geometry, level: int, n0: int):
-    """Grid, mirrored grid, initial data and derivative weights (cached: they
-    depend only on the geometry and the level)."""
+    """Grid, mirrored grid, initial data and derivative weights (cached).
+
+    They depend only on the geometry and the level.
+    """
     key = (g, level, n0)
     got = _CACHE.get(key)
     if got is None:

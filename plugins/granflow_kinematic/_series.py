@@ -308,9 +308,11 @@ def free_wall_effect(z: float, L: float, Q: float, b: float, W: float, xc: float
 # ---------------------------------------------------------------- per height
 @dataclass
 class SeriesRow:
-    """How one height was evaluated: ``form`` in {"initial", "cosine",
-    "images", "free"}, ``terms`` (n terms or images per side), ``bound``
-    (relative error bound of v)."""
+    """How one height was evaluated.
+
+    ``form`` in {"initial", "cosine", "images", "free"}, ``terms`` (n terms
+    or images per side), ``bound`` (relative error bound of v).
+    """
 
     form: str
     terms: int

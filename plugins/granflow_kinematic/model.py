@@ -29,8 +29,7 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
-from granflow.numerics.grid import output_grid
-from granflow.numerics import to_json
+from granflow.numerics import output_grid, to_json
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -38,8 +37,6 @@ if TYPE_CHECKING:
 __all__ = ["KinematicModel", "output_grid"]
 
 _DEFAULT_B_IN_D = 1.3
-
-
 
 
 class KinematicModel(ModelBackend):
@@ -93,8 +90,10 @@ class KinematicModel(ModelBackend):
         args = self._args(scene, b, method, nx)
         sol = solve_kinematic(**args)
         walls = {
-            name: xr.Variable(("z",), values, attrs={"units": "m", "long_name": f"{side} wall position"})
-            for name, side, values in (("x_left", "left", sol.x_left), ("x_right", "right", sol.x_right))
+            name: xr.Variable(("z",), values,
+                              attrs={"units": "m", "long_name": f"{side} wall position"})
+            for name, side, values in (("x_left", "left", sol.x_left),
+                                       ("x_right", "right", sol.x_right))
         }
         ds = granflow.field_dataset(
             args["x"], args["z"], sol.v, sol.u, scene=scene, psi=sol.psi, **walls

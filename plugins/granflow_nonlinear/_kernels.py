@@ -18,9 +18,9 @@ advection term ``eta (Lz'/Lz) phi_eta`` is centred, blended with the upwind
 difference where the cell Peclet number exceeds 2 (stagnant zones of a
 degenerate closure, coarse levels) by the least fraction that keeps the
 matrix an M-matrix.  Newton needs no derivative of Phi and no floor at
-``Phi(0) = 0``: a node between two flat cells has an identity row.  A step that does not converge within ``maxit``
-updates is split into 2, 4, ..., ``max_split`` sub-steps; if that fails too
-the march stops with a status code (the caller raises
+``Phi(0) = 0``: a node between two flat cells has an identity row.  A step
+that does not converge within ``maxit`` updates is split into 2, 4, ...,
+``max_split`` sub-steps; if that fails too the march stops with a status code (the caller raises
 :class:`granflow.ConvergenceError`).
 
 The closure is evaluated cell by cell in :func:`faces` from a family code
@@ -30,7 +30,7 @@ on a sampling grid (rise_fall, plain callables), extended by constants
 beyond its ends.
 
 The shared model-agnostic kernels (Thomas solves, channel width) come from
-``granflow._numerics.kernels``.
+``granflow.numerics.kernels``.
 """
 from __future__ import annotations
 
@@ -153,7 +153,6 @@ def phi_eval(code: int, p: np.ndarray, xb: np.ndarray, cb: np.ndarray, gb: np.nd
 def _weights(eta):  # pragma: no cover
     """Rows: central first-derivative weights (3), 1/h per cell, 2/(h- + h+) per node."""
     n = eta.shape[0] - 1
-    m = n - 1
     W = np.zeros((5, n))
     for j in range(n):
         W[3, j] = 1.0 / (eta[j + 1] - eta[j])
@@ -467,10 +466,10 @@ def level_nl(zpos, zabs, level, r0, zs, kappa, n_be, eta, phi0, kind, bstar, vst
 
     ``zpos``: the heights above the start (m, sorted, distinct, > 0), ``zabs``
     the same heights above the orifice (the channel widths).  The step plan
-    (:func:`granflow._numerics.kernels.step_plan`, Rannacher sub-steps at the
+    (:func:`granflow.numerics.kernels.step_plan`, Rannacher sub-steps at the
     start and above a hopper's kink), :func:`march_nl`, the mirrored
     full-channel nodes of a symmetric scene, ``b = b* Phi(v/v*)`` at the nodes
-    and :func:`granflow._numerics.kernels.postprocess` into ``psi, v, u``.
+    and :func:`granflow.numerics.kernels.postprocess` into ``psi, v, u``.
 
     Returns ``(n_steps, status, stats, dip)``: ``status`` and ``stats`` as
     :func:`march_nl` (nothing is written unless ``status == 0``); ``dip`` the

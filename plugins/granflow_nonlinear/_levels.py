@@ -1,11 +1,12 @@
 """Accuracy control of the grid-in-x path of :func:`granflow_nonlinear.solver.solve_nonlinear`.
 
-:func:`_plan` runs levels 1, 2, 4, ... (:func:`granflow_nonlinear.solver._run`)
+:func:`_plan` runs levels 1, 2, 4, ... (:func:`granflow_nonlinear._march._run`)
 until a Richardson estimate between nested levels, with the observed order,
-is below ``_SAFE tol`` (see the solver's module docstring, "Accuracy
+is below ``safe tol`` (see the solver's module docstring, "Accuracy
 control"), or raises :class:`granflow_nonlinear.solver.NonlinearToleranceError`
 when the observed convergence predicts that ``max_nx`` cannot reach tol.  The
-constants are read from :mod:`granflow_nonlinear.solver` when it runs.
+factors ``safe`` and ``undershoot`` are read from the problem's
+:class:`~granflow_nonlinear._problem.SolverSettings`.
 """
 from __future__ import annotations
 
@@ -14,11 +15,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from granflow_nonlinear import solver as S
+from granflow_nonlinear._march import _run
+from granflow_nonlinear._problem import _N0, NonlinearToleranceError, _Level, _Problem
 
 if TYPE_CHECKING:
-    from granflow.core.closures import Closure
-    from granflow_nonlinear.solver import _Level, _Problem
+    from granflow import Closure
 
 
 def _rel_diff(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> float:
@@ -61,13 +62,17 @@ def _front_order(closure: Closure) -> float:
     return min(1.0, 1.0 / max(n, 1e-3))
 
 
-_LAYER_CELLS = 8  # cells across the thinnest diffusive layer before a varying Phi's estimate is trusted
+#: cells across the thinnest diffusive layer before a varying Phi's estimate is trusted
+_LAYER_CELLS = 8
 
 
 def _thinnest_layer(p: _Problem, z0: float) -> tuple[float, float]:
-    """``(width, z)``: the thinnest diffusive layer ``sqrt(4 b* min Phi (z - z0))``
-    (m) at the lowest requested height z above the start, ``min Phi`` over the
-    speeds the flow can reach (``0 <= s <= L/W``)."""
+    """``(width, z)``: the thinnest diffusive layer and its height.
+
+    The layer ``sqrt(4 b* min Phi (z - z0))`` (m) at the lowest requested
+    height z above the start, ``min Phi`` over the speeds the flow can reach
+    (``0 <= s <= L/W``).
+    """
     z = float(p.z[p.z > z0].min())
     smax = min(p.L / p.W, 1e3) if p.W > 0 else 1e3
     phi_min = float(np.min(p.closure(np.linspace(0.0, smax, 257))))
@@ -77,11 +82,12 @@ def _thinnest_layer(p: _Problem, z0: float) -> tuple[float, float]:
 def _plan(p: _Problem, g, spec):
     """Levels 1, 2, 4, ... until an estimate is <= tol/2; see the module docstring."""
     z0 = p.start[0] if p.start is not None else 0.0
+    safe = p.settings.safe
     rows = p.z > z0
     if not rows.any():
-        r = S._run(p, g, spec, 1)
+        r = _run(p, g, spec, 1)
         return r, r.psi, r.v, r.u, 0.0, False, 2.0, [1]
-    smax = max(1, p.max_nx // S._N0)
+    smax = max(1, p.max_nx // _N0)
     # degenerate closures (Phi(0) = 0): fronts limit the max-norm convergence
     pmax = _front_order(p.closure) if p.closure.degenerate else 2.0
     runs: list[_Level] = []
@@ -108,7 +114,7 @@ def _plan(p: _Problem, g, spec):
         return layer[1] / r.n_cells <= layer[0] / _LAYER_CELLS
     s = 1
     while True:
-        r = S._run(p, g, spec, s)
+        r = _run(p, g, spec, s)
         runs.append(r)
         levels.append(s)
         est, order = math.inf, 2.0
@@ -148,12 +154,12 @@ def _plan(p: _Problem, g, spec):
                 # which converges at order 3)
                 qo = 2.0
                 estR = dR[-1] / 3.0
-            if estR <= S._SAFE * p.tol and estR < est and mono and resolved(r):
+            if estR <= safe * p.tol and estR < est and mono and resolved(r):
                 Rp, Rv, Ru = R[-1]
                 # an undershoot of the extrapolated v below 0 far below tol (the
                 # stagnant corners, where v ~ 1e-12 .. 1e-8 max v) is set to 0,
                 # which only reduces the error
-                if _undershoot(Rv) <= S._UNDERSHOOT * p.tol:
+                if _undershoot(Rv) <= p.settings.undershoot * p.tol:
                     Rv = np.where(Rv < 0, 0.0, Rv)
                     return r, _monotone_rows(Rp, p.Q), Rv, Ru, estR, True, qo, levels
             # a non-constant smooth closure's raw estimate needs the asymptotic
@@ -162,22 +168,22 @@ def _plan(p: _Problem, g, spec):
             # constant closure is the linear model: as in the kinematic backend
             settled = (pmax < 2.0 or spec[0] == 0
                        or (len(orders) >= 2 and abs(orders[-1] - orders[-2]) <= 0.3))
-            if mono and len(runs) >= 3 and settled and est <= S._SAFE * p.tol and resolved(r):
+            if mono and len(runs) >= 3 and settled and est <= safe * p.tol and resolved(r):
                 return r, _monotone_rows(r.psi, p.Q), r.v, r.u, est, False, order, levels
         if len(runs) >= 3 and est > 0:
             # optimistic: the best order the method allows (coarse levels are
             # often pre-asymptotic, with a lower observed order); a smooth closure
             # is extrapolated, whose error converges at order 3
             pbest = 3.0 if pmax == 2.0 else pmax
-            need = s * (est / (S._SAFE * p.tol)) ** (1.0 / pbest)
+            need = s * (est / (safe * p.tol)) ** (1.0 / pbest)
             if need > 2 * smax:
-                raise S.NonlinearToleranceError(
+                raise NonlinearToleranceError(
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
                     f"the half channel: the estimated relative error of v is {est:.3g} with "
                     f"{r.n_cells} cells and {r.n_steps} steps (observed order {order:.2f}); "
-                    f"even at order {pbest:g} about {S._N0 * need:.3g} cells would be needed")
+                    f"even at order {pbest:g} about {_N0 * need:.3g} cells would be needed")
         if 2 * s > smax:
-            raise S.NonlinearToleranceError(
+            raise NonlinearToleranceError(
                 f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
                 f"half channel: the estimated relative error of v reached {est:.3g}")
         s *= 2

@@ -101,7 +101,6 @@ def assemble(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, lo, di, up, rhs, F, 
 def _step(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, epsX, maxit,
           lo, di, up, rhs, w1, w2, w3, w4, dl, F, A, y, stats):  # pragma: no cover
     """One theta-step by Newton; ``x1`` holds the guess.  0 ok, 1 failure."""
-    N = x0.shape[0]
     dprev = math.inf
     for it in range(maxit):
         if not assemble(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, lo, di, up, rhs, F, A,
@@ -210,7 +209,7 @@ def march_mass(wv, mass, X0, zsteps, be, out_at, n_out, bstar, vstar, c, en, eps
         nsub = 1
         while True:
             status = 0
-            for q in range(nsub):
+            for _q in range(nsub):
                 h = dz / nsub
                 if nsub == 1:
                     predict(x1, X, prev, prev2, h, dzprev, dzprev2, be[k])

@@ -12,7 +12,7 @@ n = 0.5 and 1, 1e-5 for n = 2, 3e-4 for n = 3 (the conditioning limit: a
 front known to ``e`` relative gives ``v`` to about ``e**(1/n)``).  From an
 orifice (top-hat start, fronts at the orifice edges) the mass path's steps
 are uniform in ``2 asinh(sqrt(z / z_s))`` (level-1 step
-:func:`granflow_nonlinear.solver._r0_orifice`;
+:func:`_r0_orifice`;
 :func:`granflow_nonlinear._mass.orifice_steps`): the fronts leave the edges
 like ``sqrt(z)``, and steps uniform in ``ln(1 + z/z_s)`` left a z-error of
 order 1.5; and for n = 0.5 and 1 the grading exponent is doubled
@@ -22,7 +22,7 @@ with s**0.5 at tol 1e-5: levels 1..32 and 7.6x the kinematic PDE path's time
 before, 1..16 and 2.8x with the steps alone, 1..8 and 1.6x with both.
 
 In a hopper a degenerate power closure is solved in the mass coordinate too
-(:func:`_try_mass_hopper`, flag ``solver._HOPPER_MASS``): at the orifice psi spans
+(:func:`_try_mass_hopper`, setting ``SolverSettings.hopper_mass``): at the orifice psi spans
 the whole bottom, so both ends of the psi range start on the walls; the
 walls hold them while ``v > 0`` there (the closure is not degenerate at a
 wall where the flow touches it, and the velocity is tangent to the wall),
@@ -32,10 +32,10 @@ negative; the release height is located within its step), and take them
 back when they reach it again (``_mass_walls_kernels.march_mass_walls``, TR-BDF2
 steps, L-stable: the held ends' almost massless cells rang under the
 midpoint rule).  Grading: :func:`granflow_nonlinear._mass.grading_exponent`
-alone (``_HOPPER_GRADING`` False; the doubled grading made the held end
+alone (``SolverSettings.hopper_grading`` False; the doubled grading made the held end
 cells narrower than the rounding of X from 1024 cells for s**0.5).  The
 estimate uses the observed order of the extrapolations clipped to [1, 3]
-and a safety factor 2 (``_mass._wall_bound_factor``).  Measured
+and a safety factor 2 (``_mass_plan._wall_bound_factor``).  Measured
 (``benchmarks/nonlinear.py --only hopper``) on the paper's hoppers (30, 45,
 60 degrees, heights 9.1d and 29.1d) against the mass coordinate at 4096
 cells from 8192 (beyond the cap; within 1e-7 of 2048 cells): s**0.5 and
@@ -53,35 +53,99 @@ raises its :class:`NonlinearToleranceError`, which then also says why the
 mass coordinate declined (``granflow_resolution`` records it as
 ``mass_coordinate_declined`` when the grid in x answers).
 
-The constants (``_N_BE``, ``_MAXIT``, ``_MASS_MAX_N``, ...) and the choice of
-grading and level-1 step (``_mass_grading``, ``_mass_n0``, ``_r0_orifice``)
-are read from :mod:`granflow_nonlinear.solver` when a path runs.
+The choice of grading and level-1 step are :func:`_mass_grading`,
+:func:`_mass_n0` and :func:`_r0_orifice` here; the Newton limits and the cap
+(``maxit``, ``max_split``, ``mass_max_n``) are read from the problem's
+:class:`~granflow_nonlinear._problem.SolverSettings`.
 """
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from granflow_nonlinear import solver as S
+from granflow_nonlinear._problem import (
+    _LOOSE_TOL,
+    _N0,
+    _N0_LOOSE,
+    _N_BE,
+    _R0_MASS,
+    _R0_ORIFICE,
+    _R0_ORIFICE_LOOSE,
+    NonlinearConvergenceError,
+    NonlinearSolution,
+    NonlinearToleranceError,
+    _Problem,
+)
 
-if TYPE_CHECKING:
-    from granflow_nonlinear.solver import NonlinearSolution, _Problem
+
+def _mass_grading(p: _Problem) -> float | None:
+    """Grading exponent of the mass-coordinate path, or None where it does not apply."""
+    from granflow_nonlinear._mass import grading_exponent
+
+    if not p.settings.mass_coordinate:
+        return None
+    d = p.closure.to_dict()
+    if d.get("family") != "power":
+        return None
+    if p.kind == "hopper":
+        if not p.settings.hopper_mass:
+            return None
+        n = float(d["params"]["n"])
+        k = grading_exponent(n)
+        if k is not None and p.settings.hopper_grading:
+            from granflow_nonlinear._mass import orifice_grading
+
+            k = orifice_grading(k, n)
+        return k
+    if p.kind != "silo":
+        return None
+    if p.start is None and p.W <= 0.0:
+        return None  # a point orifice has no finite start in the mass coordinate
+    n = float(d["params"]["n"])
+    k = grading_exponent(n)
+    if k is not None and p.start is None and p.settings.orifice_grading:
+        from granflow_nonlinear._mass import orifice_grading
+
+        k = orifice_grading(k, n)
+    return k
+
+
+def _mass_n0(tol: float) -> int:
+    """Level-1 cells (half of the stream-function range) of the mass-coordinate path.
+
+    ``_N0``, or ``_N0_LOOSE`` for ``tol >= _LOOSE_TOL``: the three levels its
+    error bound needs at least would otherwise all be far finer than tol asks
+    (as in the kinematic backend).
+    """
+    return _N0_LOOSE if tol >= _LOOSE_TOL else _N0
+
+
+def _r0_orifice(tol: float, n: float) -> float:
+    """Level-1 step (in ``2 asinh(sqrt(z/zs))``) of the mass path from an orifice.
+
+    ``_R0_ORIFICE_LOOSE`` for ``tol >= _LOOSE_TOL``, and for ``tol >= 1e-3``
+    where ``n <= 1`` (the fronts' conditioning does not amplify their z-error
+    in v); else ``_R0_ORIFICE`` (measurements at the constants).
+    """
+    if tol >= _LOOSE_TOL or (tol >= 1e-3 and n <= 1.0):
+        return _R0_ORIFICE_LOOSE
+    return _R0_ORIFICE
 
 
 def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
-    """The mass-coordinate path for ``Phi = c s**n`` in a silo (None: not applicable),
-    or in a hopper (:func:`_try_mass_hopper`; a str: why it declined).
+    """The mass-coordinate path for ``Phi = c s**n`` in a silo or a hopper.
 
-    Used while both fronts stay inside the walls at the highest requested
-    height (the march reports a front meeting a wall, and the grid in x
-    takes over); see :mod:`granflow_nonlinear._mass`.
+    None where it does not apply; in a hopper :func:`_try_mass_hopper` (a
+    str: why it declined).  In a silo, used while both fronts stay inside the
+    walls at the highest requested height (the march reports a front meeting
+    a wall, and the grid in x takes over); see :mod:`granflow_nonlinear._mass`.
     """
     from granflow.numerics.grid import default_params, make_steps
-    from granflow_nonlinear._mass import orifice_steps, plan_mass
+    from granflow_nonlinear._mass import orifice_steps
+    from granflow_nonlinear._mass_plan import plan_mass
 
-    k = S._mass_grading(p)
+    k = _mass_grading(p)
     if k is None:
         return None
     if p.kind == "hopper":
@@ -96,26 +160,26 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
 
     def steps(level: int):
         if p.start is None:  # orifice start: steps graded like sqrt(z) near it
-            return orifice_steps(zpos, level, S._r0_orifice(p.tol, float(d["n"])), zs, S._N_BE)
-        return make_steps(g, zpos, level, S._R0_MASS, zs, kappa, S._N_BE)
+            return orifice_steps(zpos, level, _r0_orifice(p.tol, float(d["n"])), zs, _N_BE)
+        return make_steps(g, zpos, level, _R0_MASS, zs, kappa, _N_BE)
 
-    max_n = min(S._MASS_MAX_N, 2 * p.max_nx)
+    max_n = min(p.settings.mass_max_n, 2 * p.max_nx)
     res = plan_mass(L=p.L, W=p.W, xc=p.xc, Q=p.Q, b_star=p.b_star, v_star=p.v_star,
                     c=float(d["scale"]), n=float(d["n"]), k=k, z0=z0,
                     psi0=None if p.start is None else p.start[1], x=p.x, tol=p.tol,
-                    steps=steps, n0=S._mass_n0(p.tol), max_n=max_n, maxit=S._MAXIT,
-                    max_split=S._MAX_SPLIT,
+                    steps=steps, n0=_mass_n0(p.tol), max_n=max_n, maxit=p.settings.maxit,
+                    max_split=p.settings.max_split,
                     closure=p.closure)
     if res is None:
         return None
     if res.get("converge_fail"):
         st = res["stats"]
-        raise S.NonlinearConvergenceError(
+        raise NonlinearConvergenceError(
             f"Newton iteration did not converge at z = {st[5] + z0:.6g} m even with the step "
-            f"split into {S._MAX_SPLIT} sub-steps of {st[6]:.3g} m (mass coordinate, "
+            f"split into {p.settings.max_split} sub-steps of {st[6]:.3g} m (mass coordinate, "
             f"{res['n_cells']} cells); closure {p.closure!r}")
     if res.get("failed"):
-        raise S.NonlinearToleranceError(
+        raise NonlinearToleranceError(
             f"tol = {p.tol:g} cannot be met within the mass-coordinate cap of {max_n} cells "
             f"(Phi = s**{d['n']:g}, fronts inside the walls): the estimated relative error of v "
             f"reached {res['reached']:.3g} (levels {res['levels']}); near a front "
@@ -142,7 +206,7 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
     reason = ("silo, degenerate power closure with the fronts inside the walls: "
               "X(psi, z) in the mass coordinate (fronts at fixed psi = +-Q/2), "
               "Newton-implicit midpoint rule with a Rannacher start, Richardson-extrapolated")
-    r0 = S._R0_MASS if p.start is not None else S._r0_orifice(p.tol, float(d["n"]))
+    r0 = _R0_MASS if p.start is not None else _r0_orifice(p.tol, float(d["n"]))
     return _solution(p, res, k, r0, psi, v, u, xl, xr, fronts, reason, t0)
 
 
@@ -161,7 +225,8 @@ def _try_mass_hopper(p: _Problem, g, t0: float, k: float) -> NonlinearSolution |
     grid in x then answers or raises.
     """
     from granflow.numerics.grid import default_params
-    from granflow_nonlinear._mass import hopper_steps, plan_mass
+    from granflow_nonlinear._mass import hopper_steps
+    from granflow_nonlinear._mass_plan import plan_mass
 
     d = p.closure.to_dict()["params"]
     n = float(d["n"])
@@ -178,16 +243,16 @@ def _try_mass_hopper(p: _Problem, g, t0: float, k: float) -> NonlinearSolution |
     if rows.any():
         zpos = p.z[rows]
         zs, _ = default_params(g)
-        r0 = S._r0_orifice(p.tol, n)
+        r0 = _r0_orifice(p.tol, n)
 
         def steps(level: int):
-            return hopper_steps(zpos, level, r0, zs, S._N_BE, g.zt)
+            return hopper_steps(zpos, level, r0, zs, _N_BE, g.zt)
 
-        max_n = min(S._MASS_MAX_N, 2 * p.max_nx)
+        max_n = min(p.settings.mass_max_n, 2 * p.max_nx)
         res = plan_mass(L=p.L, W=p.W, xc=0.0, Q=p.Q, b_star=p.b_star, v_star=p.v_star,
                         c=float(d["scale"]), n=n, k=k, z0=0.0, psi0=None, x=p.x, tol=p.tol,
-                        steps=steps, n0=S._mass_n0(p.tol), max_n=max_n, maxit=S._MAXIT,
-                        max_split=S._MAX_SPLIT, closure=p.closure,
+                        steps=steps, n0=_mass_n0(p.tol), max_n=max_n, maxit=p.settings.maxit,
+                        max_split=p.settings.max_split, closure=p.closure,
                         walls=(p.L, p.W, g.cot), zrows=zpos)
         if res.get("converge_fail") or res.get("failed"):
             # the grid in x answers (or raises its ToleranceError), told why
@@ -213,7 +278,7 @@ def _try_mass_hopper(p: _Problem, g, t0: float, k: float) -> NonlinearSolution |
     reason = ("hopper, degenerate power closure: X(psi, z) in the mass coordinate, the walls "
               "holding the ends of the psi range while v > 0 there (fronts free elsewhere), "
               "Newton-implicit midpoint rule with a Rannacher start, Richardson-extrapolated")
-    return _solution(p, res, k, S._r0_orifice(p.tol, n), psi, v, u, xl, xr, fronts, reason, t0,
+    return _solution(p, res, k, _r0_orifice(p.tol, n), psi, v, u, xl, xr, fronts, reason, t0,
                      zt=g.zt)
 
 
@@ -221,14 +286,14 @@ def _solution(p: _Problem, res: dict, k: float, r0: float, psi, v, u, xl, xr, fr
               reason: str, t0: float, zt: float | None = None) -> NonlinearSolution:
     """The solution of a mass-coordinate path with its ``resolution`` record.
 
-    ``res`` the result of :func:`granflow_nonlinear._mass.plan_mass`, ``k``
+    ``res`` the result of :func:`granflow_nonlinear._mass_plan.plan_mass`, ``k``
     the grading exponent, ``r0`` the level-1 step, ``fronts`` (rows, 2) the
     ends of the psi range (m); ``zt`` the hopper's kink (m), which also
     records the ends on their walls and their switches (None: a silo).
     """
     st = res["stats"]
     resd = {"n_cells": int(res["n_cells"]), "n_steps": int(res["n_steps"]),
-            "n_rannacher": S._N_BE, "coordinate": "mass", "grading_k": k,
+            "n_rannacher": _N_BE, "coordinate": "mass", "grading_k": k,
             "level": res["level"], "levels": res["levels"], "extrapolated": True,
             "front_term": float(res["front_term"]),
             "front_error_estimate": float(res["front_estimate"]),
@@ -241,10 +306,10 @@ def _solution(p: _Problem, res: dict, k: float, r0: float, psi, v, u, xl, xr, fr
     if zt is not None:
         resd["wall_switches"] = int(st[2])
     resd.update({"max_substeps": int(max(st[7], 1)), "closure": p.closure.to_dict(),
-                 "r0": r0, "n0": S._mass_n0(p.tol), "symmetric": False})
+                 "r0": r0, "n0": _mass_n0(p.tol), "symmetric": False})
     if zt is not None:
         resd["z_t"] = zt
     if p.start is not None:
         resd["start_z0"] = p.start[0]
-    return S.NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),
+    return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "pde", reason, float(res["est"]),
                                p.v_star, resd, time.perf_counter() - t0)

@@ -77,7 +77,7 @@ def _step_walls(wv, mass, x0, x1, dz, th, bstar, vstar, c, en, epsX, maxit, wl, 
     g0 = x1.copy()
     tried = np.zeros(2, dtype=np.int64)  # per end: 1 held tried, 2 free tried
     relf = np.zeros(2, dtype=np.int64)
-    for sw in range(5):
+    for _sw in range(5):
         for j in range(N):
             x1[j] = g0[j]
         # a pinned end's half of the guess is stretched onto its wall (about the middle
@@ -214,8 +214,9 @@ def _released_flux(pb, pin, foa):  # pragma: no cover - compiled
 def _full_step(wv, mass, X, x1, h, zb, be_step, bstar, vstar, c, en, epsX, maxit, L, W, cot,
                pin, hold, foa, xp, xg, x0e, lo, di, up, rhs, w1, w2, w3, w4, dl, F, A, y,
                stats):  # pragma: no cover - compiled
-    """One step of ``h`` (m) from ``X`` at height ``zb``: backward Euler (``be_step``) or
-    TR-BDF2, with the walls of :func:`_step_walls`; ``x1`` the guess in, the result out.
+    """One step of ``h`` (m) from ``X`` at height ``zb`` with the walls of :func:`_step_walls`.
+
+    Backward Euler (``be_step``) or TR-BDF2; ``x1`` the guess in, the result out.
 
     TR-BDF2 is L-stable: the held ends' cells carry almost no mass and are the
     stiffest modes; the midpoint rule let them ring, and with Phi(0) = 0 a cell

@@ -36,8 +36,8 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterSpec
-from granflow.numerics.grid import output_grid
-from granflow.numerics import to_json
+from granflow.closures import resolve
+from granflow.numerics import output_grid, to_json
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -45,8 +45,6 @@ if TYPE_CHECKING:
 __all__ = ["NonlinearModel", "output_grid"]
 
 _DEFAULT_B_IN_D = 1.3
-
-
 
 
 class NonlinearModel(ModelBackend):
@@ -80,8 +78,6 @@ class NonlinearModel(ModelBackend):
 
     def _args(self, scene: Scene, b_star: float | None, phi: Any,
               nx: int | None) -> dict[str, Any]:
-        from granflow.core.closures import resolve
-
         g = scene.geometry
         x, z = output_grid(scene, nx)
         return {

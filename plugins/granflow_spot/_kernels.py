@@ -8,7 +8,7 @@ to date as grains move (doubly linked
 lists: ``head[cell]``, ``nxt[i]``, ``prv[i]``, ``pcell[i]``). The grid array
 is ``[x0, z0, h, ncx, ncz]``; indices are clamped to the grid, so grains
 outside it stay findable (queries always test distances). The walls are the
-array of :class:`granflow.particles.Container`.
+array of :class:`granflow.numerics.particles.Container`.
 
 Spots are processed one at a time, from birth at the orifice until they
 leave the top of the packing (their transit is instantaneous on the frame
@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-# Indices of the wall array (granflow.particles.Container.array).
+# Indices of the wall array (granflow.numerics.particles.Container.array).
 _L2, _W2, _XC, _COT, _SIN, _COS, _HOP = 0, 1, 2, 3, 4, 5, 6
 # Indices of the statistics array.
 ST_MOVES, ST_RELAX, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST, ST_STALLS = 0, 1, 2, 3, 4, 5, 6

@@ -3,14 +3,22 @@
 Brute force over all grains, no cell list: slow, obviously correct, and the
 yardstick the numba kernels in :mod:`granflow_spot._kernels` are tested
 against. Same conventions as the kernels (walls from
-:class:`granflow.particles.Container`, hard walls at ``d/2``).
+:class:`granflow.numerics.packing.Container`, hard walls at ``d/2``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from granflow.numerics.particles import GEO_COS, GEO_COT, GEO_HOPPER, GEO_L2, GEO_SIN, GEO_W2, GEO_XC
+from granflow.numerics.packing import (
+    GEO_COS,
+    GEO_COT,
+    GEO_HOPPER,
+    GEO_L2,
+    GEO_SIN,
+    GEO_W2,
+    GEO_XC,
+)
 
 __all__ = ["clamp_inside_np", "relax_np", "spot_move_np"]
 

@@ -23,7 +23,7 @@ raises a ConvergenceError rather than running on. Walls are hard: no move
 takes a grain centre closer than its radius to a wall. A spot is deleted when
 its centre is ``r_s`` above the highest grain.
 
-The initial packing is random (:func:`granflow.particles.random_packing`:
+The initial packing is random (:func:`granflow.numerics.particles.random_packing`:
 grains deposited one by one, as a silo is filled; area fraction about 0.80,
 bond order ``|psi_6|`` about 0.55). A jittered triangular lattice, used
 before, stayed crystalline in the plug for seconds of flow, so short
@@ -34,7 +34,7 @@ Grains are polydisperse by default: ``polydispersity = p`` draws each diameter
 uniformly in ``d (1 +- p)``, default ``p = 0.2`` (``p = 0``: all of diameter
 ``d``). Monodisperse 2-D disks crystallise under relaxation (PHYSICS.md's DEM
 uses 0.9-1.1 d for the same reason). Re-inserted grains are deposited with
-each pair's own contact distance (:func:`granflow.particles.deposit` with
+each pair's own contact distance (:func:`granflow.numerics.particles.deposit` with
 ``radii``; depositing them as if all were of the largest size left gaps, so
 the free surface climbed and reached the lid of a 75 d silo). Every dataset
 holds each grain's ``diameter`` (m) along ``(run?, particle)``: judge an
@@ -58,15 +58,15 @@ Spots are simulated one after the other (their transit through the packing
 is instantaneous on the 8 ms frame scale). Independent runs can be simulated
 on ``workers`` threads; the result does not depend on ``workers``. Only the
 grains inside the scene's window are recorded, frame by frame, in fixed-size
-chunks (:class:`granflow.particles.FrameRecorder`), so memory grows with the
+chunks (:class:`granflow.numerics.particles.FrameRecorder`), so memory grows with the
 tracks returned, not with the container. Grains leaving through the
 orifice are re-inserted over the lowest column of the free surface by
-steepest-descent deposition (:func:`granflow.particles.deposit`), which keeps
+steepest-descent deposition (:func:`granflow.numerics.particles.deposit`), which keeps
 the surface level, so the flow is steady.
 
 Time: the scene's bulk flux ``Q`` means a grain flux
 ``J = Q phi / (pi d^2/4)`` (``phi`` the area fraction of the simulated
-packing, :func:`granflow.particles.particle_rate`; measured on the initial
+packing, :func:`granflow.numerics.particles.particle_rate`; measured on the initial
 packing for the warm-up, then again at the end of the warm-up below ``z_m``,
 since under relaxation the packing compacts from its initial 0.80 to about
 0.82 within about 1 s; both are reported,
@@ -103,6 +103,7 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow.numerics import particles as gp
+from granflow.numerics.packing import GEO_L2
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -277,7 +278,7 @@ class SpotModel(ModelBackend):
             ``diameter`` (m) of each grain on ``(run?, particle)`` (NaN for an
             identifier a run never had).
             Attributes: ``granflow_method``, ``granflow_error_estimate``
-            (:func:`granflow.particles.velocity_error_estimate`), ``granflow_seed``
+            (:func:`granflow.numerics.particles.velocity_error_estimate`), ``granflow_seed``
             and the resolved ``spot_*`` parameters and diagnostics.
         """
         params = self.check_params({
@@ -292,7 +293,8 @@ class SpotModel(ModelBackend):
 
         container = gp.Container.from_scene(scene)
         used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
-        progress = gp.Progress("spot", cfg["runs"] * (cfg["warmup"] + cfg["duration"]))
+        progress = gp.Progress("spot", cfg["runs"] * (cfg["warmup"] + cfg["duration"]),
+                               unit="s simulated")
         t0 = time.perf_counter()
         window = scene.window_or_container
         results = gp.run_parallel(
@@ -401,7 +403,7 @@ def _reinsert(
 
     A grain is dropped over the lowest column of the free surface (columns ``d``
     wide; ties broken at random; the drop point uniform in the column) and comes
-    to rest there by steepest descent (:func:`granflow.particles.deposit`). Filling
+    to rest there by steepest descent (:func:`granflow.numerics.particles.deposit`). Filling
     the lowest column first keeps the surface level: the flow drains the centre
     far faster than the sides, and grains dropped at random ``x`` would let a
     crater grow down into the window (in the paper's silo filled to 44 d it
@@ -414,7 +416,7 @@ def _reinsert(
     a :class:`granflow.ConvergenceError` is raised.
 
     With ``rad`` (polydisperse grains) the grain, of radius ``r0``, is deposited with
-    each pair's own contact distance (:func:`granflow.particles.deposit` with ``radii``);
+    each pair's own contact distance (:func:`granflow.numerics.particles.deposit` with ``radii``);
     without, every grain is a disk of diameter ``d``.
     """
     if rad is None:
@@ -462,7 +464,7 @@ def cell_lists(K, px: np.ndarray, pz: np.ndarray, alive: np.ndarray, geo: np.nda
     below the floor to 12 d above the fill height ``top`` (m).
     """
     h = _CELL_IN_D * d
-    L2 = geo[gp.GEO_L2]
+    L2 = geo[GEO_L2]
     ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
     ncz = int(math.ceil((top + 12 * d) / h)) + 1
     grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
@@ -484,7 +486,7 @@ def _simulate(
     d = scene.grain_diameter
     top = cfg["top"]
     poly = cfg["polydispersity"]
-    # a disordered start, deposited grain by grain (granflow.particles.random_packing):
+    # a disordered start, deposited grain by grain (granflow.numerics.particles.random_packing):
     # a jittered lattice keeps its order (|psi_6| ~ 1) in the plug for seconds of flow
     lid = scene.geometry.height - 0.5 * d * (1.0 + poly)  # the largest grain stays inside
     px, pz, rad = gp.random_packing(container, d, top, rng, polydispersity=poly, lid=lid)
@@ -500,7 +502,7 @@ def _simulate(
     # diameter of every trajectory id (a re-inserted grain keeps its size, gets a new id)
     diam_of_id = [2.0 * rad]
     # polydisperse grains are re-inserted with each pair's own contact distance
-    # (granflow.particles.deposit with radii)
+    # (granflow.numerics.particles.deposit with radii)
     sized = rad if poly > 0.0 else None
     geo = container.array
     grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, geo, d, top)

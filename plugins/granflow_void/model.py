@@ -14,7 +14,7 @@ moves down (and sideways) into the place a void leaves. Two variants
     other, exchanging with that grain. ``b = a / (4 sqrt 3)``.
 ``"offlattice"``
     Grains sit on the slots of a dense random packing
-    (:func:`granflow.particles.random_packing`, deposited grain by grain,
+    (:func:`granflow.numerics.particles.random_packing`, deposited grain by grain,
     area fraction about 0.80). A void
     aims ``dz_v`` up and ``dx ~ N(0, 2 b dz_v)`` sideways and moves into the
     place of the grain nearest its aim among those above it; that grain moves
@@ -29,7 +29,7 @@ grain number is conserved exactly and grains never overlap. Voids are
 processed one after the other (non-interacting, instantaneous on the frame
 scale). Each void drains exactly one grain, so the void rate is the grain
 flux ``J = Q phi / (pi d^2 / 4)``, ``phi`` the packing's measured area
-fraction (:func:`granflow.particles.particle_rate`): the bulk mean velocity
+fraction (:func:`granflow.numerics.particles.particle_rate`): the bulk mean velocity
 then integrates to ``Q``. The container is simulated up to ``5 d`` above the
 window top.
 """
@@ -46,6 +46,7 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow.numerics import particles as gp
+from granflow.numerics.packing import GEO_L2, GEO_W2, GEO_XC
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -181,7 +182,8 @@ class VoidModel(ModelBackend):
 
         container = gp.Container.from_scene(scene)
         used_seed, rngs = gp.spawn_generators(cfg["seed"], cfg["runs"])
-        progress = gp.Progress("void", cfg["runs"] * (cfg["warmup"] + cfg["duration"]))
+        progress = gp.Progress("void", cfg["runs"] * (cfg["warmup"] + cfg["duration"]),
+                               unit="s simulated")
         t0 = time.perf_counter()
         window = scene.window_or_container
         results = gp.run_parallel(
@@ -254,7 +256,7 @@ def _lattice(container: gp.Container, a: float, top: float, xc: float) -> dict[s
     up_left = index[j + 1, k - 1 - kmin]
     up_right = index[j + 1, k + 1 - kmin]
     bottom = np.flatnonzero(j == 0)
-    W2 = container.array[gp.GEO_W2]
+    W2 = container.array[GEO_W2]
     orifice = bottom[np.abs(x[bottom] - xc) < W2]
     if orifice.size == 0:
         orifice = bottom[np.argsort(np.abs(x[bottom] - xc))[:1]]
@@ -288,11 +290,11 @@ def _simulate(
     geo = container.array
     lattice = cfg["variant"] == "lattice"
     if lattice:
-        lat = _lattice(container, cfg["a"], top, float(geo[gp.GEO_XC]))
+        lat = _lattice(container, cfg["a"], top, float(geo[GEO_XC]))
         sx, sz = lat["x"], lat["z"]
     else:
         sx, sz, _ = gp.random_packing(container, d, top, rng)
-        grid, start, items = _static_cells(sx, sz, 1.0000001 * d, float(geo[gp.GEO_L2]), top)
+        grid, start, items = _static_cells(sx, sz, 1.0000001 * d, float(geo[GEO_L2]), top)
     n = sx.size
     occ = np.arange(n, dtype=np.int64)
     slot_of = np.arange(n, dtype=np.int64)

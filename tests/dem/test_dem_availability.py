@@ -77,12 +77,10 @@ def test_missing_mpi_library_is_reported(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 def test_planner_never_needs_lammps(no_lammps: None) -> None:
-    scene = _scene()
-    choice = granflow.planner.plan(scene) if hasattr(granflow, "planner") else None
-    if choice is None:
-        from granflow.plugin.planner import plan
+    from granflow.plugin.planner import plan
 
-        choice = plan(scene)
+    scene = _scene()
+    choice = plan(scene)
     assert choice.model != "dem"
 
 
@@ -91,7 +89,7 @@ def test_import_and_listing_do_not_import_lammps() -> None:
         "import sys, granflow\n"
         "models = granflow.models(); assert 'dem' in models\n"
         "models['dem'].unavailable_reason()\n"
-        "from granflow.planner import plan\n"
+        "from granflow.plugin.planner import plan\n"
         "assert 'lammps' not in sys.modules, 'lammps imported'\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -173,7 +171,8 @@ class TestDemConformance(ModelBackendConformance):
 def test_outside_check_knows_the_walls_and_the_orifice_edges(kind) -> None:
     import numpy as np
 
-    from granflow_dem.model import _reduced_container, count_outside
+    from granflow_dem._fill import _reduced_container
+    from granflow_dem._measure import count_outside
 
     geom = (granflow.Silo(16 * D, 6 * D, 26 * D) if kind == "silo"
             else granflow.Hopper(16 * D, 6 * D, 60.0, 26 * D))

@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("lammps")
 
 import granflow
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 
 D = 3e-3
 L, W, H = 16 * D, 6 * D, 26 * D
@@ -101,7 +101,7 @@ def test_reinsertion_creates_no_overlap(silo_tracks) -> None:
 
 
 def test_reinsert_places_grains_on_the_pile_without_overlap() -> None:
-    from granflow_dem.model import _reduced_container, initial_fill, reinsert
+    from granflow_dem._fill import _reduced_container, initial_fill, reinsert
 
     rng = np.random.default_rng(3)
     c = _reduced_container(_silo())
@@ -217,7 +217,8 @@ def _lmp() -> str | None:
 
 def test_input_script_holds_the_physics_and_the_protocol(tmp_path) -> None:
     from granflow_dem._external import input_files
-    from granflow_dem.model import DemModel, _reduced_container, initial_fill
+    from granflow_dem._fill import _reduced_container, initial_fill
+    from granflow_dem.model import DemModel
 
     backend = DemModel()
     scene = _silo()
@@ -241,7 +242,8 @@ def test_input_script_holds_the_physics_and_the_protocol(tmp_path) -> None:
 
 def test_hopper_script_has_funnel_wedges(tmp_path) -> None:
     from granflow_dem._external import input_files
-    from granflow_dem.model import DemModel, _reduced_container, initial_fill
+    from granflow_dem._fill import _reduced_container, initial_fill
+    from granflow_dem.model import DemModel
 
     backend = DemModel()
     scene = granflow.Scene(granflow.Hopper(16 * D, 6 * D, 45.0, 26 * D), D, 1e-3,

@@ -1,4 +1,4 @@
-"""``granflow run --dem``: the opt-in DEM section of the study and its report."""
+"""``granflow study --dem``: the opt-in DEM section of the study and its report."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pytest
 
 import granflow
 from granflow import cli
-from granflow.workflows.report import DEM_SECTION, SECTIONS
-from granflow.workflows.study import TINY, StudyResult, _dem_rows, run_dem
+from granflow.workflows.study import DEM_SECTION, SECTIONS, TINY, StudyResult, run_dem
+from granflow.workflows.study.dem import _dem_rows
 
 
 @pytest.fixture

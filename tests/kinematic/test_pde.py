@@ -135,7 +135,7 @@ def test_hopper_wall_tangency_and_flux():
     g = hopper(30)
     zq = np.array([0.0, 5 * d, g.zt, 29.1 * d])
     Lz = g.width(zq)
-    for i, z in enumerate(zq):
+    for i in range(zq.size):
         x = np.array([-Lz[i] / 2, 0.0, Lz[i] / 2])
         r = P.solve_level(g, zq, x, 16)
         assert r.psi[i, 0] == -Q / 2 and r.psi[i, -1] == Q / 2

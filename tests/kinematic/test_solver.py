@@ -19,7 +19,7 @@ from granflow_kinematic import solver
 from granflow_kinematic.solver import (
     KinematicError,
     KinematicSolution,
-    ToleranceError,
+    KinematicToleranceError,
     estimate_kinematic,
     solve_kinematic,
 )
@@ -81,7 +81,7 @@ def test_hopper_auto_is_pde_and_channel_is_plug():
 def test_forced_methods():
     s = solve_kinematic(L=L, W=0.016, Q=Q, b=b, z=ZP, x=XP, method="pde", tol=1e-3)
     assert s.method == "pde" and s.resolution["n_cells"] > 0 and s.resolution["n_steps"] > 0
-    with pytest.raises(ToleranceError):
+    with pytest.raises(KinematicToleranceError):
         solve_kinematic(L=L, W=0.016, Q=Q, b=b, z=ZP, x=XP, method="erf")
     with pytest.raises(KinematicError, match="method"):
         solve_kinematic(L=L, W=0.018, angle=30, Q=Q, b=b, z=ZP, x=XP, method="series")
@@ -174,7 +174,7 @@ def test_second_order_above_the_kink():
 
 
 def test_tolerance_error_when_cap_too_small():
-    with pytest.raises(ToleranceError, match="max_nx") as e:
+    with pytest.raises(KinematicToleranceError, match="max_nx") as e:
         solve_kinematic(L=L, W=0.016, Q=Q, b=b, z=ZP, x=XP, tol=1e-6, method="pde", max_nx=64)
     assert "reached" in str(e.value) or "estimated" in str(e.value)
 
@@ -246,7 +246,7 @@ def test_hard_silo_pde(name, kw, z):
 
 
 def test_hard_silo_pde_tiny_b_is_clear_error():
-    with pytest.raises(ToleranceError, match="tol"):
+    with pytest.raises(KinematicToleranceError, match="tol"):
         solve_kinematic(L=L, W=0.016, Q=Q, b=1e-3 * d, z=np.array([9.1 * d]), x=XP,
                         tol=1e-3, method="pde", max_nx=256)
 
@@ -279,7 +279,7 @@ def test_hard_hopper_tiny_b(angle):
     try:
         x = wall_x(kw, z)
         s = solve_kinematic(Q=Q, z=z, x=x, tol=1e-3, **kw)
-    except ToleranceError as e:
+    except KinematicToleranceError as e:
         assert "tol" in str(e)
         return
     check_invariants(s, 0.018, L)
@@ -378,9 +378,9 @@ def test_import_is_light():
     import granflow_kinematic.solver as mod
 
     plugins = os.path.dirname(os.path.dirname(os.path.abspath(mod.__file__)))
-    code = ("import sys; sys.path.insert(0, %r); import granflow_kinematic.solver, "
+    code = (f"import sys; sys.path.insert(0, {plugins!r}); import granflow_kinematic.solver, "
             "granflow_kinematic._pde, granflow_kinematic._series; "
-            "print('numba' in sys.modules, 'scipy' in sys.modules)" % plugins)
+            "print('numba' in sys.modules, 'scipy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split() == ["False", "False"]
@@ -415,7 +415,7 @@ if given is not None:
         try:
             x = wall_x(kw, z)
             s = solve_kinematic(Q=Q, z=z, x=x, tol=1e-2, **kw)
-        except ToleranceError as e:
+        except KinematicToleranceError as e:
             assert "tol" in str(e)
             return
         check_invariants(s, W, L_, tol=1e-2)

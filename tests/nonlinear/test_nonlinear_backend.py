@@ -71,8 +71,8 @@ def test_u_is_local_b_dv_dx_in_the_dataset() -> None:
 
 
 def test_channel_is_plug_flow() -> None:
-    scene = granflow.Scene(granflow.Hopper(width=0.2, orifice=0.018, angle=90.0, height=0.9), grain_diameter=3e-3,
-                           flow_rate=1e-4, heights=(0.03,))
+    scene = granflow.Scene(granflow.Hopper(width=0.2, orifice=0.018, angle=90.0, height=0.9),
+                           grain_diameter=3e-3, flow_rate=1e-4, heights=(0.03,))
     ds = granflow.solve(scene, model="nonlinear", phi="quadratic")
     v = ds.v.values
     assert np.allclose(v[np.isfinite(v)], 1e-4 / 0.018)

@@ -10,6 +10,7 @@ cannot be met (s**3: the fronts' conditioning).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -19,8 +20,10 @@ import granflow
 from granflow import closures as C
 from granflow.numerics.grid import default_params
 from granflow_nonlinear import _mass as M
-from granflow_nonlinear import solver as S
-from granflow_nonlinear.solver import NonlinearToleranceError, solve_nonlinear
+from granflow_nonlinear import _problem as P
+from granflow_nonlinear._march import _run
+from granflow_nonlinear._mass_solve import _mass_grading, _r0_orifice
+from granflow_nonlinear.solver import DEFAULT_SETTINGS, NonlinearToleranceError, solve_nonlinear
 
 d = 3e-3
 L = 0.2
@@ -47,14 +50,14 @@ def _mass_ref(Lw, Wo, angle, n, z, x, level=64):
     5e-8 .. 4.6e-7 on the narrow hopper (s**0.5 .. s**2), at least 5x below the
     errors the tests below compare with it.
     """
-    p = S._check(Lw, Wo, 0.0, angle, Q, b, C.power(n), z, x, 1e-6, 16384, None)
-    g = S._geometry(p, S._b_eff(p))
-    k = S._mass_grading(p)
+    p = P._check(Lw, Wo, 0.0, angle, Q, b, C.power(n), z, x, 1e-6, 16384, None)
+    g = P._geometry(p, P._b_eff(p))
+    k = _mass_grading(p)
     zs, _ = default_params(g)
-    r0 = S._r0_orifice(1e-6, n)
+    r0 = _r0_orifice(1e-6, n)
     Xs = []
     for s in (level // 2, level):
-        zst, be, oa = M.hopper_steps(z, s, r0, zs, S._N_BE, g.zt)
+        zst, be, oa = M.hopper_steps(z, s, r0, zs, P._N_BE, g.zt)
         lev, status, _ = M.mass_level(s, 16, k, L=Lw, W=Wo, xc=0.0, Q=Q, b_star=b,
                                       v_star=Q / Lw, c=1.0, n=n, z0=0.0, psi0=None,
                                       zsteps=zst, be=be, out_at=oa, n_out=oa.max() + 1,
@@ -132,11 +135,11 @@ def test_mass_coordinate_agrees_with_the_grid_in_x() -> None:
     (measured: order 2 at the output abscissae here, change 1.2e-6)."""
     kw = dict(L=L, W=W, angle=45.0, Q=Q, b_star=b, phi=C.power(1.0), z=ZP, x=XP)
     s = solve_nonlinear(tol=1e-4, **kw)
-    p = S._check(L, W, 0.0, 45.0, Q, b, C.power(1.0), ZP, XP, 1e-4, 16384, None)
-    g = S._geometry(p, S._b_eff(p))
-    spec = S._kernel_spec(p.closure, S._s_top(p))
-    g128 = S._run(p, g, spec, 128).v
-    g256 = S._run(p, g, spec, 256).v
+    p = P._check(L, W, 0.0, 45.0, Q, b, C.power(1.0), ZP, XP, 1e-4, 16384, None)
+    g = P._geometry(p, P._b_eff(p))
+    spec = P._kernel_spec(p.closure, P._s_top(p))
+    g128 = _run(p, g, spec, 128).v
+    g256 = _run(p, g, spec, 256).v
     assert rel_rows(s.v, g256) <= s.error_estimate + rel_rows(g256, g128)
 
 
@@ -178,10 +181,10 @@ def test_cubic_closure_in_a_hopper_is_a_clear_tolerance_error() -> None:
     assert issubclass(NonlinearToleranceError, granflow.ToleranceError)
 
 
-def test_hopper_mass_path_can_be_disabled(monkeypatch) -> None:
+def test_hopper_mass_path_can_be_disabled() -> None:
     """Without it the grid in x answers as before (a loose tol for s**0.5)."""
-    monkeypatch.setattr(S, "_HOPPER_MASS", False)
+    settings = dataclasses.replace(DEFAULT_SETTINGS, hopper_mass=False)
     s = solve_nonlinear(L=L, W=W, angle=45.0, Q=Q, b_star=b, phi=C.power(0.5), z=ZP, x=XP,
-                        tol=1e-2)
+                        tol=1e-2, settings=settings)
     assert s.resolution.get("coordinate") is None
     invariants(s)

@@ -4,6 +4,7 @@ cases of PHYSICS.md, convergence failures and closure errors.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -13,13 +14,16 @@ from scipy.optimize import brentq
 import granflow
 from granflow import closures as C
 from granflow_kinematic.solver import solve_kinematic
-from granflow_nonlinear import solver as S
 from granflow_nonlinear._exact import barenblatt, barenblatt_front
 from granflow_nonlinear.solver import (
+    DEFAULT_SETTINGS,
     NonlinearConvergenceError,
     NonlinearToleranceError,
     solve_nonlinear,
 )
+
+#: the grid in x only (the mass coordinate off)
+GRID_IN_X = dataclasses.replace(DEFAULT_SETTINGS, mass_coordinate=False)
 
 d = 3e-3
 L = 0.2
@@ -103,7 +107,7 @@ def test_barenblatt_satisfies_the_pde(n) -> None:
 
 
 # tolerances the backend accepts for the Barenblatt case (walls far; mass coordinate,
-# cap _MASS_MAX_N cells): every one must be met, with an estimate within 10x
+# cap settings.mass_max_n cells): every one must be met, with an estimate within 10x
 BB_TOLS = {0.5: (1e-2, 1e-4, 1e-6), 1.0: (1e-2, 1e-4, 1e-6), 2.0: (1e-1, 1e-3, 1e-4, 1e-5),
            3.0: (1e-1, 1e-2, 1e-3, 3e-4)}
 BB_SLOW = {(0.5, 1e-6), (1.0, 1e-6), (2.0, 1e-5), (3.0, 3e-4)}
@@ -118,12 +122,13 @@ def _near_fronts(x, fronts):
     return np.unique(np.concatenate([x, *extra]))
 
 
-def _bb_solve(n, tol, nx=801):
+def _bb_solve(n, tol, nx=801, settings=DEFAULT_SETTINGS):
     vs = Q / LB
     z0, Z, xf = _bb_heights(n)
     X = _near_fronts(np.linspace(-LB / 2, LB / 2, nx), [xf(z) for z in Z])
     s = solve_nonlinear(L=LB, W=0.0, Q=Q, b_star=b, phi=C.power(n), z=Z, x=X, tol=tol,
-                        start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, n)[0]))
+                        start=(z0, lambda x: barenblatt(x, z0, Q, b, vs, n)[0]),
+                        settings=settings)
     ref = np.array([barenblatt(X, z, Q, b, vs, n)[1] for z in Z])
     return s, ref, X, Z, xf
 
@@ -162,30 +167,28 @@ def test_barenblatt_tight_tol_is_a_clear_error(n, tol) -> None:
         _bb_solve(n, tol, nx=201)
 
 
-def test_barenblatt_grid_in_x_estimate_is_not_optimistic(monkeypatch) -> None:
+def test_barenblatt_grid_in_x_estimate_is_not_optimistic() -> None:
     """Without the mass coordinate (grid in x, max-norm order min(1, 1/n) at the
     fronts) the estimate uses that order: it does not fall below the true error, and
     n = 3 (order 1/3) says at once that it cannot reach 0.1 within the cap."""
-    monkeypatch.setattr(S, "_mass_grading", lambda p: None)
-    s, ref, *_ = _bb_solve(2.0, 1e-1)
+    s, ref, *_ = _bb_solve(2.0, 1e-1, settings=GRID_IN_X)
     assert s.resolution.get("coordinate") is None
     assert s.resolution["observed_order"] == pytest.approx(0.5)
     err = rel_rows(s.v, ref)
     assert err <= 1e-1 and err <= s.error_estimate <= 10 * err
     with pytest.raises(NonlinearToleranceError, match="order 0.33"):
-        _bb_solve(3.0, 1e-1)
+        _bb_solve(3.0, 1e-1, settings=GRID_IN_X)
 
 
 @pytest.mark.parametrize("n", [0.5, 1.0])
-def test_mass_coordinate_agrees_with_the_grid_in_x(n, monkeypatch) -> None:
+def test_mass_coordinate_agrees_with_the_grid_in_x(n) -> None:
     """The paper's silo, orifice start, fronts inside the walls: the two methods of the
     backend (mass coordinate, grid in x) agree within their tolerances."""
     kw = dict(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(n), z=ZP, x=XP, tol=1e-3)
     m = solve_nonlinear(**kw)
     assert m.resolution["coordinate"] == "mass"
     invariants(m)
-    monkeypatch.setattr(S, "_mass_grading", lambda p: None)
-    g = solve_nonlinear(**kw)
+    g = solve_nonlinear(**kw, settings=GRID_IN_X)
     assert g.resolution.get("coordinate") is None
     assert rel_rows(m.v, g.v) <= 2e-3
 
@@ -291,7 +294,8 @@ def test_rescaling_q_scales_v() -> None:
     a = solve_nonlinear(Q=Q, **kw)
     c = solve_nonlinear(Q=37.0 * Q, **kw)
     assert np.allclose(c.v / (37.0 * Q), a.v / Q, rtol=1e-9, atol=1e-12 * np.max(a.v / Q))
-    assert np.allclose(c.u / (37.0 * Q), a.u / Q, rtol=1e-8, atol=1e-9 * np.nanmax(np.abs(a.u / Q)))
+    assert np.allclose(c.u / (37.0 * Q), a.u / Q, rtol=1e-8,
+                       atol=1e-9 * np.nanmax(np.abs(a.u / Q)))
     assert c.v_star == pytest.approx(37.0 * Q / L)
 
 
@@ -354,11 +358,11 @@ def _hard(case, phi, tol) -> None:
 
 
 # ------------------------------------------------------------------ failures
-def test_non_convergence_is_a_clear_error(monkeypatch) -> None:
-    monkeypatch.setattr(S, "_MAXIT", 1)
-    monkeypatch.setattr(S, "_MAX_SPLIT", 2)
+def test_non_convergence_is_a_clear_error() -> None:
+    settings = dataclasses.replace(DEFAULT_SETTINGS, maxit=1, max_split=2)
     with pytest.raises(NonlinearConvergenceError, match=r"did not converge at z = "):
-        solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(2.0), z=ZP, x=XP)
+        solve_nonlinear(L=L, W=0.016, Q=Q, b_star=b, phi=C.power(2.0), z=ZP, x=XP,
+                        settings=settings)
     assert issubclass(NonlinearConvergenceError, granflow.ConvergenceError)
 
 

@@ -1,4 +1,4 @@
-"""Shared particle helpers (granflow.particles) and the plugins' wiring."""
+"""Shared particle helpers (granflow.numerics.particles) and the plugins' wiring."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import granflow
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 
 D = 3e-3
 
@@ -26,7 +26,7 @@ def _scenes() -> list[granflow.Scene]:
 
 def test_importing_granflow_and_the_plugins_does_not_import_numba() -> None:
     code = (
-        "import sys, granflow, granflow.particles, granflow_void, granflow_spot\n"
+        "import sys, granflow, granflow.numerics.particles, granflow_void, granflow_spot\n"
         "granflow.models()\n"
         "import granflow_void.model, granflow_spot.model\n"
         "assert 'numba' not in sys.modules, 'numba imported'\n"

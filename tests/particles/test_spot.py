@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from scipy.special import erf
 
 import granflow
-from granflow import particles as gp
+from granflow.numerics import particles as gp
 
 D = 3e-3
 Q = 3e-3
@@ -217,7 +217,7 @@ def test_a_jammed_packing_says_so_and_one_sweep_per_relaxation_runs() -> None:
 
 
 def test_the_initial_packing_is_disordered() -> None:
-    # granflow.particles.random_packing: |psi_6| about 0.55 (a jittered lattice: 1)
+    # granflow.numerics.particles.random_packing: |psi_6| about 0.55 (a jittered lattice: 1)
     scene = _silo(20 * D, 40 * D)
     ds = granflow.solve(scene, model="spot", duration=0.01, warmup=0.0, seed=2)
     first = np.isfinite(ds["x"].values[:, 0])  # grains present at the first frame

@@ -48,7 +48,8 @@ def kinematic_cases(draw: st.DrawFn, max_height_d: float = 300.0) -> tuple[granf
     W = min(L, draw(_log(1.0, L)))
     top = draw(_log(1.0, max_height_d))
     n = draw(st.integers(1, 3))
-    heights = sorted({round(top * f, 9) for f in draw(st.lists(_f(0.0, 1.0), min_size=n, max_size=n))}
+    heights = sorted({round(top * f, 9)
+                      for f in draw(st.lists(_f(0.0, 1.0), min_size=n, max_size=n))}
                      | {top})
     H = top + 1.0
     if draw(st.booleans()):
@@ -188,7 +189,8 @@ def test_nonlinear_invariants_or_clear_error(case: tuple[granflow.Scene, float],
 @pytest.mark.slow
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kinematic_cases(), st.sampled_from(["constant", "linear", "quadratic", "rise_fall"]))
-def test_nonlinear_invariants_or_clear_error_many(case: tuple[granflow.Scene, float], phi: str) -> None:
+def test_nonlinear_invariants_or_clear_error_many(case: tuple[granflow.Scene, float],
+                                                  phi: str) -> None:
     _nonlinear()
     scene, b = case
     ds = _solve_or_clear_error(scene, "nonlinear", b_star=b, phi=phi)

@@ -7,6 +7,11 @@ through the ``granflow`` entry-point group of its distribution::
     toy = "granflow_toy"
 
 The hook imports the model lazily, so discovering plugins stays cheap.
+
+Like granflow's own backends, a plugin imports only :mod:`granflow` (its
+root names: ``granflow.ModelBackend``, ``granflow.ModelRegistry``, ...), its
+public namespaces (``granflow.scenes``, ``granflow.closures``, ...), the
+backend toolkit :mod:`granflow.numerics` and :mod:`granflow.testing`.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from typing import TYPE_CHECKING
 import granflow
 
 if TYPE_CHECKING:
-    from granflow.plugin.registry import ModelRegistry
+    from granflow import ModelRegistry
 
 __all__ = ["granflow_register_models"]
 __version__ = "0.1.0"

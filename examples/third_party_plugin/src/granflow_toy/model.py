@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 import granflow
+from granflow.numerics import to_json
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -194,8 +195,10 @@ class ToyModel(granflow.ModelBackend):
         -------
         xarray.Dataset
             A field with ``v``, ``u`` and ``psi``; ``granflow_method =
-            "similarity"`` and ``granflow_error_estimate`` the largest
-            relative error bound over the heights (:func:`error_bound`).
+            "similarity"``, ``granflow_error_estimate`` the largest
+            relative error bound over the heights (:func:`error_bound`) and
+            ``granflow_resolution`` the grid, as JSON (written with
+            :func:`granflow.numerics.to_json`, the toolkit's provenance helper).
         """
         self._check_scene(scene)
         bb = self.resolve_b(scene, b)
@@ -206,6 +209,7 @@ class ToyModel(granflow.ModelBackend):
         error = float(np.max(error_bound(z, bb, g.width, g.orifice, g.orifice_center)))
         ds.attrs["granflow_method"] = "similarity"
         ds.attrs["granflow_error_estimate"] = error
+        ds.attrs["granflow_resolution"] = to_json({"nx": x.size, "nz": z.size})
         return ds
 
     def estimate(self, scene: granflow.Scene, /, *, b: float | None = None) -> granflow.Estimate:

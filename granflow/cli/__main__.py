@@ -1,0 +1,6 @@
+"""``python -m granflow.cli``: the command line (:func:`granflow.cli.main`)."""
+
+from granflow.cli import main
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""The study's figures (PNG, headless: matplotlib's ``Figure`` without pyplot).
+
+* ``figures/profiles_<geometry>.png`` -- the counterparts of the paper's
+  figures 2-5: the run-averaged ``v`` field and ``v(x)`` at ``z1``, ``z2``
+  with the Kinematic Model fitted at each height and the ``z2`` curve
+  predicted from the ``z1`` fit;
+* ``figures/flow_rate.png`` -- figure 6: flow rate against ``W/d - 1`` with
+  the Beverloo fit, and against the hopper angle;
+* ``figures/local_b.png`` -- figure 8: local ``b`` against ``v/v*``;
+* ``figures/variance.png`` -- figure 9: ``<x^2>_v(z)`` with the
+  near-orifice slope;
+* ``figures/msd.png`` -- figure 7: mean squared random displacement
+  against distance fallen, spots beside voids;
+* ``figures/dem.png`` (with ``granflow study --dem``) -- the DEM's kinematic
+  ``b(z)``, its flow rate against ``W`` with the Beverloo fit, and against the
+  hopper angle.
+
+Lengths are in grain diameters ``d`` in every plot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from granflow.workflows.study.config import StudyResult
+
+__all__: list[str] = []
+
+_LABELS = {"silo_W16": "silo, W = 16 mm", "hopper30": "hopper 30 deg, W = 18 mm",
+           "hopper45": "hopper 45 deg, W = 18 mm", "hopper60": "hopper 60 deg, W = 18 mm",
+           "void_silo_W16": "void model, silo W = 16 mm"}
+
+
+def _figure(width: float, height: float, ncols: int = 1) -> tuple[Any, Any]:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    axes = fig.subplots(1, ncols)
+    return fig, axes
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _fig_profiles(res: StudyResult, key: str, path: Path) -> Path:
+    from granflow.viz import fields as plots
+
+    g = res.geometries[key]
+    fig, (a, b) = _figure(12.0, 5.0, 2)
+    plots.plot_field(g["ens"], ax=a)
+    d = float(g["ens"].attrs["scene_grain_diameter"])
+    for z in g["profiles"]["z"].values:
+        a.axhline(z / d, color="0.6", ls=":", lw=1)
+    a.set_ylim(0, 60)
+    a.set_title(f"v, {_LABELS.get(key, key)} (run mean)")
+    plots.plot_profiles(g["profiles"], fit=g["fit"], predict=True, ax=b)
+    b.set_title("v(x) at z1, z2: data, kinematic fits, z2 predicted from z1")
+    return _save(fig, path)
+
+
+def _fig_flow(res: StudyResult, path: Path) -> Path:
+    from granflow.core.presets import CHOI2005
+
+    d = CHOI2005["grain_diameter"]
+    W = res.results["flow_rate_vs_width"]
+    A = res.results["flow_rate_vs_angle"]
+    fig, (a, b) = _figure(11.0, 4.5, 2)
+    w = W["W"].values / d
+    a.loglog(w - 1.0, W["Q"].values, "o", label="measured (v* L)")
+    a.loglog(w - 1.0, W["Q_input"].values, "x", color="0.4", label="imposed (input)")
+    ww = np.linspace(w.min() * 0.95, w.max() * 1.05, 50)
+    for name, style in (("beverloo_fit_k_free", "-"), ("beverloo_fit_k1", "--")):
+        if name not in res.results:
+            continue
+        f = res.results[name]
+        C, k, n = (float(f[v]) for v in ("C", "k", "n"))
+        a.loglog(ww - 1.0, C * np.clip(ww - k, 1e-9, None) ** n, style,
+                 label=f"fit k = {k:.2f}, n = {n:.2f}")
+    a.set_xlabel("W/d - 1")
+    a.set_ylabel("Q [m$^2$ s$^{-1}$]")
+    a.legend(fontsize="small")
+    q0 = float(A["Q"].values[0])
+    b.plot(A["angle"].values, A["Q"].values / q0, "o-", label="measured / silo (Beverloo fit)")
+    b.plot(A["angle"].values, A["Q_input"].values / float(A["Q_input"].values[0]), "x--",
+           color="0.4", label="imposed (input)")
+    b.set_xlabel("hopper angle [deg]")
+    b.set_ylabel("Q / Q(flat silo, W = 18 mm)")
+    b.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def _fig_local_b(res: StudyResult, path: Path) -> Path:
+    from granflow.analysis import metrics
+
+    fig, ax = _figure(7.0, 4.5)
+    for i, (key, g) in enumerate(res.geometries.items()):
+        if key.startswith("void"):
+            continue
+        ens = g["ens"]
+        d = float(ens.attrs["scene_grain_diameter"])
+        vstar = float(ens.attrs["scene_flow_rate"]) / float(ens.attrs["scene_width"])
+        b = metrics.local_b(ens).values.ravel()
+        s = (ens["v"] / vstar).values.ravel()
+        ok = np.isfinite(b) & np.isfinite(s)
+        ax.plot(s[ok], b[ok] / d, ".", ms=2, alpha=0.3, color=f"C{i}")
+        tab = g["local_b"]
+        if tab is not None:
+            ax.errorbar(tab["s"].values, tab["b_local"].values / d,
+                        yerr=tab["phi_stderr"].values * tab.attrs["b_star"] / d,
+                        fmt="s-", ms=4, color=f"C{i}", label=_LABELS.get(key, key))
+    ax.axhline(1.3, color="k", ls=":", lw=1, label="spot b = 1.3d (input)")
+    ax.set_ylim(-2, 8)
+    ax.set_xlabel("v / v*")
+    ax.set_ylabel("local b = u / (dv/dx) [d]")
+    ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def _fig_variance(res: StudyResult, path: Path) -> Path:
+    from granflow.analysis import metrics
+
+    fig, ax = _figure(7.0, 4.5)
+    for i, (key, g) in enumerate(res.geometries.items()):
+        if key.startswith("void"):
+            continue
+        ens = g["ens"]
+        d = float(ens.attrs["scene_grain_diameter"])
+        x2 = metrics.variance(ens)
+        ax.plot(ens["z"].values / d, x2.values / d**2, "o", ms=2, color=f"C{i}",
+                label=f"{_LABELS.get(key, key)}: b = {g['b_var'] / d:.2f}d")
+        fitres = res.results[f"{key}_b_from_variance"]
+        zz = np.linspace(0.0, float(fitres.attrs["z_max"]), 20)
+        ax.plot(zz / d, (float(fitres["intercept"]) + 2 * float(fitres["b"]) * zz) / d**2,
+                "-", color=f"C{i}", lw=1)
+    ax.set_xlim(0, 80)
+    ax.set_xlabel("z [d]")
+    ax.set_ylabel("<x$^2$>$_v$ [d$^2$]")
+    ax.legend(fontsize="small", title="slope 2b for z <= 30d")
+    return _save(fig, path)
+
+
+def _fig_msd(res: StudyResult, path: Path) -> Path:
+    from granflow.viz import tracks as plots_tracks
+
+    keys = [k for k in ("silo_W16", "void_silo_W16") if "diffusion" in res.geometries.get(k, {})]
+    fig, axes = _figure(11.0, 4.5, 2)
+    for ax, key in zip(np.atleast_1d(axes), ("silo_W16", "void_silo_W16"), strict=True):
+        if key in keys:
+            plots_tracks.plot_msd(res.geometries[key]["diffusion"], ax=ax)
+            ax.set_title(f"{'spot' if key == 'silo_W16' else 'void'} model, plug region")
+        else:
+            ax.text(0.5, 0.5, "not measured", ha="center", transform=ax.transAxes)
+    return _save(fig, path)
+
+
+def _fig_dem(res: StudyResult, path: Path) -> Path:
+    from granflow.core.presets import CHOI2005
+
+    d = CHOI2005["grain_diameter"]
+    g = res.dem
+    fig, (a, b, c) = _figure(13.0, 4.2, 3)
+    a.errorbar(g["rows"] / d, g["b"] / d, g["b_err"] / d, fmt="o")
+    if "b_const" in g:
+        a.axhline(g["b_const"] / d, color="0.5", ls="--", label="one b for all rows")
+        a.legend(fontsize="small")
+    a.set_xlabel("z / d")
+    a.set_ylabel("fitted kinematic b / d")
+    a.set_title("DEM silo (L = 30d, W = 6d)")
+    ok = g["flowing"]
+    w = g["W"] / d
+    b.errorbar(w[ok], g["Q_W"][ok], g["Q_W_err"][ok], fmt="o", label="DEM")
+    bev = g["beverloo"]
+    if bev is not None:
+        ww = np.linspace(w.min(), w.max(), 50)
+        C, k, n = (float(bev[v]) for v in ("C", "k", "n"))
+        b.plot(ww, C * np.clip(ww - k, 1e-9, None) ** n, "-", label=f"k = {k:.2f}, n = {n:.2f}")
+    b.set_xlabel("W / d")
+    b.set_ylabel("Q [m$^2$ s$^{-1}$]")
+    b.legend(fontsize="small")
+    b.set_title("flow rate against orifice")
+    c.errorbar(g["angles"], g["Q_angle"] / g["Q_angle"][0],
+               g["Q_angle_err"] / g["Q_angle"][0], fmt="o-")
+    c.set_xlabel("hopper angle [deg] (0: flat silo)")
+    c.set_ylabel("Q / Q(flat silo), W = 6d")
+    c.set_title("flow rate against angle")
+    return _save(fig, path)
+
+
+def _figures(res: StudyResult) -> dict[str, Path]:
+    figdir = res.outdir / "figures"
+    out: dict[str, Path] = {}
+    for key in res.geometries:
+        if key.startswith("void"):
+            continue
+        out[f"profiles_{key}"] = _fig_profiles(res, key, figdir / f"profiles_{key}.png")
+    out["flow_rate"] = _fig_flow(res, figdir / "flow_rate.png")
+    out["local_b"] = _fig_local_b(res, figdir / "local_b.png")
+    out["variance"] = _fig_variance(res, figdir / "variance.png")
+    out["msd"] = _fig_msd(res, figdir / "msd.png")
+    if res.dem and "skipped" not in res.dem:
+        out["dem"] = _fig_dem(res, figdir / "dem.png")
+    return out
+

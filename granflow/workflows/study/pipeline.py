@@ -1,0 +1,152 @@
+"""The study from start to end: :func:`run_study`.
+
+The stages, each timed in :attr:`StudyResult.timings` and announced by a line
+on stderr: the simulations (:mod:`~granflow.workflows.study.running`), the
+fits of each geometry, the flow rate against ``W`` and angle, diffusion and
+Peclet numbers (:mod:`~granflow.workflows.study.analysis`), the optional DEM
+section (:mod:`~granflow.workflows.study.dem`), then the summary table, the
+archives and the report (:mod:`~granflow.workflows.study.summary`,
+:mod:`~granflow.workflows.study.archive`, :mod:`~granflow.workflows.study.report`).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from granflow.exceptions import ModelNotFoundError
+from granflow.workflows.study.analysis import _fit_geometries, _flow_rate_series, _peclet_numbers
+from granflow.workflows.study.archive import _write_archives
+from granflow.workflows.study.config import FULL, QUICK, StudyConfig, StudyResult
+from granflow.workflows.study.dem import _dem_rows, run_dem
+from granflow.workflows.study.report import write_report
+from granflow.workflows.study.running import _run_tasks, _StageLog, _tasks
+from granflow.workflows.study.summary import _summary
+
+__all__ = ["run_study"]
+
+
+def run_study(
+    outdir: str | os.PathLike[str] = "granflow-out",
+    *,
+    quick: bool = False,
+    seed: int = 2005,
+    progress: bool = True,
+    config: StudyConfig | None = None,
+    dem: bool = False,
+) -> StudyResult:
+    """Run the paper's study on a synthetic (spot-model) experiment.
+
+    Parameters
+    ----------
+    outdir : path
+        Output folder (created): the netCDF archives, ``results/``,
+        ``figures/``, ``report.md``, ``summary.csv``.
+    quick : bool
+        Use :data:`QUICK` (one run per geometry, short records; under a
+        minute on 2 cores) instead of :data:`FULL` (about 8 minutes).
+    seed : int
+        Seed of the study; each simulation gets an independent stream
+        (``numpy.random.SeedSequence(seed).spawn``).
+    progress : bool
+        One line per stage on stderr; on a terminal, also a live line with
+        the percentage done and the time left during the long stages (the
+        simulations, the fits, the DEM runs).
+    config : StudyConfig, optional
+        Overrides ``quick`` (for instance :data:`TINY` in tests).
+    dem : bool
+        Add the DEM section (:func:`run_dem`; the ``dem`` backend, LAMMPS):
+        ground truth from contact mechanics for b(z), local b and Phi, and the
+        flow rate against W and angle. Several minutes (:data:`DEM_SETTINGS`);
+        skipped with a note when the backend is not installed.
+
+    Returns
+    -------
+    StudyResult
+        Datasets, derived results, the summary table, file paths and timings.
+
+    Raises
+    ------
+    ModelNotFoundError
+        If the ``spot``, ``void`` or ``kinematic`` backend is not installed.
+    """
+    from granflow.core.presets import BEVERLOO_C, BEVERLOO_K
+    from granflow.plugin.catalog import models
+
+    cfg = config if config is not None else (QUICK if quick else FULL)
+    t_start = time.perf_counter()
+    say = _StageLog(progress)
+    missing = [m for m in ("spot", "void", "kinematic") if m not in models()]
+    if missing:
+        msg = (f"the study needs the backends spot, void and kinematic; not installed: "
+               f"{', '.join(missing)} (registered: {', '.join(models()) or 'none'})")
+        raise ModelNotFoundError(msg)
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    res = StudyResult(outdir=out, config=cfg, seed=int(seed))
+    spot = models()["spot"]
+
+    def default(backend: Any, pname: str) -> Any:
+        return backend.parameter(pname).default
+
+    res.inputs = {
+        "beverloo_C": BEVERLOO_C, "beverloo_k": BEVERLOO_K, "beverloo_n": 1.5,
+        "hopper_gain_60": 0.33,
+        "spot_b_d": 1.3, "spot_w": float(default(spot, "w")), "spot_r_s_d": 2.5,
+        "void_b_d": 1.3, "frame_rate": cfg.frame_rate,
+    }
+    say(f"study '{cfg.name}': spot on the silo (W = 16 mm) and hoppers "
+        f"{', '.join(f'{a:g}' for a in cfg.angles)} deg (W = 18 mm), {cfg.runs} run(s) each, "
+        f"{cfg.duration:g} s recorded; {cfg.workers} worker process(es)")
+
+    # 1. simulations --------------------------------------------------------
+    t0 = time.perf_counter()
+    tasks = _tasks(cfg, seed)
+    with say.stage("simulations", sum(t.cost for t in tasks), done=f"{len(tasks)} tasks") as bar:
+        done = _run_tasks(tasks, cfg, say, bar)
+    res.timings["simulations"] = time.perf_counter() - t0
+    res.timings.update({f"solve {k}": v["solve_s"] for k, v in done.items()})
+
+    # 2. fields, fits, variance, local b, flow rate --------------------------
+    t0 = time.perf_counter()
+    n_fits = len(cfg.angles) + 2
+    with say.stage("fits", n_fits, "geometries", done=f"{n_fits} geometries") as bar:
+        _fit_geometries(res, cfg, done, say, bar)
+    res.timings["fits"] = time.perf_counter() - t0
+
+    # 3. flow rate against W and angle ----------------------------------------
+    t0 = time.perf_counter()
+    bev_free, bev_k1, Q18 = _flow_rate_series(res, cfg, done, say)
+    res.timings["flow rate"] = time.perf_counter() - t0
+
+    # 4. diffusion: spots and voids --------------------------------------------
+    t0 = time.perf_counter()
+    _peclet_numbers(res, done, say)
+    res.timings["diffusion"] = time.perf_counter() - t0
+
+    # 4b. discrete-element ground truth (opt-in) ------------------------------
+    if dem:
+        t0 = time.perf_counter()
+        run_dem(res, seed, say, stage=say.stage)
+        res.timings["dem"] = time.perf_counter() - t0
+
+    # 5. summary, archives, report -------------------------------------------
+    res.summary = _summary(res, cfg, bev_free, bev_k1, Q18)
+    if dem:
+        res.summary += _dem_rows(res)
+    t0 = time.perf_counter()
+    _write_archives(res)
+    res.timings["archives"] = time.perf_counter() - t0
+    say(f"wrote {len(res.paths)} archive files to {out}")
+
+    t0 = time.perf_counter()
+    res.timings["total"] = time.perf_counter() - t_start
+    write_report(res)
+    res.timings["report"] = time.perf_counter() - t0
+    res.timings["total"] = time.perf_counter() - t_start
+    write_report(res, figures=False)  # rewrite the text with the final timings
+    say(f"report: {res.paths['report']} ({res.timings['total']:.1f} s in all)")
+    return res
+
