@@ -27,7 +27,8 @@ from granflow.exceptions import GranflowError
 __all__ = ["ORDER", "BenchResult", "benchmarks_dir", "run_bench"]
 
 #: Benchmarks run first, in this order; other ``benchmarks/*.py`` follow alphabetically.
-ORDER: tuple[str, ...] = ("kinematic", "nonlinear", "fitting", "tracks", "particles", "sweep")
+ORDER: tuple[str, ...] = ("kinematic", "nonlinear", "fitting", "tracks", "particles", "sweep",
+                         "planner")
 
 #: Extra arguments of a quick run for scripts without ``--quick``.
 _QUICK_ARGS: dict[str, list[str]] = {"sweep": ["--runs", "2", "--tasks", "8", "--repeats", "1"]}
