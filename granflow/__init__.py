@@ -43,13 +43,16 @@ from granflow.analysis.compare import compare
 from granflow.analysis.fitting import fit_b, predict
 from granflow.analysis.ingest import tracks_from_arrays, tracks_from_dataframe, tracks_to_dataframe
 from granflow.analysis.linking import link
+from granflow.analysis.readers import read_lammps_dump, read_piv
 from granflow.core import closures
 from granflow.core import presets as scenes
+from granflow.core._files import FileWriteError
 from granflow.core.closures import Closure
 from granflow.core.geometry import Geometry, Hopper, Silo
 from granflow.core.io import open_dataset, to_netcdf
 from granflow.core.scene import OBSERVABLES, Scene
 from granflow.core.schema import field_dataset, tracks_dataset, validate
+from granflow.core.units import to_si
 from granflow.exceptions import (
     ConvergenceError,
     FitError,
@@ -78,7 +81,8 @@ from granflow.workflows.sweep import sweep
 _aliases.install()
 
 #: Public classes report ``granflow.<Name>`` in reprs, docs and pickles.
-for _cls in (Closure, ConvergenceError, Estimate, FitError, Geometry, GranflowError,
+for _cls in (Closure, ConvergenceError, Estimate, FileWriteError, FitError, Geometry,
+             GranflowError,
              GranflowPluginWarning, GranflowWarning, Hopper, MetricNotFoundError,
              MetricRegistry, ModelBackend, ModelNotFoundError, ModelRegistry, ParameterError,
              ParameterSpec, PluginConflictError, PluginError, Scene, SceneError, SchemaError,
@@ -105,6 +109,7 @@ __all__ = [
     "Closure",
     "ConvergenceError",
     "Estimate",
+    "FileWriteError",
     "FitError",
     "Geometry",
     "GranflowError",
@@ -141,11 +146,14 @@ __all__ = [
     "plots",
     "plots_tracks",
     "predict",
+    "read_lammps_dump",
+    "read_piv",
     "refresh_models",
     "scenes",
     "solve",
     "sweep",
     "to_netcdf",
+    "to_si",
     "tracks",
     "tracks_dataset",
     "tracks_from_arrays",

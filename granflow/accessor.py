@@ -90,8 +90,11 @@ class GranflowAccessor:
 
         return phi_estimate(self._ds, bins, **kwargs)
 
-    def flow_rate(self, rows: int = 3) -> xr.Dataset:
-        """``v*`` and ``Q`` from the plug rows (:func:`granflow.metrics.flow_rate`)."""
+    def flow_rate(self, rows: int | None = None) -> xr.Dataset:
+        """``Q`` and ``v*`` from the steady rows of the data (:func:`granflow.metrics.flow_rate`).
+
+        ``rows``: use only the highest ``rows`` rows of the steady region.
+        """
         from granflow.analysis.metrics import flow_rate
 
         return flow_rate(self._ds, rows)
@@ -102,11 +105,14 @@ class GranflowAccessor:
 
         return shocks(self._ds)
 
-    def compare(self, other: xr.Dataset, *, var: str = "v") -> xr.Dataset:
-        """Per-height errors against another field (:func:`granflow.compare`)."""
+    def compare(self, other: xr.Dataset, *, var: str = "v", z: Any = None) -> xr.Dataset:
+        """Per-height errors against another field, optionally at heights ``z`` (m).
+
+        See :func:`granflow.compare`.
+        """
         from granflow.analysis.compare import compare
 
-        return compare(self._ds, other, var=var)
+        return compare(self._ds, other, var=var, z=z)
 
     def plot(self, kind: str = "field", **kwargs: Any) -> Any:
         """A figure: ``kind`` in ``field``, ``profiles``, ``variance``, ``local_b``."""
@@ -143,14 +149,15 @@ class GranflowAccessor:
         return diffusion(self._ds, **kwargs)
 
     def peclet(self, *, b: float | None = None, fallen_min: float | None = None,
-               **diffusion_kwargs: Any) -> xr.Dataset:
+               alpha_band: float | None = None, **diffusion_kwargs: Any) -> xr.Dataset:
         """Pe, b_p and w (:func:`granflow.tracks.peclet`); on tracks, runs diffusion() first."""
         from granflow.analysis.tracks import diffusion, peclet
 
         ds = self._ds
         if ds.attrs.get("granflow_result") != "diffusion":
             ds = diffusion(ds, **diffusion_kwargs)
-        return peclet(ds, b=b, fallen_min=fallen_min)
+        extra = {} if alpha_band is None else {"alpha_band": alpha_band}
+        return peclet(ds, b=b, fallen_min=fallen_min, **extra)
 
     def to_trackpy(self, **kwargs: Any) -> Any:
         """The tracks as a trackpy DataFrame (:func:`granflow.ingest.tracks_to_dataframe`)."""

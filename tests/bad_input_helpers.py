@@ -44,6 +44,28 @@ def expect(call: Callable[[], Any], match: str, *,
     return err
 
 
+def break_netcdf_writes(monkeypatch: pytest.MonkeyPatch, exc: BaseException,
+                        after: int = 1) -> list[int]:
+    """Make the netCDF library's array writes raise ``exc`` after ``after`` good ones.
+
+    A write that fails part-way (disk full, an HDF5 error, a Ctrl-C), wherever
+    granflow calls the library from; returns the list counting the calls.
+    """
+    from xarray.backends.netCDF4_ import NetCDF4ArrayWrapper
+
+    original = NetCDF4ArrayWrapper.__setitem__
+    calls: list[int] = []
+
+    def setitem(self: Any, key: Any, value: Any) -> None:
+        calls.append(1)
+        if len(calls) > after:
+            raise exc
+        original(self, key, value)
+
+    monkeypatch.setattr(NetCDF4ArrayWrapper, "__setitem__", setitem)
+    return calls
+
+
 def silo(**kw: Any) -> granflow.Silo:
     return granflow.Silo(**{"width": 30 * D, "orifice": 5 * D, "height": 60 * D, **kw})
 

@@ -9,15 +9,33 @@ unobserved cells are respected. Every reported error is symmetric in the two
 fields; ties between equally coarse grids are broken by the coordinates
 themselves, not by the argument order, so ``compare(a, b)`` and
 ``compare(b, a)`` agree exactly. ``compare(a, a)`` is zero.
+
+With ``z=`` the fields are compared at those heights instead: each is
+interpolated linearly in ``z`` between its two neighbouring rows (standard
+errors propagated as for independent cells); a height outside either
+field's rows is refused with the nearest rows named. Fields of different
+geometries (a silo against a hopper, another width, orifice, angle or
+orifice position) are still compared, cell by cell where both exist, but a
+:class:`~granflow.GranflowWarning` names both geometries: the differences
+then mix the geometry with the models.
 """
 
 from __future__ import annotations
 
+import math
+import warnings
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import xarray as xr
 
+from granflow.analysis._rows import plan_rows
 from granflow.analysis.checks import require_kind, require_scene
-from granflow.exceptions import SchemaError
+from granflow.exceptions import GranflowWarning, SchemaError
+
+if TYPE_CHECKING:
+    from granflow.core.geometry import Geometry
 
 __all__ = ["compare"]
 
@@ -69,7 +87,46 @@ def _std_err(ds: xr.Dataset, var: str) -> xr.DataArray | None:
     return (ds[name] / np.sqrt(cnt)).where(cnt > 0)
 
 
-def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
+def _describe(g: Geometry, d: float) -> str:
+    text = f"{g.kind} (width {g.width / d:.4g} d, orifice {g.orifice / d:.4g} d"
+    if g.kind == "hopper":
+        text += f", angle {g.angle:g} deg"
+    elif g.orifice_center:
+        text += f", orifice at x = {g.orifice_center / d:.4g} d"
+    return text + ")"
+
+
+def _same_geometry(ga: Geometry, gb: Geometry) -> bool:
+    """Same container where the flow is: kind, width, orifice (size, place), angle.
+
+    Lengths agree to 1e-6 of the width, angles to 1e-6 degree; the height
+    and the depth do not enter.
+    """
+    if ga.kind != gb.kind:
+        return False
+    tol = 1e-6 * max(ga.width, gb.width)
+    return (all(math.isclose(p, q, rel_tol=0.0, abs_tol=tol) for p, q in (
+        (ga.width, gb.width), (ga.orifice, gb.orifice),
+        (ga.orifice_center, gb.orifice_center)))
+        and math.isclose(ga.angle, gb.angle, rel_tol=0.0, abs_tol=1e-6))
+
+
+def _rows_at(ds: xr.Dataset, name: str, da: xr.DataArray, z: np.ndarray, d: float,
+             sigma: bool = False) -> xr.DataArray:
+    """``da`` at the heights ``z`` (m): rows, or linear in z between two rows."""
+    plan = plan_rows(np.asarray(ds["z"].values, dtype=float), z, d,
+                     f"compare() argument {name}")
+    other = [dim for dim in da.dims if dim not in ("z", "x")]
+    da = da.transpose(*other, "z", "x")
+    arr = np.asarray(da.values, dtype=float)
+    vals = plan.sigmas(arr) if sigma else plan.values(arr)
+    coords: dict[str, Any] = {str(dim): da[dim] for dim in other}
+    coords.update(z=("z", plan.z), x=da["x"])
+    return xr.DataArray(vals, dims=(*other, "z", "x"), coords=coords, attrs=da.attrs)
+
+
+def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v",
+            z: float | Sequence[float] | None = None) -> xr.Dataset:
     """Per-height errors between two fields.
 
     Parameters
@@ -79,6 +136,9 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
         broadcast against each other.
     var : str
         The variable compared (``"v"`` or ``"u"``, m s-1).
+    z : float or sequence of float, optional
+        Heights to compare at (m); default the rows common to both. Between
+        a field's rows it is interpolated linearly in z; outside them refused.
 
     Returns
     -------
@@ -104,12 +164,18 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
     Raises
     ------
     SchemaError
-        If either is not a field dataset with its scene, lacks ``var``, or the
-        two do not overlap.
+        If either is not a field dataset with its scene, lacks ``var``, the
+        two do not overlap, or a height ``z`` lies outside a field's rows.
+
+    Warns
+    -----
+    GranflowWarning
+        When the two fields' geometries differ (both are named).
     """
+    scenes = []
     for name, ds in (("a", a), ("b", b)):
         require_kind(ds, "field", f"compare() argument {name}")
-        require_scene(ds, f"compare() argument {name}")
+        scenes.append(require_scene(ds, f"compare() argument {name}"))
         if var not in ds.data_vars:
             msg = (
                 f"compare() argument {name} has no variable {var!r} "
@@ -125,17 +191,32 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
             msg = (f"compare() argument {name} has no finite {var} (every value is NaN: no flow "
                    "observed); nothing to compare")
             raise SchemaError(msg)
-    grid = {}
-    for dim in ("z", "x"):
-        grid[dim] = _common_axis(np.asarray(a[dim].values, dtype=float),
-                                 np.asarray(b[dim].values, dtype=float), dim)
+    ga, gb = scenes[0].geometry, scenes[1].geometry
+    d = scenes[0].grain_diameter
+    same = _same_geometry(ga, gb)
+    if not same:
+        warnings.warn(
+            f"compare(): the two fields are of different geometries: a is {_describe(ga, d)}, "
+            f"b is {_describe(gb, d)}; they are compared where both have cells, so the "
+            "differences mix the geometry with the models", GranflowWarning, stacklevel=2)
+    fields = {"a": a, "b": b}
+    grid = {"x": _common_axis(np.asarray(a["x"].values, dtype=float),
+                              np.asarray(b["x"].values, dtype=float), "x")}
+    if z is None:
+        grid["z"] = _common_axis(np.asarray(a["z"].values, dtype=float),
+                                 np.asarray(b["z"].values, dtype=float), "z")
+    else:
+        grid["z"] = np.unique(plan_rows(np.asarray(a["z"].values, dtype=float), z, d,
+                                        "compare() argument a").z)
 
-    def regrid(da: xr.DataArray) -> xr.DataArray:
+    def regrid(da: xr.DataArray, name: str, sigma: bool = False) -> xr.DataArray:
+        if z is not None:
+            da = _rows_at(fields[name], name, da, grid["z"], d, sigma)
         for dim in ("z", "x"):
             da = _onto(da, dim, grid[dim])
         return da.assign_coords(z=grid["z"], x=grid["x"])
 
-    va, vb = regrid(a[var]), regrid(b[var])
+    va, vb = regrid(a[var], "a"), regrid(b[var], "b")
     diff = va - vb
     both = diff.notnull()
     n = both.sum("x")
@@ -164,7 +245,8 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
     )
     out["relative_total"] = (np.sqrt(tot_sq / tot_scale)).where(tot_scale > 0, 0.0).assign_attrs(
         units="1", long_name="l2_total / rms of the two fields")
-    errors = [regrid(s) for s in (_std_err(a, var), _std_err(b, var)) if s is not None]
+    errors = [regrid(s, name, sigma=True)
+              for name, s in (("a", _std_err(a, var)), ("b", _std_err(b, var))) if s is not None]
     if errors:
         var_sum = sum(e.fillna(0.0) ** 2 for e in errors)
         ok = both & (var_sum > 0)
@@ -179,7 +261,11 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v") -> xr.Dataset:
     out.attrs = {
         "granflow_result": "compare",
         "variable": var,
-        "grid_z": "common coarser z grid, overlap only",
+        "grid_z": "common coarser z grid, overlap only" if z is None else
+        "the heights asked for, linear in z between each field's rows",
         "grid_x": "common coarser x grid, overlap only",
+        "granflow_compare_geometry_a": _describe(ga, d),
+        "granflow_compare_geometry_b": _describe(gb, d),
+        "granflow_compare_same_geometry": int(same),
     }
     return out

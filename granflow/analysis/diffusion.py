@@ -1,21 +1,20 @@
-"""Random displacements and Peclet numbers of particle tracks (the numerics).
+"""Random displacements of particle tracks (the numerics of ``granflow.tracks.diffusion``).
 
 The public functions are :func:`granflow.tracks.diffusion` and
 :func:`granflow.tracks.peclet` (:mod:`granflow.analysis.tracks`), which
-check their arguments here (:func:`check_tracks`), take the mean flow from
-the binned field (:func:`granflow.tracks.to_field`,
-:func:`~granflow.tracks.mean_flow_at`) and call:
-
-* :func:`random_displacements`: the mean squared random displacement after
-  removing a given mean flow along each path (compiled lag sums over chunks
-  of particles), its local exponent, the crossover to diffusive motion and
-  bootstrap errors over particles;
-* :func:`peclet_numbers`: ``Pe``, ``b_p = d / Pe`` and ``w = b_p / b`` from
-  the long-lag (diffusive) part of a :func:`random_displacements` result.
+check their arguments here (:func:`check_tracks`, with :func:`uniform_frames`
+judging the frame spacing against the precision of the time values), take
+the mean flow from a field or from the tracks themselves
+(:mod:`granflow.analysis._meanflow`) and call
+:func:`random_displacements`: the mean squared random displacement after
+removing the mean flow along each path (compiled lag sums over chunks of
+particles; the mean of a product of two random displacements when a
+held-out mean flow is given), its local exponent, the crossover to
+diffusive motion and bootstrap errors over particles or runs. The Peclet
+numbers are in :mod:`granflow.analysis._peclet`.
 
 This module does not bin: the mean flow comes in as a function
-``mean_flow(x, z) -> (u, v)``, so it sits below the binning module.
-Heavy imports (numba) happen on first use.
+``mean_flow(x, z) -> (u, v)``. Heavy imports (numba) happen on first use.
 """
 
 from __future__ import annotations
@@ -28,26 +27,31 @@ from typing import Any, NamedTuple
 import numpy as np
 import xarray as xr
 
+from granflow.analysis._peclet import crossover, local_exponent
 from granflow.analysis.checks import require_kind
-from granflow.core.provenance import append_history
 from granflow.core.scene import Scene
-from granflow.exceptions import FitError, GranflowWarning, SchemaError
+from granflow.exceptions import GranflowWarning, ParameterError, SchemaError
 
-__all__ = ["Frames", "check_tracks", "crossover", "local_exponent", "peclet_numbers",
-           "random_displacements"]
+__all__ = ["Frames", "HeldOut", "MeanFlow", "check_tracks", "crossover", "local_exponent",
+           "random_displacements", "uniform_frames"]
 
 #: ``mean_flow(x, z) -> (u, v)``: mean velocities (m s-1) at positions (m).
 MeanFlow = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: ``held_out(x, z, step, row, u, v) -> ((u1, v1), (u2, v2))``: two independent mean flows
+#: at step midpoints ``(x, z)``, given also each step's index, its track (row) and velocity.
+HeldOut = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                   tuple[tuple[np.ndarray, np.ndarray], ...]]
 
 _KERNELS: dict[str, Any] = {}
 
 
-def _lag_sums_py(rx, rz, cum, inwin, lags, sx, sz, nn):  # type: ignore[no-untyped-def]
-    """Per-row sums of squared random displacements at each lag (numba kernel body).
+def _lag_sums_py(rx, rz, qx, qz, cum, inwin, lags, sx, sz, nn):  # type: ignore[no-untyped-def]
+    """Per-row sums of products of random displacements at each lag (numba kernel body).
 
-    ``rx``, ``rz``: cumulative random displacement (rows, T); ``cum``: cumulative
-    count of seen steps; a segment (t, t + k) counts when all its k steps are
-    seen and it starts inside the window.
+    ``rx``, ``rz`` and ``qx``, ``qz``: two cumulative random displacements
+    (rows, T) of the same paths (about two mean flows; the same arrays for
+    squares); ``cum``: cumulative count of seen steps; a segment (t, t + k)
+    counts when all its k steps are seen and it starts inside the window.
     """
     n_r, n_t = rx.shape
     for r in range(n_r):
@@ -59,10 +63,8 @@ def _lag_sums_py(rx, rz, cum, inwin, lags, sx, sz, nn):  # type: ignore[no-untyp
             for t in range(n_t - k):
                 if not inwin[r, t] or cum[r, t + k] - cum[r, t] != k:
                     continue
-                dx = rx[r, t + k] - rx[r, t]
-                dz = rz[r, t + k] - rz[r, t]
-                ax += dx * dx
-                az += dz * dz
+                ax += (rx[r, t + k] - rx[r, t]) * (qx[r, t + k] - qx[r, t])
+                az += (rz[r, t + k] - rz[r, t]) * (qz[r, t + k] - qz[r, t])
                 cnt += 1
             sx[r, j] = ax
             sz[r, j] = az
@@ -89,33 +91,6 @@ def _lags(n_time: int, max_lag: int | None, lags: Sequence[int] | None) -> np.nd
         msg = f"max_lag must be a whole number of frames in [1, {n_time - 1}], got {max_lag!r}"
         raise SchemaError(msg)
     return np.unique(np.round(np.geomspace(1, m, 48)).astype(np.int64))
-
-
-def crossover(fallen_d: np.ndarray, alpha: np.ndarray, threshold: float) -> float:
-    """Distance fallen (d) where the local exponent first falls to ``threshold``.
-
-    0 when it is at or below the threshold from the first lag; NaN if it never falls.
-    """
-    ok = np.isfinite(alpha) & (fallen_d > 0)
-    f, a = fallen_d[ok], alpha[ok]
-    if a.size == 0:
-        return math.nan
-    if a[0] <= threshold:
-        return 0.0
-    below = np.flatnonzero(a <= threshold)
-    if below.size == 0:
-        return math.nan
-    i = below[0]
-    s = (a[i - 1] - threshold) / (a[i - 1] - a[i])
-    return float(math.exp(math.log(f[i - 1]) + s * (math.log(f[i]) - math.log(f[i - 1]))))
-
-
-def local_exponent(lag: np.ndarray, msd: np.ndarray) -> np.ndarray:
-    """``d log msd / d log lag`` along the last axis (NaN with fewer than two lags)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if lag.size < 2:
-            return np.full(msd.shape, np.nan)
-        return np.gradient(np.log(msd), np.log(lag), axis=-1)
 
 
 def _no_segment_window(
@@ -189,15 +164,96 @@ def check_tracks(
     if len(win) != 4 or not (win[0] < win[1] and win[2] < win[3]):
         msg = f"window must be (x_min, x_max, z_min, z_max) in m with min < max, got {window!r}"
         raise SchemaError(msg)
-    t = np.asarray(tracks["time"].values, dtype=float)
+    t_raw = np.asarray(tracks["time"].values)
+    t = t_raw.astype(float)
     if t.size < 3:
         msg = f"diffusion needs at least 3 frames, the tracks have {t.size}"
         raise SchemaError(msg)
-    steps = np.diff(t)
-    if np.ptp(steps) > 1e-6 * np.median(steps):
-        msg = "diffusion needs uniformly spaced frames (time coordinate steps must be equal)"
+    dt, resid, tol = uniform_frames(t_raw)
+    if resid > 1e-6 * dt and tol > 0.1 * dt:
+        msg = (
+            "the time values cannot resolve the frames: they are not uniformly spaced to "
+            f"their own precision, and single-precision round-off at |t| up to "
+            f"{float(np.max(np.abs(t))):.6g} s ({tol:.3g} s) is more than a tenth of the frame "
+            f"interval {dt:.3g} s; give times from the start of the record (t - t[0]) or from "
+            "the frame indices (time = frame / frame_rate)"
+        )
         raise SchemaError(msg)
-    return Frames(tuple(win), t, float(np.median(steps)), _lags(t.size, max_lag, lags))
+    if resid > tol:
+        msg = (
+            "diffusion needs uniformly spaced frames: the time coordinate departs from "
+            f"t0 + k dt (dt = {dt:.6g} s) by up to {resid:.3g} s = {resid / dt:.3g} of a step "
+            f"at frame {int(np.argmax(np.abs(t - t[0] - dt * np.arange(t.size))))}, more than "
+            f"the round-off of its values ({tol:.3g} s); a missing frame? Give every frame "
+            "(NaN positions where a particle is unseen), or rebuild the times from the frame "
+            "indices (time = frame / frame_rate)"
+        )
+        raise SchemaError(msg)
+    uniform = t[0] + dt * np.arange(t.size)
+    return Frames(tuple(win), uniform, dt, _lags(t.size, max_lag, lags))
+
+
+def uniform_frames(time: np.ndarray) -> tuple[float, float, float]:
+    """The frame interval of ``time`` and how far the frames are from uniform.
+
+    The interval ``dt`` (s) is the least-squares slope of the times against
+    the frame index (the spacing recovered from the frame indices). The
+    largest departure from that line is to be judged against the precision
+    of the values: ``4 eps |t|max`` (a value rounded to ``eps`` relative
+    precision is within ``eps |t| / 2`` of its true time), with ``eps`` of
+    the dtype, and where the times are not uniform to that, of single
+    precision: times are often recorded in single precision (camera or
+    simulation output) and converted to seconds afterwards, which keeps
+    their round-off. At least ``1e-6 dt``; integer times are exact.
+
+    Returns
+    -------
+    (dt, departure, tolerance) : tuple of float
+        All in seconds.
+    """
+    t = np.asarray(time, dtype=float)
+    k = np.arange(t.size, dtype=float)
+    kc = k - k.mean()
+    dt = float(np.dot(kc, t - t.mean()) / np.dot(kc, kc))
+    resid = float(np.max(np.abs(t - t.mean() - dt * kc)))
+    dtype = np.asarray(time).dtype
+    floating = np.issubdtype(dtype, np.floating)
+    eps = float(np.finfo(dtype).eps) if floating else 0.0
+    tmax = float(np.max(np.abs(t)))
+    tol = max(4.0 * eps * tmax, 1e-6 * abs(dt))
+    if resid > tol and floating:  # not uniform to the dtype's precision: to single precision?
+        tol = max(4.0 * max(eps, float(np.finfo(np.float32).eps)) * tmax, 1e-6 * abs(dt))
+    return dt, resid, tol
+
+
+def _cumulative(sx: np.ndarray, sz: np.ndarray, ok: np.ndarray, um: np.ndarray, vm: np.ndarray,
+                dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative random displacements (rows, T) of steps ``sx``, ``sz`` about ``(um, vm)``."""
+    rx = np.zeros(sx.shape)
+    rz = np.zeros(sz.shape)
+    rx[ok] = sx[ok] - um * dt
+    rz[ok] = sz[ok] + vm * dt
+    zero = np.zeros((sx.shape[0], 1))
+    return (np.concatenate([zero, np.cumsum(rx, axis=1)], axis=1),
+            np.concatenate([zero, np.cumsum(rz, axis=1)], axis=1))
+
+
+def _groups(tracks: xr.Dataset, n_units: int, resample: str) -> np.ndarray:
+    """Bootstrap unit of each ``(run, particle)`` row: itself, or its run (``resample="run"``)."""
+    if resample != "run":
+        return np.arange(n_units)
+    n_runs = tracks.sizes.get("run", 1)
+    if n_runs < 3:
+        msg = (f"resample='run' needs at least 3 runs to bootstrap over, the tracks have "
+               f"{n_runs}; use resample='particle'")
+        raise ParameterError(msg)
+    return np.repeat(np.arange(n_runs), n_units // n_runs)
+
+
+def _by_group(a: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Sum the rows of ``a`` over each bootstrap unit (rows ordered by ``group``)."""
+    _, first = np.unique(group, return_index=True)
+    return np.add.reduceat(a, np.sort(first), axis=0)
 
 
 def random_displacements(
@@ -205,10 +261,12 @@ def random_displacements(
     frames: Frames,
     mean_flow: MeanFlow,
     *,
+    held_out: HeldOut | None = None,
     n_boot: int,
     seed: int,
     alpha_threshold: float,
     chunk_elements: int,
+    resample: str = "particle",
 ) -> xr.Dataset:
     """Mean squared random displacements of ``tracks`` about ``mean_flow``.
 
@@ -221,7 +279,15 @@ def random_displacements(
     mean_flow : callable
         ``mean_flow(x, z) -> (u, v)``: the mean velocities (m s-1, ``v``
         downward) at step midpoints (m).
-    n_boot, seed, alpha_threshold
+    held_out : callable, optional
+        ``held_out(x, z, step, row, u, v) -> ((u1, v1), (u2, v2))``: two
+        mean flows at the step midpoints independent of the step's track
+        and of each other, given also the index of each step, its track and
+        its velocity (all the steps of the tracks of a chunk at once); the
+        MSD is then the mean of the product of the random displacements
+        about the two (see :func:`granflow.tracks.diffusion`) and
+        ``mean_flow`` is not used; else the mean square about ``mean_flow``.
+    n_boot, seed, alpha_threshold, resample
         As for :func:`granflow.tracks.diffusion`.
     chunk_elements : int
         Positions per chunk of particles (bounds temporary memory).
@@ -245,7 +311,7 @@ def random_displacements(
     N = np.zeros((n_units, K))
     SV = np.zeros(n_units)
     NV = np.zeros(n_units)
-    rows = max(1, chunk_elements // (4 * t.size))
+    rows = max(1, chunk_elements // (8 * t.size))
     lag_kernel = _lag_kernel()
     for a in range(0, n_units, rows):
         xs = np.asarray(xs_all[a:a + rows], dtype=float)
@@ -253,15 +319,16 @@ def random_displacements(
         sx = np.diff(xs, axis=1)
         sz = np.diff(zs, axis=1)
         ok = np.isfinite(sx) & np.isfinite(sz)
-        um, vm = mean_flow((xs[:, 1:] + xs[:, :-1])[ok] * 0.5,
-                              (zs[:, 1:] + zs[:, :-1])[ok] * 0.5)
-        rx = np.zeros(sx.shape)
-        rz = np.zeros(sz.shape)
-        rx[ok] = sx[ok] - um * dt
-        rz[ok] = sz[ok] + vm * dt
-        zero = np.zeros((xs.shape[0], 1))
-        Rx = np.concatenate([zero, np.cumsum(rx, axis=1)], axis=1)
-        Rz = np.concatenate([zero, np.cumsum(rz, axis=1)], axis=1)
+        xm = (xs[:, 1:] + xs[:, :-1])[ok] * 0.5
+        zm = (zs[:, 1:] + zs[:, :-1])[ok] * 0.5
+        if held_out is None:
+            Rx, Rz = _cumulative(sx, sz, ok, *mean_flow(xm, zm), dt)
+            Qx, Qz = Rx, Rz
+        else:
+            row, step = np.nonzero(ok)
+            one, two = held_out(xm, zm, step, a + row, sx[ok] / dt, -sz[ok] / dt)
+            Rx, Rz = _cumulative(sx, sz, ok, *one, dt)
+            Qx, Qz = _cumulative(sx, sz, ok, *two, dt)
         C = np.concatenate([np.zeros((xs.shape[0], 1), dtype=np.int64),
                             np.cumsum(ok, axis=1, dtype=np.int64)], axis=1)
         with np.errstate(invalid="ignore"):
@@ -269,13 +336,21 @@ def random_displacements(
         stepwin = ok & inwin[:, :-1]
         SV[a:a + rows] = np.where(stepwin, -sz, 0.0).sum(axis=1) / dt
         NV[a:a + rows] = stepwin.sum(axis=1)
-        lag_kernel(Rx, Rz, C, inwin, lag_f, Sx[a:a + rows], Sz[a:a + rows], N[a:a + rows])
+        lag_kernel(Rx, Rz, Qx, Qz, C, inwin, lag_f, Sx[a:a + rows], Sz[a:a + rows],
+                   N[a:a + rows])
     used = N.sum(axis=1) > 0
     if not used.any():
         msg = f"no particle segment starts inside the window {win!r} (m); widen window or max_lag"
         raise SchemaError(msg)
-    Sx, Sz, N, SV, NV = Sx[used], Sz[used], N[used], SV[used], NV[used]
-    n_used = int(used.sum())
+    group = _groups(tracks, n_units, resample)
+    Sx, Sz, N, SV, NV = (_by_group(a[used], group[used]) for a in (Sx, Sz, N, SV, NV))
+    n_used = N.shape[0]
+    if resample == "run" and n_used < 3:
+        msg = (f"resample='run' needs at least 3 runs with segments in the window, got {n_used}; "
+               "use resample='particle'")
+        raise ParameterError(msg)
+    # bootstrap standard deviations over few whole runs are scaled by sqrt(R / (R - 1))
+    inflate = math.sqrt(n_used / (n_used - 1)) if resample == "run" else 1.0
     with np.errstate(invalid="ignore", divide="ignore"):
         msd_x = Sx.sum(0) / N.sum(0)
         msd_z = Sz.sum(0) / N.sum(0)
@@ -286,6 +361,18 @@ def random_displacements(
         bx = (W @ Sx) / WN
         bz = (W @ Sz) / WN
         bV = (W @ SV) / (W @ NV)
+    if inflate != 1.0:  # spread the replicates about their mean, so every use sees the scale
+        bx = bx.mean(0) + inflate * (bx - bx.mean(0))
+        bz = bz.mean(0) + inflate * (bz - bz.mean(0))
+        bV = bV.mean() + inflate * (bV - bV.mean())
+    for name, m in (("msd_x", msd_x), ("msd_z", msd_z)):
+        bad = ~(m > 0)
+        if bad.any():
+            warnings.warn(
+                f"diffusion(): {name} is not positive at {int(bad.sum())} of {m.size} lags "
+                f"(first at lag {int(lag_f[np.argmax(bad)])} frames): too few segments for the "
+                "cross-fitted estimate there; those lags are NaN", GranflowWarning, stacklevel=3)
+            m[bad] = np.nan
     lag_s = lag_f * dt
     fallen = V * lag_s
     ax, az = local_exponent(lag_s, msd_x), local_exponent(lag_s, msd_z)
@@ -338,95 +425,3 @@ def random_displacements(
         "granflow_frame_interval": dt,
     })
     return out
-
-
-def peclet_numbers(
-    diff: xr.Dataset,
-    *,
-    b: float | None = None,
-    fallen_min: float | None = None,
-) -> xr.Dataset:
-    """Peclet numbers of a :func:`random_displacements` result (:func:`granflow.tracks.peclet`).
-
-    Meant to be called by :func:`granflow.tracks.peclet`: the warning for an
-    unresolved diffusive regime names the caller of that function.
-
-    Raises
-    ------
-    SchemaError
-        ``diff`` is not a diffusion result, or ``b`` is not a length > 0.
-    FitError
-        No lag reaches ``fallen_min``.
-    """
-    if diff.attrs.get("granflow_result") != "diffusion":
-        msg = (
-            "peclet() needs the output of granflow.tracks.diffusion(tracks) "
-            f"(attrs granflow_result='diffusion'), got attrs {sorted(diff.attrs)[:6]}..."
-        )
-        raise SchemaError(msg)
-    d = float(diff.attrs["scene_grain_diameter"])
-    fd = diff["fallen_d"].values
-    if fallen_min is None:
-        cs = [float(diff["crossover_x"]), float(diff["crossover_z"])]
-        cmax = max((c for c in cs if math.isfinite(c)), default=math.nan)
-        if math.isfinite(cmax):
-            fallen_min = 3.0 * cmax
-            regime = fd >= fallen_min
-        else:
-            warnings.warn(
-                "no diffusive regime resolved (the local exponent never fell to "
-                f"{diff.attrs.get('granflow_alpha_threshold')}); Pe uses the longest quarter of "
-                "lags and is only a bound: pass a longer max_lag or fallen_min",
-                GranflowWarning, stacklevel=3)
-            regime = np.arange(fd.size) >= (3 * fd.size) // 4
-            fallen_min = float(fd[regime][0])
-    else:
-        regime = fd >= float(fallen_min)
-    if not regime.any():
-        msg = (
-            f"no lag with distance fallen >= fallen_min = {fallen_min!r} d "
-            f"(longest is {float(fd[-1]):.3g} d); lower fallen_min or raise max_lag"
-        )
-        raise FitError(msg)
-    lag = diff["lag"].values[regime]
-
-    def estimate(V: np.ndarray, msd: np.ndarray) -> np.ndarray:
-        return np.nanmean(2.0 * V[..., None] * d * lag / msd[..., regime], axis=-1)
-
-    out: dict[str, Any] = {}
-    V = np.asarray(diff["V"].values)
-    Vb = np.asarray(diff["V_boot"].values)
-    for ax in ("x", "z"):
-        pe = float(estimate(V, diff[f"msd_{ax}"].values))
-        pe_b = estimate(Vb, diff[f"msd_{ax}_boot"].values)
-        bp_b = d / pe_b
-        ddof = 1 if pe_b.size > 1 else 0
-        pe_err = float(np.nanstd(pe_b, ddof=ddof))
-        bp, bp_err = d / pe, float(np.nanstd(bp_b, ddof=ddof))
-        def put(name: str, value: float, units: str, long_name: str) -> None:
-            out[name] = ((), value, {"units": units, "long_name": long_name})
-
-        put(f"Pe_{ax}", pe, "1", f"Peclet number 2 V d lag / <d{ax}^2>")
-        put(f"Pe_{ax}_err", pe_err, "1", f"uncertainty of Pe_{ax}")
-        put(f"b_p_{ax}", bp, "m", f"particle diffusion length d / Pe_{ax}")
-        put(f"b_p_{ax}_err", bp_err, "m", f"uncertainty of b_p_{ax}")
-        put(f"b_p_{ax}_d", bp / d, "1", f"b_p_{ax} in grain diameters")
-        put(f"b_p_{ax}_d_err", bp_err / d, "1", f"uncertainty of b_p_{ax}_d")
-        if b is not None:
-            bb = float(b)
-            if not math.isfinite(bb) or bb <= 0:
-                msg = f"b must be a diffusion length > 0 m, got {b!r}"
-                raise SchemaError(msg)
-            put(f"w_{ax}", bp / bb, "1", f"b_p_{ax} / b")
-            put(f"w_{ax}_err", bp_err / bb, "1", f"uncertainty of w_{ax}")
-    res = xr.Dataset(out)
-    res.attrs.update({k: v for k, v in diff.attrs.items() if k.startswith("scene_")})
-    res.attrs.update({
-        "Conventions": "CF-1.10",
-        "granflow_result": "peclet",
-        "granflow_fallen_min_d": float(fallen_min),
-        "granflow_regime_lags": int(regime.sum()),
-        "history": append_history(diff.attrs,
-                                  f"granflow.tracks.peclet(b={b!r}, fallen_min={fallen_min!r})"),
-    })
-    return res

@@ -8,17 +8,17 @@ least-squares misfit of ``v(x)``, weighted by the standard error
 ``v_std / sqrt(count)`` when the dataset carries both. The model is always
 called through :func:`granflow.solve` (the registry), evaluated on its own
 ``x`` grid and interpolated linearly onto the data's ``x``; data cells
-outside the model's walls are left out.
+outside the model's walls are left out. Heights between cell rows are
+interpolated linearly in ``z`` (:mod:`granflow.analysis._rows`).
 
 The search is bounded and shares model runs: each run evaluates the model
 at one parameter value at every fitted height (one :func:`granflow.solve`
-call), and every height and every ``run`` of the data uses every model run
+call), and every height and every sample of the data uses every model run
 (:class:`granflow.analysis._search.Search`, a Gauss-Newton iteration on a
 polynomial surrogate of the model's rows in ``log(parameter)``). A
 two-height fit on the paper's silo takes about four model runs. The start
-is the variance of the data (``b ~ (<x^2>_v - W^2/12) / (2 z)``). Standard
-errors come from the Jacobian at the optimum: absolute when the fit is
-weighted, scaled by the residuals otherwise.
+is the variance of the data (``b ~ (<x^2>_v - W^2/12) / (2 z)``). How the
+flow rate enters and how errors are stated: see :func:`fit_b`.
 """
 
 from __future__ import annotations
@@ -32,15 +32,18 @@ import numpy as np
 import xarray as xr
 
 from granflow._version import __version__
-from granflow.analysis._search import Z_ATOL_D, Group, Model, Search, start_value
+from granflow.analysis import _fitdata as fd
+from granflow.analysis._fitdata import Model, start_value
+from granflow.analysis._rows import Z_ATOL_D, check_plan, match_heights, nearest_rows, plan_rows
+from granflow.analysis._search import FLOW_RATES, Group, Search
+from granflow.analysis._uncertainty import SIGMA_FLOOR
 from granflow.analysis.checks import require_kind, require_scene
 from granflow.core.provenance import append_history, params_to_json
 from granflow.core.scene import Scene
-from granflow.core.schema import COORDS
 from granflow.exceptions import FitError, ParameterError, SchemaError
 from granflow.plugin.solve import solve
 
-__all__ = ["fit_b", "predict"]
+__all__ = ["fit_b", "match_heights", "predict"]
 
 
 def _backend(model: str) -> Any:
@@ -92,66 +95,20 @@ def _bounds(spec: Any, scene: Scene, bounds: Sequence[float] | None) -> tuple[fl
     return lo, hi
 
 
-def match_heights(ds: xr.Dataset, z: Any, scene: Scene, what: str) -> np.ndarray:
-    """Indices of the data rows at the requested heights (every flowing row for None)."""
-    zd = np.asarray(ds["z"].values, dtype=float)
-    v = ds["v"]
-    other = [dim for dim in v.dims if dim not in ("z", "x")]
-    flowing = (v.fillna(0.0) > 0).any("x")
-    if other:
-        flowing = flowing.all(other)
-    flowing = np.asarray(flowing.transpose("z").values)
-    if z is None:
-        idx = np.flatnonzero(flowing & (zd > 0))
-        if idx.size == 0:
-            msg = f"{what}: no row of the field has flow above z = 0 (every v is 0 or NaN)"
-            raise FitError(msg)
-        return idx
-    want = np.atleast_1d(np.asarray(z, dtype=float))
-    atol = Z_ATOL_D * scene.grain_diameter
-    idx = []
-    for zi in want:
-        hit = np.flatnonzero(np.abs(zd - zi) <= atol)
-        if hit.size == 0:
-            msg = (
-                f"{what}: z={float(zi)!r} m is not a row of the data; rows (m): "
-                f"{np.round(zd, 6).tolist()}"
-            )
-            raise SchemaError(msg)
-        k = int(hit[0])
-        if not flowing[k]:
-            msg = (f"{what}: the row z={float(zi)!r} m has no flow (v is 0 or NaN everywhere); "
-                   "choose rows with flow")
-            raise FitError(msg)
-        if zd[k] <= 0.0:
-            msg = (f"{what}: z={float(zi)!r} m is the orifice plane, where v does not depend on "
-                   "the model parameter")
-            raise FitError(msg)
-        idx.append(k)
-    return np.unique(np.asarray(idx, dtype=int))
-
-
-def _samples(ds: xr.Dataset, name: str) -> tuple[np.ndarray, list[str], dict[str, Any]]:
-    """``ds[name]`` as an array ``(sample, z, x)`` with the stacked leading dims."""
-    da = ds[name]
-    other = [dim for dim in da.dims if dim not in ("z", "x")]
-    da = da.transpose(*other, "z", "x")
-    arr = np.asarray(da.values, dtype=float).reshape((-1, da.sizes["z"], da.sizes["x"]))
-    coords = {dim: ds[dim] for dim in other}
-    return arr, other, coords
-
-
-def _sigma(ds: xr.Dataset) -> np.ndarray | None:
-    if "v_std" not in ds.data_vars or "count" not in ds.data_vars:
-        return None
-    std, _, _ = _samples(ds, "v_std")
-    cnt, _, _ = _samples(ds, "count")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sig = np.where(cnt > 0, std / np.sqrt(cnt), np.nan)
-    positive = sig[np.isfinite(sig) & (sig > 0)]
-    if positive.size == 0:
-        return None
-    return np.where(np.isfinite(sig) & (sig > 0), sig, positive.min())
+def _options(ds: xr.Dataset, flow_rate: Any, average: Any) -> tuple[str, tuple[str, ...]]:
+    if not isinstance(flow_rate, str) or flow_rate not in FLOW_RATES:
+        msg = f"flow_rate must be one of {', '.join(map(repr, FLOW_RATES))}, got {flow_rate!r}"
+        raise ParameterError(msg)
+    other = [dim for dim in ds["v"].dims if dim not in ("z", "x")]
+    if average is None:
+        return flow_rate, ()
+    names = (average,) if isinstance(average, str) else tuple(average) \
+        if isinstance(average, (list, tuple)) else None
+    if not names or any(n not in other for n in names):
+        msg = (f"average must name dims of v to average over, among {other or '(none)'}, "
+               f"got {average!r}")
+        raise ParameterError(msg)
+    return flow_rate, tuple(dict.fromkeys(names))
 
 
 def fit_b(
@@ -161,6 +118,8 @@ def fit_b(
     model: str = "kinematic",
     joint: bool = False,
     bounds: Sequence[float] | None = None,
+    flow_rate: str = "scene",
+    average: str | Sequence[str] | None = None,
     **fixed_params: Any,
 ) -> xr.Dataset:
     """Fit a model's parameter to ``v(x)`` of a field at each height.
@@ -169,11 +128,13 @@ def fit_b(
     ----------
     ds : Dataset
         Field dataset with its scene attributes; ``run`` (and ``time``) dims
-        are fitted separately. ``v_std`` with ``count`` weight the fit by the
-        standard error ``v_std / sqrt(count)``.
+        are fitted separately unless averaged (``average``). ``v_std`` with
+        ``count`` weight the fit by the standard error ``v_std / sqrt(count)``.
     z : float or sequence of float, optional
-        Heights to fit (m), each a row of ``ds``; default every row above
-        ``z = 0`` with flow.
+        Heights to fit (m); default every row above ``z = 0`` with flow. A
+        height between two cell rows is interpolated linearly in ``z``
+        between them (standard errors propagated); ``z_row_distance`` reports
+        how far each height is from a row. Heights outside the rows are refused.
     model : str
         A registered backend that declares a fit parameter
         (``backend.fit_parameters()``, e.g. ``b`` of ``kinematic``).
@@ -182,92 +143,131 @@ def fit_b(
     bounds : (low, high), optional
         Search interval in the parameter's units (m for ``b``); default the
         parameter's declared bounds, else ``(0.01 d, 100 d)``.
+    flow_rate : {"scene", "rows", "free"}
+        How the flow rate enters. ``"scene"`` (default, the paper's
+        procedure): the model runs with the scene's Q, so ``b`` shapes *and*
+        scales the profile, and a flux mismatch between data and scene is
+        absorbed into ``b``. It is therefore checked: where the data's flux
+        over the fitted cells and the model's over the same cells differ by
+        more than three of the row's standard errors (and more than 0.1 %),
+        ``flux_mismatch`` is 1 and a GranflowWarning says so. ``"rows"``:
+        each model row is scaled to the row's measured flux ``integral v dx``
+        (trapezoid over the fitted cells), so ``b`` fits the shape alone.
+        ``"free"``: an amplitude per row is fitted with ``b`` (least squares).
+        Both assume the model is linear in Q (true of ``kinematic`` and
+        ``nonlinear``, whose ``v* = Q / L``); each costs one degree of freedom
+        per row, and its error enters ``b_stderr``.
+    average : str or sequence of str, optional
+        ``"time"``, ``"run"`` or both: fit the mean over these dims, weighted
+        and with errors from the frames' own scatter (``v_std``/``count`` are
+        not used). Frames in time are correlated: their pooled autocorrelation
+        gives a correlation time ``tau`` and the error of ``n_eff = N / tau``
+        independent frames (block averaging). Runs are independent blocks.
     **fixed_params
         Other parameters of the model, held fixed (e.g. ``method``, ``nx``).
 
     Returns
     -------
     Dataset
+        Per fitted value, on ``(z, run?, time?)`` (no ``z`` when ``joint``):
         ``b`` (the fitted value, in the parameter's units), ``b_stderr``,
-        ``rmse`` (m s-1, unweighted), ``chi2_reduced`` (weighted fits),
-        ``converged`` (int8: 1 when the search converged inside the bounds)
-        and ``n_cells``, on ``(z, run?)`` (no ``z`` when ``joint``);
-        provenance attributes ``granflow_model``, ``granflow_params`` (the
-        fixed parameters, JSON), ``granflow_fit_parameter``,
+        ``rmse`` (m s-1, unweighted), ``chi2_reduced`` (weighted fits; NaN
+        when unweighted, with a ``comment``), ``converged`` and ``at_bound``
+        (int8 flags; a fit at a bound or not converged warns),
+        ``stderr_scale`` (the stated error over the plain Jacobian error),
+        ``stderr_dof`` (the error's own degrees of freedom: ``b +- t b_stderr``
+        with the Student quantile ``t`` for them has the stated probability;
+        inf for a known error), ``n_cells`` and, with ``average``, ``n_eff``. Per row, on
+        ``(z, ...)``: ``flux`` (the data's trapezoid ``integral v dx`` over
+        the fitted cells, m2 s-1), ``flux_ratio`` (over the model's on the
+        same cells) and ``flux_ratio_stderr``, ``flux_mismatch`` (int8),
+        ``amplitude`` (1, the flux ratio, or the fitted amplitude) and
+        ``amplitude_stderr``; ``z_row_distance`` (m). Provenance attributes
+        ``granflow_model``, ``granflow_params`` (fixed parameters, JSON),
+        ``granflow_fit_parameter``, ``granflow_fit_flow_rate``,
         ``granflow_fit_nfev`` (model runs), ``granflow_version``, ``history``
         and the scene.
+
+    Notes
+    -----
+    Stated errors (calibrated in ``tests/analysis/test_fit_coverage.py``:
+    white noise, frames sharing noise, smooth and systematic misfit): the
+    Jacobian error at the optimum, absolute when weighted, from the residual
+    scatter otherwise; multiplied by ``sqrt(chi2_reduced)`` when that exceeds
+    1 (misfit) and by the variance inflation of residuals correlated along
+    ``x`` (significant lags only); with ``average="time"`` the random part
+    comes from the frames' correlated scatter instead, and the chi-squared
+    scales it only beyond its own noise. Cells with zero or missing spread
+    get their row's median standard error, no cell less than 0.2 of it
+    (:mod:`granflow.analysis._uncertainty`). The flux check's error comes
+    from the data alone (second differences), never from the fit it checks.
+    A ``count`` of correlated samples (particle steps in consecutive frames)
+    understates errors; the chi-squared scaling absorbs it when the field
+    has enough cells, or give frames and ``average="time"``.
 
     Raises
     ------
     SchemaError
-        Not a field dataset, no scene attributes, or ``z`` not a row of the data.
+        Not a field dataset, no scene attributes, a height outside the rows
+        (the message names the nearest), or negative ``v_std``/``count``.
     FitError
         A requested row has no flow, or the model declares no fit parameter.
     ModelNotFoundError, ParameterError
-        Unknown model, or bad fixed parameters or bounds.
+        Unknown model, or bad fixed parameters, bounds, ``flow_rate`` or ``average``.
     """
     t0 = time.perf_counter()
-    require_kind(ds, "field", "fit_b()")
-    scene = require_scene(ds, "fit_b()")
+    what = "fit_b()"
+    require_kind(ds, "field", what)
+    scene = require_scene(ds, what)
     if "v" not in ds.data_vars:
         msg = ("fit_b() needs the variable 'v' in the field dataset "
                f"(variables: {list(ds.data_vars)})")
         raise SchemaError(msg)
+    flow, avg = _options(ds, flow_rate, average)
     backend = _backend(model)
     spec = _fit_parameter(backend, model, fixed_params)
     lo, hi = _bounds(spec, scene, bounds)
     checked = backend.check_params({**fixed_params, spec.name: 0.5 * (lo + hi)})
     fixed = dict(fixed_params)
-    idx = match_heights(ds, z, scene, "fit_b()")
-    heights = np.asarray(ds["z"].values, dtype=float)[idx]
-    v, other, coords = _samples(ds, "v")
-    sigma = _sigma(ds)
+    d = scene.grain_diameter
+    zd = np.asarray(ds["z"].values, dtype=float)
+    if z is None:
+        want = zd[match_heights(ds, None, scene, what)]
+    else:
+        want = plan_rows(zd, z, d, what).z
+        want = np.unique(want)
+        want = want[np.concatenate([[True], np.diff(want) > Z_ATOL_D * d])]
+    plan = plan_rows(zd, want, d, what)
+    v5, other = fd.samples(ds, "v", avg)
+    vrows = plan.values(v5)  # (sample, run, time, heights, x)
+    check_plan(plan, vrows, d, what)
+    heights = plan.z
+    framed: list[tuple[np.ndarray, float]] | None = None
+    sigma: np.ndarray | None
+    if avg:
+        vmean, sigma, framed = fd.average(plan, vrows, avg, what)
+    else:
+        vmean, sigma = vrows[:, 0, 0], fd.weights(ds, plan, vrows, what)
     xd = np.asarray(ds["x"].values, dtype=float)
-    ev = Model(model, scene, spec.name, fixed, xd)
-    search = Search(ev, heights, lo, hi)
+    search = Search(Model(model, scene, spec.name, fixed, xd), heights, lo, hi, flow=flow)
     row_sets = [np.arange(heights.size)] if joint else [np.array([i]) for i in range(heights.size)]
     groups: list[list[Group]] = []
-    for s in range(v.shape[0]):
-        vs = v[s][idx]
-        ss = None if sigma is None else sigma[s][idx]
+    for s in range(vmean.shape[0]):
         groups.append([])
         for rows in row_sets:
-            guess = start_value(vs[rows], xd, heights[rows], scene, lo, hi)
-            groups[-1].append(Group(rows, vs[rows], None if ss is None else ss[rows],
-                                     search.to_p(guess)))
+            guess = start_value(vmean[s][rows], xd, heights[rows], scene, lo, hi)
+            frames, tau = (framed[s][0][:, rows], framed[s][1]) if framed else (None, 1.0)
+            groups[-1].append(Group(rows, vmean[s][rows],
+                                    None if sigma is None else sigma[s][rows],
+                                    search.to_p(guess), frames=frames, tau=tau, sample=s))
     search.fit([g for gs in groups for g in gs])
-    results = [[g.result for g in gs] for gs in groups]
-    shape_other = tuple(ds.sizes[dim] for dim in other)
-    lead = () if joint else ("z",)
-    units = spec.units or "1"
-    meta = {
-        "b": (units, f"fitted {spec.name} of model {model}"),
-        "b_stderr": (units, f"standard error of the fitted {spec.name}"),
-        "rmse": ("m s-1", "rms residual of v"),
-        "chi2_reduced": ("1", "weighted residual sum of squares per degree of freedom"),
-        "converged": ("1", "1 when the fit converged inside the bounds"),
-        "n_cells": ("1", "cells in the fit"),
-    }
-    out_vars = {}
-    for key, (u, long_name) in meta.items():
-        arr = np.array([[r[key] for r in rs] for rs in results], dtype=float)
-        arr = arr.reshape(shape_other + arr.shape[1:])  # (other..., rows)
-        arr = np.moveaxis(arr, -1, 0)
-        if joint:
-            arr = arr[0]
-        if key == "converged":
-            arr = arr.astype(np.int8)
-        elif key == "n_cells":
-            arr = arr.astype(np.int64)
-        out_vars[key] = (lead + tuple(other), arr, {"units": u, "long_name": long_name})
-    out_coords: dict[str, Any] = dict(coords)
-    if not joint:
-        out_coords["z"] = ("z", heights, dict(COORDS["z"]))
-    out = xr.Dataset(out_vars, coords=out_coords)
+    out = fd.assemble(ds, groups, other, heights, plan.distance, joint, spec, model, avg)
+    fd.report(out, heights, d, flow, sigma is not None, (lo, hi), spec.name)
     fixed_json = {k: v for k, v in checked.items() if k != spec.name}
     history = append_history(ds.attrs, (
-        f"fit_b(model={model!r}, parameter={spec.name!r}, "
-        f"joint={bool(joint)}, heights={np.round(heights, 6).tolist()})"))
+        f"fit_b(model={model!r}, parameter={spec.name!r}, joint={bool(joint)}, "
+        f"flow_rate={flow!r}, average={list(avg) or None!r}, "
+        f"heights={np.round(heights, 6).tolist()})"))
     out.attrs = {k: val for k, val in ds.attrs.items() if k.startswith("scene_")}
     out.attrs.update(
         {
@@ -276,9 +276,16 @@ def fit_b(
             "granflow_model": model,
             "granflow_params": params_to_json(fixed_json),
             "granflow_fit_parameter": spec.name,
-            "granflow_fit_units": units,
+            "granflow_fit_units": spec.units or "1",
             "granflow_fit_method": "bounded Gauss-Newton on a polynomial surrogate"
             + (" in log(parameter)" if lo > 0 else "") + ", model runs shared across heights",
+            "granflow_fit_flow_rate": flow,
+            "granflow_fit_average": ",".join(avg),
+            "granflow_fit_errors": (
+                "Jacobian error x sqrt(max(1, chi2_reduced)) x correlation inflation along x"
+                if not avg else "error of the mean of the frames' projections over N / tau "
+                "independent frames x sqrt(max(1, chi2_reduced))"),
+            "granflow_fit_sigma_floor": SIGMA_FLOOR,
             "granflow_fit_nfev": len(search.runs),
             "granflow_fit_bounds": np.asarray([lo, hi], dtype=float),
             "granflow_fit_weighted": int(sigma is not None),
@@ -300,6 +307,8 @@ def predict(
     model: str = "kinematic",
     bounds: Sequence[float] | None = None,
     fit: xr.Dataset | None = None,
+    flow_rate: str = "scene",
+    average: str | Sequence[str] | None = None,
     **fixed_params: Any,
 ) -> xr.Dataset:
     """The model's profile at ``z_to`` with its parameter fitted at ``z_from``.
@@ -313,11 +322,13 @@ def predict(
     ds : Dataset
         Field dataset with its scene attributes.
     z_from : float or sequence of float
-        Height(s) where the parameter is fitted (m), rows of ``ds``.
+        Height(s) where the parameter is fitted (m); between cell rows they
+        are interpolated as in :func:`fit_b`.
     z_to : float or sequence of float
         Height(s) to predict (m), anywhere in the container.
-    model, bounds, **fixed_params
-        As for :func:`fit_b`.
+    model, bounds, flow_rate, average, **fixed_params
+        As for :func:`fit_b`. The predicted profile carries the scene's Q
+        whatever ``flow_rate`` the fit used.
     fit : Dataset, optional
         A :func:`fit_b` result to use instead of fitting again (its ``b`` at
         ``z_from``; its ``granflow_model`` replaces ``model``).
@@ -336,20 +347,20 @@ def predict(
     zt = np.sort(np.atleast_1d(np.asarray(z_to, dtype=float)))
     if fit is None:
         joint = zf.size > 1
-        fit = fit_b(ds, zf if joint else float(zf[0]), model=model, joint=joint, bounds=bounds,
-                    **fixed_params)
+        fit = fit_b(ds, zf.tolist() if joint else float(zf[0]), model=model, joint=joint,
+                    bounds=bounds, flow_rate=flow_rate, average=average, **fixed_params)
     else:
         model = str(fit.attrs.get("granflow_model", model))
     pname = str(fit.attrs.get("granflow_fit_parameter", "b"))
     b = fit["b"]
     b_err = fit["b_stderr"]
     if "z" in b.dims:
-        k = int(np.argmin(np.abs(b["z"].values - zf[0])))
-        if abs(float(b["z"][k]) - zf[0]) > Z_ATOL_D * scene.grain_diameter:
-            msg = (
-                f"predict(): the fit given has no height z_from={float(zf[0])!r} m; "
-                f"its heights (m): {np.round(b['z'].values, 6).tolist()}"
-            )
+        zfit = np.asarray(b["z"].values, dtype=float)
+        k = int(np.argmin(np.abs(zfit - zf[0])))
+        d = scene.grain_diameter
+        if abs(float(zfit[k]) - zf[0]) > Z_ATOL_D * d:
+            msg = (f"predict(): the fit given has no height z_from={float(zf[0])!r} m; "
+                   f"{nearest_rows(zfit, float(zf[0]), d)} of the fit")
             raise SchemaError(msg)
         b, b_err = b.isel(z=k), b_err.isel(z=k)
     target = scene.replace(heights=tuple(float(h) for h in zt), observables=("velocity",))

@@ -38,6 +38,7 @@ from granflow.analysis.checks import require_kind
 from granflow.core.provenance import history_line
 from granflow.core.scene import Scene
 from granflow.core.schema import tracks_dataset
+from granflow.core.units import apply_units, record_units
 from granflow.exceptions import ParameterError, SchemaError
 
 __all__ = [
@@ -339,14 +340,14 @@ def tracks_from_arrays(
     x: npt.ArrayLike, z: npt.ArrayLike, time: npt.ArrayLike, *,
     particle: npt.ArrayLike | None = ..., run: npt.ArrayLike | None = ...,
     scene: Scene | Mapping[str, Any], drop_invalid: Literal[False] = ...,
-    tolerance: float | None = ...,
+    tolerance: float | None = ..., units: Mapping[str, Any] | None = ...,
 ) -> xr.Dataset: ...
 @overload
 def tracks_from_arrays(
     x: npt.ArrayLike, z: npt.ArrayLike, time: npt.ArrayLike, *,
     particle: npt.ArrayLike | None = ..., run: npt.ArrayLike | None = ...,
     scene: Scene | Mapping[str, Any], drop_invalid: Literal[True],
-    tolerance: float | None = ...,
+    tolerance: float | None = ..., units: Mapping[str, Any] | None = ...,
 ) -> tuple[xr.Dataset, pd.DataFrame]: ...
 
 
@@ -360,16 +361,20 @@ def tracks_from_arrays(
     scene: Scene | Mapping[str, Any],
     drop_invalid: bool = False,
     tolerance: float | None = None,
+    units: Mapping[str, Any] | None = None,
 ) -> xr.Dataset | tuple[xr.Dataset, pd.DataFrame]:
-    """Build a validated tracks dataset from SI arrays.
+    """Build a validated tracks dataset from arrays (SI, or converted with ``units``).
 
     Parameters
     ----------
     x, z : array_like
-        Positions (m), shape ``(run?, particle, time)``, ``z`` up from the
-        orifice plane; NaN (in both) where a particle is not seen.
+        Positions (m, or as ``units`` says), shape ``(run?, particle, time)``,
+        ``z`` up from the orifice plane; NaN (in both) where a particle is not
+        seen. Any numeric dtype; stored as float64 (integer and float32
+        inputs are promoted, exactly).
     time : array_like
-        Frame times (s), finite and strictly increasing.
+        Frame times (s, or as ``units`` says), finite and strictly increasing;
+        stored as float64.
     particle : array_like of int, optional
         Particle ids, unique (default ``0 .. n-1``).
     run : array_like of int, optional
@@ -383,10 +388,21 @@ def tracks_from_arrays(
         ``(run?, particle, time, x, z, reason)``.
     tolerance : float, optional
         Allowed distance outside the container (m); default ``d / 2``.
+    units : mapping, optional
+        The units of ``x``, ``z`` and ``time`` when not SI, e.g.
+        ``{"length": "d", "time": "tau"}`` (grain diameters of the scene,
+        ``tau = sqrt(d / g)``), ``{"length": "mm", "time": "frame",
+        "frame_rate": 125.0}`` or ``{"length": "px", "pixel_size": 3e-3 / 7.7,
+        "time": "s"}`` (scale only: positions must already be measured from
+        the orifice centre, ``z`` up). Converted to SI before any check;
+        the original units are kept as ``granflow_original_units`` and the
+        calibration as ``granflow_unit_calibration``
+        (:mod:`granflow.core.units`).
 
     Returns
     -------
     xarray.Dataset or (xarray.Dataset, pandas.DataFrame)
+        The report's ``x``, ``z`` and ``time`` are in SI.
 
     Raises
     ------
@@ -394,6 +410,10 @@ def tracks_from_arrays(
         Naming the array, the offending entries and what is allowed.
     """
     scene = _as_scene(scene)
+    converted, original, cal = apply_units(
+        {"x": x, "z": z, "time": time}, {"x": "m", "z": "m", "time": "s"}, units,
+        grain_diameter=scene.grain_diameter)
+    x, z, time = converted["x"], converted["z"], converted["time"]
     xa = _float_array("x", x)
     za = _float_array("z", z)
     if xa.shape != za.shape:
@@ -447,6 +467,7 @@ def tracks_from_arrays(
         flat_x[chk.bad] = np.nan
         flat_z[chk.bad] = np.nan
     ds = tracks_dataset(xa, za, t, particle=particle, run=run, scene=scene)
+    record_units(ds, original, cal)
     if not drop_invalid:
         return ds
     ds.attrs["granflow_dropped"] = json.dumps(chk.counts)

@@ -14,26 +14,26 @@ Profile metrics
 ---------------
 :func:`flux`, :func:`variance`, :func:`b_from_variance`, :func:`local_b`,
 :func:`phi_estimate`, :func:`flow_rate`, :func:`shocks`; and, on plain
-arrays, :func:`beverloo_fit`.
+arrays, :func:`beverloo_fit`. :func:`flux` and :func:`variance` live in
+:mod:`granflow.analysis._profiles`, :func:`flow_rate` (the steady region)
+in :mod:`granflow.analysis._flow`, the fits with honest errors
+(:func:`b_from_variance`, :func:`beverloo_fit`) in
+:mod:`granflow.analysis._fits`; all are public here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
-import numpy.typing as npt
 import xarray as xr
 
+from granflow.analysis._fits import b_from_variance, beverloo_fit
+from granflow.analysis._flow import flow_rate
+from granflow.analysis._profiles import flux, variance
 from granflow.analysis.checks import require_field as _field
-from granflow.analysis.checks import require_finite as _require_finite
 from granflow.analysis.checks import require_kind, require_scene
-from granflow.analysis.checks import require_rows as _require_rows
 from granflow.exceptions import FitError, ParameterError, SchemaError
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = [
     "b_from_variance",
@@ -47,101 +47,6 @@ __all__ = [
     "shocks",
     "variance",
 ]
-
-
-def flux(ds: xr.Dataset) -> xr.DataArray:
-    """Bulk flux ``integral v dx`` at every height (m^2 s-1), trapezoid rule.
-
-    NaN cells (outside a hopper's walls, or unobserved) count as zero.
-    """
-    _field(ds, "flux()")
-    v = ds["v"].fillna(0.0)
-    out = v.integrate("x")
-    out.attrs = {"units": "m2 s-1", "long_name": "bulk flux integral of v dx"}
-    return out.rename("flux")
-
-
-def variance(ds: xr.Dataset) -> xr.DataArray:
-    """Speed-weighted horizontal variance ``<x^2>_v(z)`` (m^2).
-
-    ``<x^2>_v = integral x^2 v dx / integral v dx``, with ``x`` measured
-    from the orifice centre; NaN where a row has no flow.
-    """
-    scene = _field(ds, "variance()")
-    _require_rows(ds, "variance()")
-    _require_finite(ds, "variance()")
-    xc = float(scene.geometry.orifice_center)
-    v = ds["v"].fillna(0.0)
-    x2 = (ds["x"] - xc) ** 2
-    num = (x2 * v).integrate("x")
-    den = v.integrate("x")
-    out = (num / den).where(den > 0)
-    out.attrs = {"units": "m2", "long_name": "speed-weighted variance of x"}
-    return out.rename("x2_v")
-
-
-def b_from_variance(ds: xr.Dataset, z_max: float) -> xr.Dataset:
-    """Diffusion length from the growth of ``<x^2>_v`` near the orifice.
-
-    In the Kinematic Model without walls ``<x^2>_v = 2 b z + W^2/12``, so
-    ``b`` is half the slope of :func:`variance` against ``z``. The slope is
-    an ordinary least-squares line through the rows ``0 < z <= z_max`` with
-    flow (the near-orifice regime, before the walls are felt).
-
-    Parameters
-    ----------
-    ds : Dataset
-        Field dataset (any extra dims such as ``run`` are kept).
-    z_max : float
-        Highest height of the linear regime (m); at least two rows must lie
-        in ``(0, z_max]``.
-
-    Returns
-    -------
-    Dataset
-        ``b`` (m), ``b_stderr`` (m, from the residuals of the line; NaN with
-        only two rows), ``intercept`` (m^2, ``<x^2>_v`` at ``z = 0``) and
-        ``n_rows``.
-    """
-    _field(ds, "b_from_variance()")
-    x2 = variance(ds)
-    z_max = float(z_max)
-    rows = x2.where((x2["z"] > 0.0) & (x2["z"] <= z_max))
-    z = rows["z"]
-    ok = rows.notnull()
-    n = ok.sum("z")
-    if int(n.min()) < 2:
-        msg = (
-            f"b_from_variance needs at least two rows with flow in 0 < z <= z_max, got "
-            f"{int(n.min())} with z_max={z_max!r} m (rows: {np.round(ds['z'].values, 6).tolist()})"
-        )
-        raise FitError(msg)
-    zz = z.where(ok)
-    zbar = zz.sum("z") / n
-    ybar = rows.sum("z") / n
-    dz = (zz - zbar).fillna(0.0)
-    dy = (rows - ybar).fillna(0.0)
-    sxx = (dz * dz).sum("z")
-    slope = (dz * dy).sum("z") / sxx
-    intercept = ybar - slope * zbar
-    resid = (rows - intercept - slope * zz).fillna(0.0)
-    dof = n - 2
-    s2 = (resid**2).sum("z") / dof.where(dof > 0)
-    slope_err = np.sqrt(s2 / sxx)
-    out = xr.Dataset(
-        {
-            "b": (0.5 * slope).assign_attrs(
-                units="m", long_name="diffusion length from d<x^2>_v/dz / 2"
-            ),
-            "b_stderr": (0.5 * slope_err).assign_attrs(units="m", long_name="standard error of b"),
-            "intercept": intercept.assign_attrs(
-                units="m2", long_name="<x^2>_v extrapolated to z = 0"
-            ),
-            "n_rows": n.assign_attrs(units="1", long_name="rows in the linear fit"),
-        }
-    )
-    out.attrs = {"z_max": z_max, "z_max_units": "m"}
-    return out
 
 
 def _centred_dvdx(v: xr.DataArray) -> xr.DataArray:
@@ -308,191 +213,6 @@ def phi_estimate(
         "threshold": float(threshold),
         "granflow_table": "closure Phi(s), s = v/v*",
     }
-    return out
-
-
-def flow_rate(ds: xr.Dataset, rows: int = 3) -> xr.Dataset:
-    """Plug speed ``v*`` and flow rate ``Q = v* L`` measured from a field.
-
-    The plug region is taken as the ``rows`` highest rows of the field that
-    lie where the walls are vertical (above the funnel's top ``z_t`` for a
-    hopper). Each row's mean speed is ``integral v dx / (x_last - x_first)``
-    over its finite cells (trapezoid rule: exact for a model grid spanning
-    the walls, the mean over the observed span for cell-centred data);
-    ``v*`` is the mean over those rows and ``Q = v* L``. The diagnostic
-    ``flatness = (max v - min v) / mean v`` per row says how plug-like the
-    rows are (0 for a perfect plug; the field need not be flat for ``Q``,
-    because ``integral v dx`` is the same at every height).
-
-    Parameters
-    ----------
-    ds : Dataset
-        Field dataset.
-    rows : int
-        Number of top rows to average.
-
-    Returns
-    -------
-    Dataset
-        ``v_star`` (m s-1), ``Q`` (m2 s-1) and ``flatness`` (1, the largest of
-        the rows used), keeping dims such as ``run``; attribute ``z_rows``.
-    """
-    scene = _field(ds, "flow_rate()")
-    try:
-        if isinstance(rows, bool):
-            raise TypeError
-        int(rows)
-    except (TypeError, ValueError):
-        msg = f"rows must be a whole number of top rows >= 1, got {rows!r}"
-        raise ParameterError(msg) from None
-    _require_rows(ds, "flow_rate()")
-    g = scene.geometry
-    z = ds["z"].values
-    z_t = getattr(g, "kink_height", 0.0)
-    candidates = np.flatnonzero(z >= z_t * (1.0 - 1e-9))
-    if candidates.size == 0 or int(rows) < 1:
-        msg = (
-            f"flow_rate needs rows above the funnel (z >= z_t = {z_t!r} m) and rows >= 1; "
-            f"the field's rows reach z = {float(z.max())!r} m with rows={rows!r}"
-        )
-        raise FitError(msg)
-    use = candidates[-int(rows):]
-    v = ds["v"].isel(z=use)
-    if not bool(np.isfinite(np.asarray(v.values, dtype=float)).any()):
-        msg = (f"flow_rate(): no finite v in the plug rows z = "
-               f"{np.round(np.asarray(z[use], dtype=float), 6).tolist()} m (every value is NaN: "
-               "no flow observed there); give a field with flow in its top rows")
-        raise SchemaError(msg)
-    finite = v.notnull()
-    xs = v["x"].where(finite)
-    span = xs.max("x") - xs.min("x")
-    mean_row = v.fillna(0.0).integrate("x") / span.where(span > 0)
-    vstar = mean_row.mean("z")
-    flat = ((v.max("x") - v.min("x")) / mean_row).max("z")
-    out = xr.Dataset(
-        {
-            "v_star": vstar.assign_attrs(units="m s-1", long_name="plug speed Q / L"),
-            "Q": (vstar * g.width).assign_attrs(
-                units="m2 s-1", long_name="bulk flow rate per unit depth"
-            ),
-            "flatness": flat.assign_attrs(
-                units="1", long_name="(max v - min v) / mean v in the plug rows"
-            ),
-        }
-    )
-    out.attrs = {"z_rows": np.asarray(z[use], dtype=float), "z_rows_units": "m"}
-    return out
-
-
-def beverloo_fit(
-    Q: npt.ArrayLike,
-    W: npt.ArrayLike,
-    d: float,
-    dim: int = 2,
-    *,
-    k: float | None = None,
-    Q_err: npt.ArrayLike | None = None,
-) -> xr.Dataset:
-    """Fit the Beverloo law ``Q = C (W/d - k)^n`` to flow rates.
-
-    Parameters
-    ----------
-    Q : array_like
-        Flow rates (any units; ``C`` takes them).
-    W : array_like
-        Orifice widths (m).
-    d : float
-        Grain diameter (m).
-    dim : {2, 3}
-        Dimension of the flow; sets the starting exponent ``dim - 1/2``.
-    k : float, optional
-        Hold ``k`` fixed (the paper: ``k = 1`` gives ``n = 1.48``); otherwise it
-        is fitted (needs at least four widths).
-    Q_err : array_like, optional
-        Standard errors of ``Q`` (absolute); default weights ``Q`` relatively
-        (errors proportional to ``Q``, scaled by the residuals).
-
-    Returns
-    -------
-    Dataset
-        Scalars ``n``, ``n_stderr``, ``k``, ``k_stderr`` (0 when fixed), ``C``,
-        ``C_stderr`` (units of ``Q``), ``rmse`` (relative).
-    """
-    from scipy.optimize import curve_fit
-
-    q = np.asarray(Q, dtype=float).ravel()
-    w = np.asarray(W, dtype=float).ravel() / float(d)
-    if q.shape != w.shape or q.size < 2 or not (np.all(np.isfinite(q)) and np.all(q > 0)):
-        msg = (
-            "Q and W must be equal-length arrays of positive flow rates and widths, "
-            f"got Q={Q!r}, W={W!r}"
-        )
-        raise FitError(msg)
-    if dim not in (2, 3):
-        msg = f"dim must be 2 or 3, got {dim!r}"
-        raise FitError(msg)
-    need = 3 if k is None else 2
-    if q.size < need + (1 if k is None else 0):
-        msg = (
-            f"beverloo_fit needs at least {need + (1 if k is None else 0)} widths to fit "
-            f"{'C, k and n' if k is None else 'C and n'}, got {q.size}; pass k= to hold k fixed"
-        )
-        raise FitError(msg)
-    sigma = None if Q_err is None else np.asarray(Q_err, dtype=float).ravel()
-    absolute = sigma is not None
-    if sigma is None:
-        sigma = q.copy()
-    n0 = dim - 0.5
-    wmin = float(w.min())
-    if k is None:
-        def model(wd: np.ndarray, C: float, kk: float, n: float) -> np.ndarray:
-            return C * np.clip(wd - kk, 1e-12, None) ** n
-
-        k0 = min(1.0, 0.5 * wmin)
-        C0 = float(np.exp(np.mean(np.log(q) - n0 * np.log(w - k0))))
-        p0 = [C0, k0, n0]
-        lower, upper = [0.0, -np.inf, 0.1], [np.inf, wmin * (1 - 1e-9), 10.0]
-    else:
-        kk = float(k)
-        if kk >= wmin:
-            msg = f"k must be below the smallest W/d = {wmin!r}, got {k!r}"
-            raise FitError(msg)
-
-        def model(wd: np.ndarray, C: float, n: float) -> np.ndarray:  # type: ignore[misc]
-            return C * (wd - kk) ** n
-
-        C0 = float(np.exp(np.mean(np.log(q) - n0 * np.log(w - kk))))
-        p0, lower, upper = [C0, n0], [0.0, 0.1], [np.inf, 10.0]
-    try:
-        popt, pcov = curve_fit(model, w, q, p0=p0, sigma=sigma, absolute_sigma=absolute,
-                               bounds=(lower, upper), maxfev=20000)
-    except (RuntimeError, ValueError) as exc:
-        msg = f"beverloo_fit did not converge: {exc}"
-        raise FitError(msg) from None
-    err = np.sqrt(np.clip(np.diag(pcov), 0.0, None))
-    if k is None:
-        C, kfit, n = popt
-        Ce, ke, ne = err
-    else:
-        (C, n), (Ce, ne) = popt, err
-        kfit, ke = float(k), 0.0
-    rel = float(np.sqrt(np.mean((model(w, *popt) / q - 1.0) ** 2)))
-
-    def scalar(value: float, units: str, name: str) -> xr.DataArray:
-        return xr.DataArray(float(value), attrs={"units": units, "long_name": name})
-
-    out = xr.Dataset(
-        {
-            "n": scalar(n, "1", "Beverloo exponent"),
-            "n_stderr": scalar(ne, "1", "standard error of n"),
-            "k": scalar(kfit, "1", "Beverloo k (grain diameters)"),
-            "k_stderr": scalar(ke, "1", "standard error of k"),
-            "C": scalar(C, "same as Q", "Beverloo prefactor"),
-            "C_stderr": scalar(Ce, "same as Q", "standard error of C"),
-            "rmse": scalar(rel, "1", "relative rms residual"),
-        }
-    )
-    out.attrs = {"law": "Q = C (W/d - k)^n", "dim": int(dim), "k_fixed": int(k is not None)}
     return out
 
 

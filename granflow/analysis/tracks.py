@@ -10,11 +10,12 @@
 * :func:`peclet` turns the long-lag (diffusive) part into ``Pe``, the particle
   diffusion length ``b_p = d / Pe`` and ``w = b_p / b``.
 
-This module is the public namespace ``granflow.tracks`` and does the
-binning; the numerics of :func:`diffusion` and :func:`peclet` (lag sums,
-bootstrap, crossovers) are in :mod:`granflow.analysis.diffusion`, which is
-given the mean flow of the binned field and does not import this module.
-Heavy imports (numba) happen on first use, so ``import granflow`` stays light.
+This module is the public namespace ``granflow.tracks``; the binning kernel,
+the interpolation and the held-out mean flows of :func:`diffusion` are in
+:mod:`granflow.analysis._meanflow`, the lag sums, bootstrap and crossovers
+in :mod:`granflow.analysis.diffusion`, the Peclet numbers and the check of
+the diffusive regime in :mod:`granflow.analysis._peclet`. Heavy imports
+(numba) happen on first use, so ``import granflow`` stays light.
 """
 
 from __future__ import annotations
@@ -30,18 +31,23 @@ import numpy as np
 import xarray as xr
 
 from granflow._version import __version__
-from granflow.analysis.checks import require_kind
-from granflow.analysis.diffusion import (
-    check_tracks,
-    peclet_numbers,
-    random_displacements,
+from granflow.analysis._meanflow import (
+    bin_kernel,
+    block_field,
+    ensemble_mean,
+    grid,
+    interpolate,
+    reference_velocity,
 )
+from granflow.analysis._peclet import peclet_numbers
+from granflow.analysis.checks import require_kind
+from granflow.analysis.diffusion import MeanFlow, check_tracks, random_displacements
 from granflow.analysis.diffusion import crossover as _crossover  # noqa: F401 (tests use it)
 from granflow.analysis.diffusion import local_exponent as _alpha  # noqa: F401 (tests use it)
 from granflow.core.provenance import append_history
 from granflow.core.scene import Scene
 from granflow.core.schema import field_dataset
-from granflow.exceptions import ParameterError, SchemaError
+from granflow.exceptions import GranflowWarning, ParameterError, SchemaError
 
 __all__ = ["diffusion", "ensemble_mean", "mean_flow_at", "peclet", "to_field"]
 
@@ -51,66 +57,11 @@ CHUNK_ELEMENTS = 1 << 22
 MIN_CELL_D = 0.05
 #: Largest grid of :func:`to_field` (cells x runs): bounds the per-cell sums' memory.
 MAX_GRID_CELLS = 10**8
-
-_KERNELS: dict[str, Any] = {}
-
-
-def _bin_steps_py(  # type: ignore[no-untyped-def]
-    x, z, t, x0, z0, cell, nx, nz, uref, vref, cnt, su, sv, suu, svv
-):
-    """Accumulate per-cell sums of one (particle, time) chunk (numba kernel body)."""
-    n_p, n_t = x.shape
-    inv_cell = 1.0 / cell
-    for p in range(n_p):
-        for k in range(n_t - 1):
-            xa = x[p, k]
-            xb = x[p, k + 1]
-            za = z[p, k]
-            zb = z[p, k + 1]
-            if not (math.isfinite(xa) and math.isfinite(xb) and math.isfinite(za)
-                    and math.isfinite(zb)):
-                continue
-            i = int(math.floor((0.5 * (xa + xb) - x0) * inv_cell))
-            j = int(math.floor((0.5 * (za + zb) - z0) * inv_cell))
-            if i < 0 or i >= nx or j < 0 or j >= nz:
-                continue
-            dt = t[k + 1] - t[k]
-            u = (xb - xa) / dt - uref
-            v = (za - zb) / dt - vref
-            c = j * nx + i
-            cnt[c] += 1
-            su[c] += u
-            sv[c] += v
-            suu[c] += u * u
-            svv[c] += v * v
-
-
-def _kernel() -> Any:
-    if "bin" not in _KERNELS:
-        import numba
-
-        _KERNELS["bin"] = numba.njit(cache=True, nogil=True)(_bin_steps_py)
-    return _KERNELS["bin"]
-
+#: Largest fraction of steps whose held-out mean flow may fall back to the pooled one.
+MAX_FALLBACK = 0.10
 
 def _scene(ds: xr.Dataset) -> Scene:
     return Scene.from_attrs(ds.attrs)
-
-
-def _grid(scene: Scene, cell: float) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Cell centres (x, z) covering the window, edges on the left wall and z = 0."""
-    wx0, wx1, wz0, wz1 = scene.window_or_container
-    xl = -0.5 * scene.geometry.width
-    eps = 1e-9
-    i0 = math.floor((wx0 - xl) / cell + eps)
-    i1 = math.ceil((wx1 - xl) / cell - eps)
-    j0 = math.floor(wz0 / cell + eps)
-    j1 = math.ceil(wz1 / cell - eps)
-    x0 = xl + i0 * cell
-    z0 = j0 * cell
-    xc = x0 + (np.arange(i1 - i0) + 0.5) * cell
-    zc = z0 + (np.arange(j1 - j0) + 0.5) * cell
-    return xc, zc, x0, z0
 
 
 def _provenance(
@@ -194,10 +145,10 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
                f"and {runs.size} run(s), more than the cap {MAX_GRID_CELLS:.0e}; use a larger "
                f"cell (default 1.6 d = {1.6 * d:.3g} m)")
         raise ParameterError(msg)
-    xc, zc, x0, z0 = _grid(scene, c)
+    xc, zc, x0, z0 = grid(scene, c)
     nx, nz = xc.size, zc.size
     t = np.asarray(tracks["time"].values, dtype=float)
-    kernel = _kernel()
+    kernel = bin_kernel()
     n_p = tracks.sizes["particle"]
     step = max(2, CHUNK_ELEMENTS // max(n_p, 1))
     shape = (runs.size, nz * nx)
@@ -213,12 +164,7 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
             xs = np.asarray(xs_all[:, a:b].values, dtype=float)  # a view when in memory
             zs = np.asarray(zs_all[:, a:b].values, dtype=float)
             if math.isnan(vref):  # reference velocity from a sample of the first chunk
-                with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    m = min(xs.shape[1], 65)
-                    dt = np.diff(t[a:a + m])
-                    uref = float(np.nan_to_num(np.nanmean(np.diff(xs[:, :m], axis=1) / dt)))
-                    vref = float(np.nan_to_num(np.nanmean(-np.diff(zs[:, :m], axis=1) / dt)))
+                uref, vref = reference_velocity(xs, zs, t[a:b])
             kernel(xs, zs, t[a:b], x0, z0, c, nx, nz, uref, vref, cnt[r], *(s[r] for s in sums))
     if not cnt.any():
         wx0, wx1, wz0, wz1 = scene.window_or_container
@@ -265,60 +211,6 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
     return f
 
 
-def ensemble_mean(field: xr.Dataset) -> xr.Dataset:
-    """Average a per-run field over its ``run`` dimension.
-
-    Returns
-    -------
-    xarray.Dataset
-        A field without ``run``: ``v``, ``u`` the mean of the run values
-        (runs with no samples in a cell are skipped), ``v_sem``, ``u_sem``
-        their standard error ``std(ddof=1) / sqrt(n_runs)`` (NaN with one
-        run), ``count`` the total samples, ``v_std``, ``u_std`` the pooled
-        per-sample spread (when the runs have ``v_std`` and ``count``) and
-        ``n_runs`` the runs with data.
-        A field without ``run`` is returned unchanged.
-    """
-    require_kind(field, "field", "ensemble_mean()")
-    if "run" not in field.dims:
-        return field
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        n_runs = field["v"].notnull().sum("run")
-        out: dict[str, Any] = {}
-        for name in ("v", "u"):
-            if name not in field:
-                continue
-            da = field[name]
-            out[name] = da.mean("run", skipna=True)
-            sem = da.std("run", ddof=1, skipna=True) / np.sqrt(n_runs.where(n_runs > 0))
-            out[f"{name}_sem"] = sem.assign_attrs(
-                units="m s-1", long_name=f"standard error over runs of {name}")
-        if "count" in field:
-            # pooled per-sample spread (weights: each run's degrees of freedom),
-            # so that v_std / sqrt(count) is the standard error of the pooled
-            # mean, as for a single run's field
-            dof = (field["count"] - 1).clip(min=0)
-            for name in ("v_std", "u_std"):
-                if name in field:
-                    var = (field[name] ** 2 * dof).sum("run", skipna=True) / dof.sum("run")
-                    out[name] = np.sqrt(var).assign_attrs(field[name].attrs)
-    extra = {k: out[k] for k in ("v_sem", "u_sem", "v_std", "u_std") if k in out}
-    if "count" in field:
-        extra["count"] = field["count"].sum("run").values
-    extra["n_runs"] = n_runs.astype(np.int64).assign_attrs(units="1", long_name="runs with data")
-    dims = [d for d in field["v"].dims if d != "run"]
-    ens = field_dataset(
-        field["x"].values, field["z"].values, out["v"].transpose(*dims).values,
-        out["u"].transpose(*dims).values if "u" in out else None,
-        time=field["time"].values if "time" in field.dims else None,
-        scene=field.attrs, **extra,
-    )
-    for k, val in field.attrs.items():
-        ens.attrs.setdefault(k, val)
-    return ens
-
-
 def mean_flow_at(field: xr.Dataset, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean velocities ``(u, v)`` (m s-1) of ``field`` at positions ``(x, z)`` (m).
 
@@ -332,43 +224,11 @@ def mean_flow_at(field: xr.Dataset, x: np.ndarray, z: np.ndarray) -> tuple[np.nd
     f = ensemble_mean(field) if "run" in field.dims else field
     if "time" in f.dims:
         f = f.mean("time", keep_attrs=True)
-    xs = np.asarray(f["x"].values, dtype=float)
-    zs = np.asarray(f["z"].values, dtype=float)
-    x = np.asarray(x, dtype=float)
-    z = np.asarray(z, dtype=float)
-
-    def locate(grid: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if grid.size == 1:
-            return np.zeros(q.shape, dtype=np.intp), np.zeros(q.shape)
-        qc = np.clip(np.nan_to_num(q), grid[0], grid[-1])
-        i = np.clip(np.searchsorted(grid, qc, side="right") - 1, 0, grid.size - 2)
-        return i, (qc - grid[i]) / (grid[i + 1] - grid[i])
-
-    ix, fx = locate(xs, x)
-    iz, fz = locate(zs, z)
-    ix1 = np.minimum(ix + 1, xs.size - 1)
-    iz1 = np.minimum(iz + 1, zs.size - 1)
-    res = []
-    for name in ("u", "v"):
-        if name not in f:
-            res.append(np.zeros(x.shape))
-            continue
-        a = np.asarray(f[name].transpose("z", "x").values, dtype=float)
-        ok = np.isfinite(a)
-        a0 = np.where(ok, a, 0.0)
-        w = ok.astype(float)
-        num = den = num4 = den4 = 0.0
-        for jj, wz in ((iz, 1.0 - fz), (iz1, fz)):
-            for ii, wx in ((ix, 1.0 - fx), (ix1, fx)):
-                num = num + wz * wx * a0[jj, ii]
-                den = den + wz * wx * w[jj, ii]
-                num4 = num4 + a0[jj, ii]
-                den4 = den4 + w[jj, ii]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # all interpolation weight on empty cells: the mean of the others
-            fallback = np.where(den4 > 0, num4 / np.where(den4 > 0, den4, 1.0), 0.0)
-            res.append(np.where(den > 1e-12, num / np.where(den > 1e-12, den, 1.0), fallback))
-    return res[0], res[1]
+    arrays = [np.asarray(f[name].transpose("z", "x").values, dtype=float) if name in f else None
+              for name in ("u", "v")]
+    u, v = interpolate(np.asarray(f["x"].values, dtype=float),
+                       np.asarray(f["z"].values, dtype=float), arrays, x, z)
+    return u, v
 
 
 # -- diffusion (the numerics are in granflow.analysis.diffusion) -------------
@@ -382,37 +242,48 @@ def diffusion(
     n_boot: int = 200,
     seed: int = 0,
     alpha_threshold: float = 1.1,
+    cell: float | None = None,
+    resample: str = "particle",
 ) -> xr.Dataset:
     """Mean squared random displacements against lag and distance fallen.
 
     The random displacement over a lag removes the local mean flow along the
     path: ``dx = dx' - sum u dt`` and ``dz = dz' + sum v dt`` (``z`` up, ``v``
     the downward mean speed), where the sums run over the frames of the
-    segment with ``u``, ``v`` interpolated from ``field`` at each step's
-    midpoint (:func:`mean_flow_at`); in a uniform flow this is exactly
-    ``dx' - u dt``. Segments start at every frame at which the particle is
-    inside ``window`` and must be seen at every frame of the lag.
+    segment with ``u``, ``v`` taken at each step's midpoint; in a uniform
+    flow this is exactly ``dx' - u dt``. Segments start at every frame at
+    which the particle is inside ``window`` and must be seen at every frame
+    of the lag.
 
     Parameters
     ----------
     tracks : xarray.Dataset
-        A granflow tracks dataset with uniformly spaced frames.
+        A granflow tracks dataset with uniformly spaced frames (judged
+        against the precision of the time values: float32 times are fine).
     window : (x_min, x_max, z_min, z_max), optional
         Region (m) where segments start; default the scene window.
     max_lag : int, optional
         Longest lag in frames (default half the record); lags are about 48
         log-spaced whole frames from 1 to ``max_lag``.
     field : xarray.Dataset, optional
-        Mean flow; default ``to_field(tracks)`` (its run mean if it has runs).
+        An *independent* mean flow (a model, another experiment), used as it
+        is (bilinear between its cells; its run mean if it has runs). Default:
+        the tracks' own mean flow without its self-bias (see Notes). A field
+        binned from these same tracks is biased low: leave ``field`` out.
     lags : sequence of int, optional
         Explicit lags in frames (overrides ``max_lag``).
     n_boot : int
-        Bootstrap resamples over particles (``(run, particle)`` units) for
-        the uncertainties.
+        Bootstrap resamples for the uncertainties.
     seed : int
         Seed of the bootstrap generator.
     alpha_threshold : float
         Local exponent at which the motion counts as diffusive (crossover).
+    cell : float, optional
+        Cell (m) of the tracks' own mean flow; default ``1.6 d``.
+    resample : {"particle", "run"}
+        Bootstrap units: ``(run, particle)`` pairs (default), or whole runs
+        (needs at least 3 runs; grains that move together make the particle
+        bootstrap too optimistic, runs are independent by construction).
 
     Returns
     -------
@@ -428,37 +299,94 @@ def diffusion(
         to ``alpha_threshold``; 0 if diffusive from the first lag, NaN if
         never) with ``*_err``; bootstrap replicates ``msd_x_boot``,
         ``msd_z_boot`` (dims ``boot, lag``) and ``V_boot`` for :func:`peclet`.
-        ``attrs["granflow_result"] = "diffusion"`` and the scene attributes.
+        ``attrs["granflow_result"] = "diffusion"``, ``granflow_mean_flow``
+        (how the mean flow was removed) and the scene attributes.
 
     Notes
     -----
-    The bootstrap treats particles as independent; neighbouring grains in a
-    dense flow are correlated, so real-data errors are lower bounds. When
-    the mean flow comes from the same tracks, the sampling noise of the cell
-    means biases the MSD by a relative amount of order ``m / N`` (``m`` the
-    frames a grain takes to cross a cell, ``N`` the samples per cell): about
-    0.5 % for the paper's data (2,048 frames, ~3 grains per cell), but
-    several per cent for sparse synthetic sets; pass an independent ``field``
-    (another run, a model) to avoid it. Grains that move together raise this
-    bias by about the number moving as one: in the spot model (blocks of about
-    20 grains) the tracks' own field lowered the plug's ``<dx^2>`` by 22 % with
-    0.6 s records and by 12 % with 1 s (125 frames/s, 1.6 d cells), against
-    the Kinematic Model's field.
+    *The tracks' own mean flow.* A cell mean contains the grain's own steps
+    (and those of the neighbours that move with it), so removing it takes
+    part of the random displacement away: with independent grains ``<dx^2>``
+    comes out low by about ``m / N`` at long lags (``m`` the frames a grain
+    takes to cross a cell, ``N`` the steps binned in it), with grains moving
+    together by more (22 % in the spot model's plug with 0.6 s records).
+    The default is free of that bias. The record is cut into three blocks
+    of time; a step in one block is measured against each of the two others
+    alone (bilinear between cells), without any step of its own track and
+    without the part of a neighbouring block next to its own (the time to
+    fall 3 cells at the mean speed, at most a third of a block:
+    ``attrs["granflow_held_out_gap_frames"]``). The MSD is the mean of the
+    product ``R_1 R_2`` of the random displacements about the two: both
+    flows are independent of the grain, of its neighbours at the same time
+    and of each other, so the noise of either cancels in the mean. Where no
+    cell near a step has data in a block, the pooled field is used (a
+    :class:`~granflow.exceptions.GranflowWarning` above 10 % of the steps;
+    ``attrs["granflow_held_out_fallback"]``).
+
+    Measured bias left, against the same tracks with the exact mean flow
+    removed (20 records each, lag 100 frames): independent grains in a
+    plug, ``m / N`` = 0.28: +1.4 +- 1.1 % (the own field: -20 %); ``m / N``
+    = 0.07: -0.1 +- 0.2 % (-6 %). On the synthetic camera records of
+    ``tests/analysis/test_diffusion_truth.py`` (plug and shear, tracks
+    linked or given) Pe comes out within 2.1 % of the truth. Grains moving
+    in blocks (the spot model's plug, 4 runs, lags to 50 frames) against
+    the Kinematic Model's field (u = 0 there): b_p differs by -2.4 +- 2.2 %
+    with 1.5 s records of 188 frames (the own field: -11 +- 2 %) and by
+    -4 +- 4 % with 0.6 s records of 76 frames (-17 +- 4 %), where the gap
+    is cut to a third of a block (20 and 8 frames of the 36 needed): grains
+    that move together still bias short records a little; for those, and in
+    stagnant zones, an independent ``field`` (in ``x``) is the safer
+    reference. The price of the independence is variance: the two flows use
+    a third of the record each, which adds scatter comparable to the MSD's
+    own (at lag 100: 4.7 % against 3.5 % at ``m / N`` = 0.28, 0.8 % against
+    1.0 % at 0.07); the bootstrap includes it.
+
+    *Errors.* The bootstrap over particles treats them as independent;
+    neighbouring grains in a dense flow are correlated, so with correlated
+    motion prefer ``resample="run"`` (the bootstrap standard deviation over
+    ``R`` runs is scaled by ``sqrt(R / (R - 1))``).
     """
     frames = check_tracks(tracks, window=window, max_lag=max_lag, lags=lags, n_boot=n_boot)
+    if resample not in ("particle", "run"):
+        msg = f"resample must be 'particle' or 'run', got {resample!r}"
+        raise ParameterError(msg)
     t_start = _time.perf_counter()
-    mean = to_field(tracks) if field is None else field
-    require_kind(mean, "field", "diffusion(field=...)")
-    if "run" in mean.dims:
-        mean = ensemble_mean(mean)
+    scene = _scene(tracks)
+    held = None
+    if field is None:
+        c = _check_cell(cell, scene.grain_diameter)
+        own = block_field(tracks, c, frames.time, CHUNK_ELEMENTS)
+        mean_flow: MeanFlow = own.pooled
+        held = own.held_out
+        how = ("tracks' own, cross-fitted: mean of R_1 R_2, the random displacements about "
+               "the mean flows of the two other thirds of the record without the particle's "
+               f"own steps (cells of {c:.4g} m)")
+    else:
+        require_kind(field, "field", "diffusion(field=...)")
+        mean = ensemble_mean(field) if "run" in field.dims else field
 
-    def mean_flow(x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return mean_flow_at(mean, x, z)
+        def mean_flow(x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return mean_flow_at(mean, x, z)
 
-    out = random_displacements(tracks, frames, mean_flow, n_boot=n_boot, seed=seed,
-                               alpha_threshold=alpha_threshold, chunk_elements=CHUNK_ELEMENTS)
+        how = "given field (taken as independent of the tracks): mean of R_F^2"
+    out = random_displacements(tracks, frames, mean_flow, held_out=held, n_boot=n_boot,
+                               seed=seed, alpha_threshold=alpha_threshold,
+                               chunk_elements=CHUNK_ELEMENTS, resample=resample)
     params = {"window": list(frames.window), "max_lag": int(frames.lags[-1]), "n_boot": n_boot,
-              "seed": seed}
+              "seed": seed, "resample": resample}
+    if field is None:
+        params.update(cell=own.cell)
+        out.attrs["granflow_held_out_gap_frames"] = own.gap
+        frac = own.fallbacks / max(own.lookups, 1)
+        out.attrs["granflow_held_out_fallback"] = frac
+        if frac > MAX_FALLBACK:
+            warnings.warn(
+                f"diffusion(): the tracks are too sparse for their own mean flow: for "
+                f"{100 * frac:.3g} % of the steps no cell near them holds data of another time "
+                "block, so the mean flow there includes the particle itself and biases the MSD "
+                f"low; pass an independent field=, a larger cell (now {own.cell:.3g} m) or "
+                "more tracks", GranflowWarning, stacklevel=2)
+    out.attrs["granflow_mean_flow"] = how
     wall = _time.perf_counter() - t_start
     out.attrs.update(_provenance(tracks, "tracks.diffusion", params, wall))
     return out
@@ -469,13 +397,18 @@ def peclet(
     *,
     b: float | None = None,
     fallen_min: float | None = None,
+    alpha_band: float = 0.1,
 ) -> xr.Dataset:
     """Peclet numbers and particle diffusion lengths in the diffusive regime.
 
     ``Pe_x = 2 V d lag / <dx^2>`` and ``Pe_z = 2 V d lag / <dz^2>``, averaged
     over the long-lag lags (distance fallen ``>= fallen_min``);
     ``b_p = d / Pe = <dx^2> / (2 V lag)`` (m; also in d as ``b_p_x_d``) and
-    ``w = b_p / b`` when ``b`` is given.
+    ``w = b_p / b`` when ``b`` is given. The regime is checked: the exponent
+    of ``<dx^2>`` against lag over the lags used must lie within
+    ``1 +- alpha_band``; outside, the motion is not diffusive there, the
+    result is flagged as a bound and a :class:`~granflow.exceptions.GranflowWarning`
+    says so (see :func:`granflow.analysis._peclet.peclet_numbers`).
 
     Parameters
     ----------
@@ -488,15 +421,24 @@ def peclet(
         default three times the larger crossover (all lags if both are 0).
         If no crossover was resolved the longest quarter of lags is used and
         a :class:`~granflow.exceptions.GranflowWarning` says so.
+    alpha_band : float
+        Half-width of the band around 1 in which the exponent counts as
+        diffusive (default 0.1).
 
     Returns
     -------
     xarray.Dataset
         Scalars ``Pe_x``, ``Pe_z``, ``b_p_x``, ``b_p_z`` (m), ``b_p_x_d``,
         ``b_p_z_d`` (d), optionally ``w_x``, ``w_z``, each with an ``*_err``
-        standard uncertainty: the standard deviation of the same estimate
-        over the bootstrap replicates (resampling particles).
+        standard uncertainty (the standard deviation of the same estimate
+        over the bootstrap replicates; for a bound, combined with half the
+        spread of the per-lag values); the regime check ``alpha_x``,
+        ``alpha_z`` (exponent over the lags used) with ``*_err``,
+        ``diffusive_x``, ``diffusive_z`` (1 within the band, else 0: then
+        ``Pe_x`` carries ``attrs["bound"]``, ``"lower"`` when the exponent is
+        below 1 (Pe still rising with lag) or ``"upper"``), and the per-lag
+        values ``Pe_x_lag``, ``Pe_z_lag`` on the lags used.
     """
     if diff.attrs.get("granflow_kind") == "tracks":
         diff = diffusion(diff)
-    return peclet_numbers(diff, b=b, fallen_min=fallen_min)
+    return peclet_numbers(diff, b=b, fallen_min=fallen_min, alpha_band=alpha_band)

@@ -63,9 +63,13 @@ def debug_parent() -> argparse.ArgumentParser:
 # ----------------------------------------------------------- errors, warnings
 def _message(exc: BaseException) -> str:
     """One line describing ``exc`` (exception groups are flattened)."""
+    from granflow.exceptions import GranflowError
+
     if isinstance(exc, BaseExceptionGroup):
         parts = [_message(e) for e in exc.exceptions]
         text = f"{exc.message}: " + "; ".join(parts)
+    elif isinstance(exc, GranflowError):  # its own words (a FileWriteError is an OSError too)
+        text = str(exc) or type(exc).__name__
     elif isinstance(exc, OSError) and exc.strerror and exc.filename:
         text = f"{exc.filename}: {exc.strerror}"
     else:

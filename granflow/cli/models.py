@@ -131,13 +131,11 @@ def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
     failed = 0
     for name in args.files:
         path = Path(name)
-        try:
-            if not path.exists():
-                msg = "no such file"
+        try:  # open_dataset says what else is wrong: a symbolic link loop, a FIFO ...
+            if not path.exists() and not _is_loop(path):
+                msg = ("a broken symbolic link (its target does not exist)"
+                       if path.is_symlink() else "no such file")
                 raise FileNotFoundError(msg)
-            if path.is_dir():
-                msg = "is a directory, not a netCDF file"
-                raise IsADirectoryError(msg)
             ds = open_dataset(path)
         except (GranflowError, OSError) as exc:
             failed += 1
@@ -147,3 +145,14 @@ def cmd_validate(args: argparse.Namespace, out: TextIO) -> int:
         dims = ", ".join(f"{d}={n}" for d, n in ds.sizes.items())
         out.write(f"{name}: ok ({kind}, dims {dims})\n")
     return EXIT_ERROR if failed else EXIT_OK
+
+
+def _is_loop(path: Path) -> bool:
+    import errno
+    import os
+
+    try:
+        os.stat(path)
+    except OSError as exc:
+        return exc.errno == errno.ELOOP
+    return False

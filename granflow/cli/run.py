@@ -3,8 +3,10 @@
 ``granflow run [SCENE.toml] [--model M] [--param k=v ...] [-o OUTDIR]`` solves
 the scene (without SCENE.toml but with ``--model`` or ``--param``: the paper's
 silo, :func:`granflow.scenes.choi2005`) and writes ``OUTDIR/result.nc`` and
-``OUTDIR/scene.toml``. ``--param`` strings are converted with the backend's
-:class:`~granflow.ParameterSpec` (:func:`convert_params`).
+``OUTDIR/scene.toml``, both or neither (a full disk, an error or a Ctrl-C
+while writing leaves an earlier pair as it was). ``--param`` strings are
+converted with the backend's :class:`~granflow.ParameterSpec`
+(:func:`convert_params`).
 
 ``granflow run`` with neither a scene, ``--model`` nor ``--param`` runs the
 paper's study as before, with a deprecation note: use ``granflow study``.
@@ -96,7 +98,8 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
             _warning_line(DEPRECATION_NOTE)
         return cmd_study(args, out)
 
-    from granflow.core.io import to_netcdf
+    from granflow.core._files import atomic_write_group
+    from granflow.core.io import netcdf_writer
     from granflow.core.presets import choi2005
     from granflow.core.scene import Scene
     from granflow.exceptions import GranflowError
@@ -112,8 +115,10 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     result = solve(scene, model=args.model, **params)
     outdir = Path(args.outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    result_path = to_netcdf(result, outdir / "result.nc")
-    scene_path = scene.to_toml(outdir / "scene.toml")
+    result_path, scene_path = outdir / "result.nc", outdir / "scene.toml"
+    # both files or neither: a full disk or a Ctrl-C leaves the old pair as it was
+    atomic_write_group({result_path: netcdf_writer(result, result_path),
+                        scene_path: scene.to_toml})
     attrs = result.attrs
     if args.explain:
         out.write(f"plan: {_explanation(scene, args.model, params, attrs)}\n")

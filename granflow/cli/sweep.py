@@ -20,8 +20,9 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
         description=(
             "Run the sweep in SWEEP.toml (model, [params] grid, runs, seed, store, the base "
             "scene as in Scene.to_toml and a [sweep] table of scene fields to vary; see "
-            "granflow.sweep.read_sweep_toml) on dask. Tasks already complete in the store are "
-            "skipped; a failed task is reported after the others finish (exit status 1)."
+            "granflow.workflows.sweep.read_sweep_toml) on dask. Tasks already complete in the "
+            "store are skipped; a failed task is reported after the others finish (exit "
+            "status 1)."
         ),
     )
     p_sweep.add_argument("file", metavar="SWEEP.toml", help="sweep definition")
@@ -32,7 +33,16 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     p_sweep.add_argument("--workers", type=int, metavar="N", help="local worker count")
     p_sweep.add_argument(
-        "--address", metavar="ADDR", help="connect to this dask.distributed scheduler"
+        "--address", metavar="ADDR",
+        help="connect to this dask.distributed scheduler (a sweep file may not name one)",
+    )
+    p_sweep.add_argument(
+        "--store", metavar="DIR",
+        help="result directory, anywhere (default: the file's store, inside its directory)",
+    )
+    p_sweep.add_argument(
+        "--allow-executable", action="store_true",
+        help="trust the file's program parameters (e.g. dem's executable and mpi_ranks)",
     )
     p_sweep.add_argument(
         "-q", "--quiet", action="store_true", help="no progress counter and no summary"
@@ -45,14 +55,16 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     from granflow.workflows.sweep import MANIFEST, sweep_from_toml
 
     progress = False if args.quiet else None
-    overrides = {"scheduler": args.scheduler, "workers": args.workers}
+    overrides = {"scheduler": args.scheduler, "workers": args.workers, "store": args.store}
+    trust = {"allow_executable": args.allow_executable}
     if args.address:
         from distributed import Client
 
         with Client(args.address) as client:
-            ds = sweep_from_toml(args.file, client=client, progress=progress, **overrides)
+            ds = sweep_from_toml(args.file, client=client, progress=progress, **trust,
+                                 **overrides)
     else:
-        ds = sweep_from_toml(args.file, progress=progress, **overrides)
+        ds = sweep_from_toml(args.file, progress=progress, **trust, **overrides)
     try:
         if not args.quiet:
             attrs = ds.attrs

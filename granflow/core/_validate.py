@@ -16,10 +16,14 @@ def check_real(name: str, value: Any, *, error: type[Exception] = SceneError) ->
     if isinstance(value, bool) or not isinstance(value, Real):
         msg = f"{name} must be a real number, got {value!r} of type {type(value).__name__}"
         raise error(msg)
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # an int beyond the float range
+        out = math.inf
     if not math.isfinite(out):
-        msg = f"{name} must be finite, got {value!r}"
-        raise error(msg)
+        shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:20]}...(huge)"
+        msg = f"{name} must be finite, got {shown}"
+        raise error(msg) from None
     return out
 
 

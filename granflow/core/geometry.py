@@ -3,24 +3,102 @@
 Conventions (PHYSICS.md): ``x`` horizontal, centred on the orifice; ``z``
 vertical, upward, ``z = 0`` at the orifice plane. All lengths in metres,
 angles in degrees measured from the horizontal.
+
+Valid lengths: every length lies in :data:`LENGTH_RANGE` (1e-12 to 1e12 m,
+far beyond any granular system on both sides, and far inside the float range
+so that products of lengths stay finite), and the lengths of one container
+(and its scene's grain) lie within a factor ``1 / MIN_LENGTH_RATIO = 1e12``
+of each other, so that floating point resolves the smallest next to the
+largest (``orifice / width >= 1e-12``, ...).
 """
 
 from __future__ import annotations
 
 import abc
 import math
+import reprlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
-from granflow.core._validate import check_positive, check_real
+from granflow.core._validate import check_real
 from granflow.exceptions import SceneError
 
-__all__ = ["Geometry", "Hopper", "Silo", "geometry_from_dict"]
+__all__ = [
+    "LENGTH_RANGE",
+    "MIN_LENGTH_RATIO",
+    "Geometry",
+    "Hopper",
+    "Silo",
+    "check_finite",
+    "check_length",
+    "check_length_ratios",
+    "geometry_from_dict",
+    "show",
+]
 
 ArrayLike = npt.ArrayLike
+
+#: Lengths (m) a geometry or a scene accepts.
+LENGTH_RANGE: tuple[float, float] = (1e-12, 1e12)
+#: Smallest ratio of two lengths of one scene (orifice / width, grain / height ...).
+MIN_LENGTH_RATIO = 1e-12
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxstring, _REPR.maxother = 3, 60, 60
+
+
+def show(value: Any) -> str:
+    """A short ``repr`` for messages: deep or long values are abbreviated, never recursed."""
+    try:
+        return _REPR.repr(value)
+    except Exception:  # a broken __repr__
+        return f"<{type(value).__name__}>"
+
+
+def check_finite(name: str, value: Any, *, error: type[Exception] = SceneError) -> float:
+    """``value`` as a finite float, or ``error`` naming ``name`` (an integer too large too)."""
+    if isinstance(value, list | tuple | dict | set | frozenset | str | bytes):
+        msg = f"{name} must be a real number, got {show(value)} of type {type(value).__name__}"
+        raise error(msg)
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 1023:
+        digits = int(value.bit_length() * math.log10(2))
+        msg = f"{name} must be finite, got an integer of about 10^{digits}"
+        raise error(msg)
+    return check_real(name, value, error=error)
+
+
+def check_length(name: str, value: Any) -> float:
+    """``value`` as a float in :data:`LENGTH_RANGE` (m), or a :class:`SceneError` naming it."""
+    out = check_finite(name, value)
+    if out <= 0.0:
+        msg = f"{name} must be > 0 m, got {value!r}"
+        raise SceneError(msg)
+    lo, hi = LENGTH_RANGE
+    if not lo <= out <= hi:
+        msg = (
+            f"{name} must be in [{lo:g}, {hi:g}] m (lengths are in metres), got {value!r}"
+        )
+        raise SceneError(msg)
+    return out
+
+
+def check_length_ratios(lengths: dict[str, float | None]) -> None:
+    """Raise :class:`SceneError` unless every length is >= ``MIN_LENGTH_RATIO`` x the largest."""
+    given = {k: v for k, v in lengths.items() if v is not None}
+    big_name, big = max(given.items(), key=lambda kv: kv[1])
+    for name, value in given.items():
+        if value < MIN_LENGTH_RATIO * big:
+            msg = (
+                f"{name} = {value!r} m is too small next to {big_name} = {big!r} m: the lengths "
+                f"of a scene must lie within a factor {1 / MIN_LENGTH_RATIO:g} of each other "
+                f"({name}/{big_name} >= {MIN_LENGTH_RATIO:g}) for floating point to resolve them"
+            )
+            raise SceneError(msg)
 
 
 def _as_z(z: ArrayLike) -> np.ndarray:
@@ -101,14 +179,15 @@ class Silo(Geometry):
     angle: ClassVar[float] = 0.0  # type: ignore[misc]  # a silo's walls are vertical
 
     def __post_init__(self) -> None:
-        L = check_positive("width", self.width)
-        W = check_positive("orifice", self.orifice)
-        H = check_positive("height", self.height)
+        L = check_length("width", self.width)
+        W = check_length("orifice", self.orifice)
+        H = check_length("height", self.height)
         if W > L:
             msg = f"orifice must be <= width = {L!r} m, got {self.orifice!r}"
             raise SceneError(msg)
-        D = None if self.depth is None else check_positive("depth", self.depth)
-        xc = check_real("orifice_center", self.orifice_center)
+        D = None if self.depth is None else check_length("depth", self.depth)
+        check_length_ratios({"width": L, "height": H, "depth": D, "orifice": W})
+        xc = check_finite("orifice_center", self.orifice_center)
         limit = (L - W) / 2.0
         if abs(xc) > limit + 1e-12 * L:  # round-off allowance relative to the width
             msg = (
@@ -182,17 +261,18 @@ class Hopper(Geometry):
     orifice_center: ClassVar[float] = 0.0  # type: ignore[misc]  # hoppers are centred
 
     def __post_init__(self) -> None:
-        L = check_positive("width", self.width)
-        W = check_positive("orifice", self.orifice)
+        L = check_length("width", self.width)
+        W = check_length("orifice", self.orifice)
         if W > L:
             msg = f"orifice must be <= width = {L!r} m, got {self.orifice!r}"
             raise SceneError(msg)
-        theta = check_real("angle", self.angle)
+        theta = check_finite("angle", self.angle)
         if not 0.0 < theta <= 90.0:
             msg = f"angle must be in (0, 90] degrees from the horizontal, got {self.angle!r}"
             raise SceneError(msg)
-        H = check_positive("height", self.height)
-        D = None if self.depth is None else check_positive("depth", self.depth)
+        H = check_length("height", self.height)
+        D = None if self.depth is None else check_length("depth", self.depth)
+        check_length_ratios({"width": L, "height": H, "depth": D, "orifice": W})
         for name, value in (("width", L), ("orifice", W), ("angle", theta), ("height", H),
                             ("depth", D)):
             object.__setattr__(self, name, value)
@@ -246,27 +326,37 @@ _FIELDS = {
     "silo": {"width", "orifice", "height", "depth", "orifice_center"},
     "hopper": {"width", "orifice", "angle", "height", "depth"},
 }
+_REQUIRED = {
+    "silo": ("width", "orifice", "height"),
+    "hopper": ("width", "orifice", "angle", "height"),
+}
+_UNITS = {"angle": "degrees from the horizontal"}
 
 
-def geometry_from_dict(data: dict[str, Any]) -> Geometry:
+def geometry_from_dict(data: Mapping[str, Any]) -> Geometry:
     """Build a geometry from :meth:`Geometry.to_dict` output.
 
     Raises
     ------
     SceneError
-        If ``kind`` is unknown, a required field is missing or a key is unknown.
+        If ``kind`` is unknown (or not a string), a required field is missing
+        (naming it) or a key is unknown.
     """
+    if not isinstance(data, Mapping):
+        msg = f"geometry must be a table (kind = 'silo' or 'hopper', ...), got {show(data)}"
+        raise SceneError(msg)
     fields = dict(data)
     kind = fields.pop("kind", None)
-    if kind not in _GEOMETRIES:
-        msg = f"geometry kind must be one of {sorted(_GEOMETRIES)}, got {kind!r}"
+    if not isinstance(kind, str) or kind not in _GEOMETRIES:
+        msg = f"geometry kind must be one of {sorted(_GEOMETRIES)}, got {show(kind)}"
         raise SceneError(msg)
-    unknown = set(fields) - _FIELDS[kind]
+    unknown = sorted(str(k) for k in fields if k not in _FIELDS[kind])
     if unknown:
-        msg = f"unknown {kind} field(s) {sorted(unknown)}; allowed: {sorted(_FIELDS[kind])}"
+        msg = f"unknown {kind} field(s) {unknown}; allowed: {sorted(_FIELDS[kind])}"
         raise SceneError(msg)
-    try:
-        return _GEOMETRIES[kind](**fields)
-    except TypeError as exc:
-        msg = f"{kind} geometry: {exc}"
-        raise SceneError(msg) from None
+    missing = [k for k in _REQUIRED[kind] if k not in fields]
+    if missing:
+        what = ", ".join(f"{k} ({_UNITS.get(k, 'm')})" for k in missing)
+        msg = f"{kind} geometry is missing the required field(s) {what}"
+        raise SceneError(msg)
+    return _GEOMETRIES[kind](**fields)

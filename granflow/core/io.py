@@ -32,24 +32,39 @@ Tracks files are CF discrete-sampling-geometry trajectory collections in the
 orthogonal multidimensional representation (CF 1.10 section 9.3.1): shared
 ``time(time)``, instance variable ``particle`` with ``cf_role =
 "trajectory_id"``, positions ``x(particle, time)`` and ``z(particle, time)``.
+
+Writing goes through xarray's netCDF4 store in chunk-aligned blocks of at
+most :data:`BLOCK_ELEMENTS` values with SIGINT held back: one Ctrl-C is
+raised between two blocks, outside the library's lock (``Dataset.to_netcdf``
+writes a variable in one call, and a Ctrl-C during it deadlocked in the
+store's close), so a large write stops within a fraction of a second, the
+old file stays and no temporary file is left. A full disk or a read-only
+directory is a :class:`granflow.core._files.FileWriteError` naming the file.
+Reading refuses anything but a regular file (a FIFO, a device) up front.
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
+import math
 import os
-from collections.abc import Mapping
+import stat
+import sys
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import xarray as xr
 
-from granflow.core._files import atomic_write
+from granflow.core._files import atomic_write, deferred_interrupt, file_kind, read_error
 from granflow.core.schema import SCHEMA_VERSION, validate
 from granflow.exceptions import SchemaError
 
-__all__ = ["ENCODING_ATTR", "decode", "open_dataset", "to_netcdf"]
+__all__ = ["BLOCK_ELEMENTS", "ENCODING_ATTR", "decode", "netcdf_writer", "open_dataset",
+           "to_netcdf"]
 
 #: Global attribute recording how attributes were encoded (JSON).
 ENCODING_ATTR = "granflow_encoding"
@@ -63,6 +78,11 @@ _RESERVED = frozenset(
     {"_FillValue", "missing_value", "scale_factor", "add_offset", "coordinates", "dtype",
      "_Unsigned", "_Encoding", "compress", "bounds", "grid_mapping", "cell_measures"}
 )
+#: Largest number of values written in one call to the netCDF library (and in one
+#: chunk): between two blocks a pending Ctrl-C is raised (about 0.2 s of zlib work).
+BLOCK_ELEMENTS = 1 << 19
+#: HDF5 chunk cache of a variable being written (bytes; see :func:`_chunking`).
+_CHUNK_CACHE_BYTES = 1 << 20
 _DATA_KINDS = "biuf"
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _ALLOWED = (
@@ -99,17 +119,22 @@ def _encode_value(where: str, name: str, value: Any) -> tuple[Any, Any]:
         flat = value.astype(np.int8) if value.dtype.kind == "b" else value
         return np.ascontiguousarray(flat.ravel()), ["array", value.dtype.str, list(value.shape)]
     if isinstance(value, dict | list | tuple):
+        tag = type(value).__name__
         try:
             text = json.dumps(value, allow_nan=False, ensure_ascii=False)
             back = json.loads(text)
+            same = (tuple(back) if tag == "tuple" else back) == value
+        except RecursionError:
+            msg = (f"{where} attribute {name!r} is nested too deeply to store "
+                   f"(more levels than Python's recursion limit, {sys.getrecursionlimit()})")
+            raise SchemaError(msg) from None
         except (TypeError, ValueError) as exc:
             msg = (
                 f"{where} attribute {name!r} cannot be stored as JSON ({exc}); "
                 f"allowed: {_ALLOWED}"
             )
             raise SchemaError(msg) from None
-        tag = type(value).__name__
-        if (tuple(back) if tag == "tuple" else back) != value:
+        if not same:
             msg = (
                 f"{where} attribute {name!r} does not survive a JSON round trip exactly "
                 "(nested tuples or non-string keys?); use lists and string keys"
@@ -144,6 +169,18 @@ def _decode_value(value: Any, tag: Any) -> Any:
     raise ValueError(f"unknown attribute tag {tag!r}")
 
 
+def _decode_attrs(path: str, where: str, attrs: Mapping[Any, Any],
+                  tags: Mapping[str, Any]) -> dict[Any, Any]:
+    out = {}
+    for key, value in attrs.items():
+        try:
+            out[key] = _decode_value(value, tags.get(key))
+        except RecursionError:
+            msg = f"{path!r}: {where} attribute {key!r} is nested too deeply to decode"
+            raise SchemaError(msg) from None
+    return out
+
+
 def _encode_attrs(where: str, attrs: Mapping[Any, Any], tags: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, value in attrs.items():
@@ -162,7 +199,11 @@ def _encode_attrs(where: str, attrs: Mapping[Any, Any], tags: dict[str, Any]) ->
 
 # -- writing -----------------------------------------------------------------
 def _chunks(var: xr.Variable, kind: str) -> tuple[int, ...]:
-    """Chunk shape: one (run, time) plane of a field; time/particle blocks of tracks."""
+    """Chunk shape: one (run, time) plane of a field; time/particle blocks of tracks.
+
+    A chunk holds at most :data:`BLOCK_ELEMENTS` values (a larger plane is
+    split along its leading axes).
+    """
     sizes = dict(zip(var.dims, var.shape, strict=True))
     time_chunk = max(1, min(sizes.get("time", 1), 1024))
     out = []
@@ -175,6 +216,11 @@ def _chunks(var: xr.Variable, kind: str) -> tuple[int, ...]:
             out.append(max(1, min(n, 131072 // time_chunk)))
         else:
             out.append(max(1, n))
+    for axis in range(len(out)):  # at most BLOCK_ELEMENTS per chunk (one Ctrl-C-safe block)
+        total = math.prod(out)
+        if total <= BLOCK_ELEMENTS:
+            break
+        out[axis] = max(1, out[axis] * BLOCK_ELEMENTS // total)
     return tuple(out)
 
 
@@ -255,6 +301,27 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     SchemaError
         If ``ds`` is not a valid granflow dataset, or a variable or attribute
         cannot be stored exactly (the message names it and what is allowed).
+    FileWriteError
+        (an :class:`OSError`) naming ``path``: "no space left writing
+        FILE", a read-only directory ...
+
+    Notes
+    -----
+    One Ctrl-C stops the write within about a second (the data go out in
+    blocks of at most :data:`BLOCK_ELEMENTS` values, and the interrupt is
+    raised between two blocks, never inside the netCDF library's lock); the
+    old file stays and the temporary file is removed.
+    """
+    path = _as_path(path)
+    return atomic_write(path, netcdf_writer(ds, path))
+
+
+def netcdf_writer(ds: xr.Dataset, path: str | os.PathLike[str]) -> Callable[[Path], None]:
+    """Validate and encode ``ds`` now; return ``write(tmp)``, which writes it to ``tmp``.
+
+    :func:`to_netcdf` is ``atomic_write(path, netcdf_writer(ds, path))``;
+    writers of several files at once (``granflow run``) pass the writer to
+    :func:`granflow.core._files.atomic_write_group`. Errors name ``path``.
     """
     path = _as_path(path)
     if path.is_dir():
@@ -267,22 +334,104 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
         raise SchemaError(f"not writing {str(path)!r}: {exc}") from None
 
     def write(tmp: Path) -> None:
-        out.to_netcdf(tmp, mode="w", format="NETCDF4", engine="netcdf4", encoding=encoding)
+        with deferred_interrupt() as checkpoint:
+            _write_store(out, encoding, tmp, checkpoint)
 
-    return atomic_write(path, write)
+    return write
+
+
+def _write_store(out: xr.Dataset, encoding: dict[str, dict[str, Any]], tmp: Path,
+                 checkpoint: Callable[[], None]) -> None:
+    """Write ``out`` to ``tmp`` in blocks, calling ``checkpoint()`` between them.
+
+    ``Dataset.to_netcdf`` writes each variable in one library call and, when a
+    ``KeyboardInterrupt`` arrives during that call, raises it inside xarray's
+    lock release, so the store's ``close`` then waits for that lock forever.
+    Here SIGINT is held back (:func:`granflow.core._files.deferred_interrupt`)
+    and raised by ``checkpoint`` between blocks, outside every lock.
+    """
+    store = xr.backends.NetCDF4DataStore.open(tmp, mode="w", format="NETCDF4")
+    try:
+        out.dump_to_store(store, writer=_BlockWriter(checkpoint), encoding=encoding)
+    except BaseException:
+        with contextlib.suppress(Exception):  # the first error is the one to report
+            store.close()
+        raise
+    store.close()
+    checkpoint()
+
+
+class _BlockWriter:
+    """xarray's array writer, by chunk-aligned blocks of at most ``BLOCK_ELEMENTS`` values."""
+
+    def __init__(self, checkpoint: Callable[[], None]) -> None:
+        self.checkpoint = checkpoint
+
+    def add(self, source: Any, target: Any, region: Any = None) -> None:
+        checkpoint = self.checkpoint
+        checkpoint()
+        data = np.asarray(source)
+        if region is not None or data.ndim == 0 or data.size <= BLOCK_ELEMENTS:
+            target[region if region is not None else ...] = data
+            return
+        for block in _blocks(data.shape, _chunking(target, data.shape)):
+            target[block] = data[block]
+            checkpoint()
+
+
+def _chunking(target: Any, shape: tuple[int, ...]) -> tuple[int, ...]:
+    """The HDF5 chunk shape of a netCDF variable being written (rows when unknown).
+
+    Also shrinks the variable's chunk cache (netCDF's default holds 64 MiB):
+    chunks are then compressed and written in the call that writes them, not
+    all at once when the cache is flushed, which would put seconds of zlib
+    work between two checkpoints.
+    """
+    try:
+        var = target.get_array()
+        chunks = var.chunking()
+        var.set_var_chunk_cache(size=_CHUNK_CACHE_BYTES)
+    except Exception:  # not the netCDF4 wrapper xarray has today
+        chunks = None
+    if not isinstance(chunks, list | tuple) or len(chunks) != len(shape):
+        return (1, *shape[1:])
+    return tuple(max(1, int(c)) for c in chunks)
+
+
+def _blocks(shape: tuple[int, ...], chunks: tuple[int, ...]) -> Iterator[tuple[slice, ...]]:
+    """Chunk-aligned blocks covering ``shape``, each of at most ``BLOCK_ELEMENTS`` values.
+
+    A block is whole chunks (never part of one: HDF5 would read, decompress
+    and rewrite it), grown from the last axis; one chunk larger than the
+    limit is one block.
+    """
+    block = list(chunks)
+    for axis in reversed(range(len(shape))):
+        per = math.prod(block)
+        factor = max(1, BLOCK_ELEMENTS // per)
+        block[axis] = min(shape[axis], block[axis] * factor)
+        if block[axis] < shape[axis]:
+            break
+    starts = [range(0, n, b) for n, b in zip(shape, block, strict=True)]
+    for corner in itertools.product(*starts):
+        yield tuple(slice(c, min(c + b, n)) for c, b, n in zip(corner, block, shape, strict=True))
 
 
 # -- reading -----------------------------------------------------------------
 def _check_header(path: Path) -> None:
     """Fail early on a missing, non-netCDF or truncated file."""
-    try:
-        with open(path, "rb") as fh:  # size and header from one descriptor: a
-            size = os.fstat(fh.fileno()).st_size  # concurrent rename cannot mix files
+    try:  # size and header from one descriptor: a concurrent rename cannot mix files;
+        # opened without blocking (a FIFO) and read only if it is a regular file
+        with open(path, "rb", opener=_open_nonblocking) as fh:
+            st = os.fstat(fh.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                kind = file_kind(st.st_mode)
+                msg = f"cannot read {str(path)!r}: it is {kind}, not a regular file"
+                raise SchemaError(msg)
+            size = st.st_size
             head = fh.read(64)
-    except FileNotFoundError:
-        raise SchemaError(f"cannot read {str(path)!r}: no such file") from None
     except OSError as exc:
-        raise SchemaError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+        raise SchemaError(f"cannot read {str(path)!r}: {read_error(exc)}") from None
     if head.startswith(_HDF5_SIGNATURE):
         version = head[8] if len(head) > 8 else -1
         # end-of-file address in the HDF5 superblock (versions 0/1 and 2/3)
@@ -308,6 +457,10 @@ def _check_header(path: Path) -> None:
             "granflow archives are netCDF4 files written by ds.granflow.to_netcdf"
         )
         raise SchemaError(msg)
+
+
+def _open_nonblocking(path: str, flags: int) -> int:
+    return os.open(path, flags | os.O_NONBLOCK)
 
 
 def decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
@@ -352,10 +505,14 @@ def decode(ds: xr.Dataset, path: Path) -> xr.Dataset:
                     var_attrs[key] = original
         for vname, var in ds.variables.items():
             tags = all_tags.get(str(vname), {})
-            var.attrs = {k: _decode_value(v, tags.get(k)) for k, v in var.attrs.items()}
+            var.attrs = _decode_attrs(where, f"variable {vname!r}", var.attrs, tags)
             var.encoding = {}
-        tags = all_tags.get("", {})
-        ds.attrs = {k: _decode_value(v, tags.get(k)) for k, v in attrs.items()}
+        ds.attrs = _decode_attrs(where, "global", attrs, all_tags.get("", {}))
+    except SchemaError:
+        raise
+    except RecursionError:
+        msg = f"{where!r}: global attribute {ENCODING_ATTR!r} is nested too deeply to decode"
+        raise SchemaError(msg) from None
     except (TypeError, ValueError, KeyError, AttributeError) as exc:
         msg = f"{where!r}: global attribute {ENCODING_ATTR!r} is damaged ({exc!r})"
         raise SchemaError(msg) from None

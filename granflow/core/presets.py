@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from granflow.core.geometry import Hopper, Silo
+from granflow.core.geometry import Hopper, Silo, check_finite, show
 from granflow.core.scene import Scene
 from granflow.exceptions import SceneError
 
@@ -71,6 +71,9 @@ def beverloo_flow_rate(orifice: float, grain_diameter: float, angle: float = 0.0
     angle : float
         Hopper angle from the horizontal (degrees); 0 for a flat-bottom silo.
     """
+    orifice = check_finite("orifice", orifice)
+    grain_diameter = check_finite("grain_diameter", grain_diameter)
+    angle = check_finite("angle", angle)
     eff = orifice - BEVERLOO_K * grain_diameter
     if not eff > 0.0:
         msg = (
@@ -128,7 +131,7 @@ def choi2005(
         geometry = Hopper(p["width"], W, angle, p["height"], depth=p["depth"])
         theta = geometry.angle
     else:
-        msg = f"kind must be 'silo' or 'hopper', got {kind!r}"
+        msg = f"kind must be 'silo' or 'hopper', got {show(kind)}"
         raise SceneError(msg)
     Q = beverloo_flow_rate(geometry.orifice, d, theta) if flow_rate is None else flow_rate
     window = (-0.5 * p["width"], 0.5 * p["width"], 0.0, p["window_height"])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import tomllib
+import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,11 +20,23 @@ from typing import Any
 
 import numpy as np
 
-from granflow.core._validate import check_positive, check_real
-from granflow.core.geometry import Geometry, geometry_from_dict
-from granflow.exceptions import SceneError
+from granflow.core._files import INPUT_CAP_BYTES, read_input
+from granflow.core.geometry import (
+    Geometry,
+    check_finite,
+    check_length,
+    check_length_ratios,
+    geometry_from_dict,
+    show,
+)
+from granflow.exceptions import GranflowWarning, SceneError
 
-__all__ = ["OBSERVABLES", "SCENE_ATTRS", "Scene", "locate_toml_error"]
+__all__ = ["FLOW_RATE_RANGE", "OBSERVABLES", "SCENE_ATTRS", "Scene", "locate_toml_error",
+           "read_toml"]
+
+#: Flow rates per unit depth (m2 s-1) a scene accepts: far beyond any granular
+#: flow on both sides, and far inside the float range for every model's speeds.
+FLOW_RATE_RANGE: tuple[float, float] = (1e-30, 1e30)
 
 #: Observables a scene may ask for.
 OBSERVABLES: tuple[str, ...] = ("velocity", "stream_function", "tracks", "diffusion")
@@ -57,13 +70,19 @@ class Scene:
     geometry : Silo or Hopper
         The container.
     grain_diameter : float
-        Mean grain diameter ``d`` (m); ``d <= W``.
+        Mean grain diameter ``d`` (m); ``d <= W``, and within a factor 1e12 of
+        the container's lengths (see :mod:`granflow.core.geometry`).
     flow_rate : float
-        Bulk flow rate per unit depth ``Q`` (m^2 s-1), ``> 0``.
+        Bulk flow rate per unit depth ``Q`` (m^2 s-1), in
+        :data:`FLOW_RATE_RANGE` (1e-30 to 1e30).
     heights : sequence of float, optional
-        Heights above the orifice where answers are needed (m), strictly
+        Heights above the orifice where answers are needed (m): a list,
+        tuple or 1-D array of numbers (a dict or set is refused), strictly
         increasing, in ``[0, H]``. ``None``: the backend chooses rows up to
-        the top of the window.
+        the top of the window. Heights outside the window's ``[z_min,
+        z_max]`` are answered (a model may be asked beyond the observed
+        region, and archives holding such scenes stay readable) with a
+        :class:`~granflow.GranflowWarning`, since that is usually a slip.
     window : (x_min, x_max, z_min, z_max), optional
         The observed region (m); default the whole container
         ``(-L/2, L/2, 0, H)``.
@@ -87,36 +106,57 @@ class Scene:
         if not isinstance(geom, Geometry):
             msg = (
                 "geometry must be a granflow.Silo or granflow.Hopper, "
-                f"got {geom!r} of type {type(geom).__name__}"
+                f"got {show(geom)} of type {type(geom).__name__}"
             )
             raise SceneError(msg)
-        d = check_positive("grain_diameter", self.grain_diameter)
+        d = check_length("grain_diameter", self.grain_diameter)
         if d > geom.orifice:
             msg = (
                 f"grain_diameter must be <= the orifice width W = {geom.orifice!r} m "
                 f"(grains must fit through), got {self.grain_diameter!r}"
             )
             raise SceneError(msg)
-        q = check_positive("flow_rate", self.flow_rate, units="m2 s-1")
-        tol = check_real("tol", self.tol)
+        check_length_ratios({"width": geom.width, "height": geom.height, "depth": geom.depth,
+                             "grain_diameter": d})
+        q = check_finite("flow_rate", self.flow_rate)
+        lo, hi = FLOW_RATE_RANGE
+        if q <= 0.0:
+            msg = f"flow_rate must be > 0 m2 s-1, got {self.flow_rate!r}"
+            raise SceneError(msg)
+        if not lo <= q <= hi:
+            msg = (
+                f"flow_rate must be in [{lo:g}, {hi:g}] m2 s-1 (far beyond any granular flow; "
+                f"the linear models scale with Q: solve at a moderate Q and scale), "
+                f"got {self.flow_rate!r}"
+            )
+            raise SceneError(msg)
+        tol = check_finite("tol", self.tol)
         if not 0.0 < tol < 1.0:
             msg = f"tol must be in (0, 1), got {self.tol!r}"
             raise SceneError(msg)
         object.__setattr__(self, "grain_diameter", d)
         object.__setattr__(self, "flow_rate", q)
         object.__setattr__(self, "tol", tol)
-        object.__setattr__(self, "heights", self._check_heights(self.heights))
         object.__setattr__(self, "window", self._check_window(self.window))
+        object.__setattr__(self, "heights", self._check_heights(self.heights))
         object.__setattr__(self, "observables", self._check_observables(self.observables))
 
     # -- validation --------------------------------------------------------
     def _check_heights(self, heights: Iterable[float] | None) -> tuple[float, ...] | None:
         if heights is None:
             return None
-        if isinstance(heights, str | bytes) or not isinstance(heights, Iterable | np.ndarray):
-            msg = f"heights must be a sequence of heights in m, got {heights!r}"
+        if isinstance(heights, np.ndarray) and heights.ndim != 1:
+            msg = f"heights must be a 1-D sequence of heights in m, got an array of shape " \
+                  f"{heights.shape}"
             raise SceneError(msg)
-        values = tuple(check_real(f"heights[{i}]", h) for i, h in enumerate(heights))
+        if (isinstance(heights, str | bytes | Mapping | set | frozenset)
+                or not isinstance(heights, Iterable | np.ndarray)):
+            msg = (
+                "heights must be a sequence of heights in m (a list, tuple or 1-D array), "
+                f"got {show(heights)} of type {type(heights).__name__}"
+            )
+            raise SceneError(msg)
+        values = tuple(check_finite(f"heights[{i}]", h) for i, h in enumerate(heights))
         if not values:
             msg = "heights must not be empty (use None to let the backend choose)"
             raise SceneError(msg)
@@ -128,6 +168,16 @@ class Scene:
         if any(b <= a for a, b in zip(values, values[1:], strict=False)):
             msg = f"heights must be strictly increasing, got {list(values)!r}"
             raise SceneError(msg)
+        if self.window is not None:
+            z0, z1 = self.window[2], self.window[3]
+            outside = [h for h in values if not z0 <= h <= z1]
+            if outside:
+                msg = (
+                    f"heights {outside!r} m lie outside the window's z range [{z0!r}, {z1!r}] m: "
+                    "they are answered, but the observed region does not cover them; widen "
+                    "the window or set window=None if that is not meant"
+                )
+                warnings.warn(msg, GranflowWarning, stacklevel=4)
         return values
 
     def _check_window(
@@ -135,15 +185,17 @@ class Scene:
     ) -> tuple[float, float, float, float] | None:
         if window is None:
             return None
-        if isinstance(window, str | bytes) or not isinstance(window, Iterable | np.ndarray):
-            msg = f"window must be (x_min, x_max, z_min, z_max) in m, got {window!r}"
+        if (isinstance(window, str | bytes | Mapping | set | frozenset)
+                or not isinstance(window, Iterable | np.ndarray)):
+            msg = f"window must be (x_min, x_max, z_min, z_max) in m, got {show(window)}"
             raise SceneError(msg)
         names = ("x_min", "x_max", "z_min", "z_max")
         values = list(window)
         if len(values) != 4:
-            msg = f"window must have 4 values (x_min, x_max, z_min, z_max), got {window!r}"
+            msg = f"window must have 4 values (x_min, x_max, z_min, z_max), got {show(window)}"
             raise SceneError(msg)
-        x0, x1, z0, z1 = (check_real(f"window.{n}", v) for n, v in zip(names, values, strict=True))
+        x0, x1, z0, z1 = (check_finite(f"window.{n}", v)
+                          for n, v in zip(names, values, strict=True))
         half = 0.5 * self.geometry.width
         H = self.geometry.height
         if not -half <= x0 < x1 <= half:
@@ -169,7 +221,7 @@ class Scene:
         except TypeError:
             msg = (
                 f"observables must be a sequence of names from {OBSERVABLES}, "
-                f"got {observables!r}"
+                f"got {show(observables)}"
             )
             raise SceneError(msg) from None
         if not values:
@@ -177,7 +229,7 @@ class Scene:
             raise SceneError(msg)
         for name in values:
             if name not in OBSERVABLES:
-                msg = f"unknown observable {name!r}; allowed: {', '.join(OBSERVABLES)}"
+                msg = f"unknown observable {show(name)}; allowed: {', '.join(OBSERVABLES)}"
                 raise SceneError(msg)
         return tuple(dict.fromkeys(values))
 
@@ -248,7 +300,7 @@ class Scene:
             raise SceneError(msg)
         geometry = items.pop("geometry")
         if not isinstance(geometry, Mapping):
-            msg = f"geometry must be a table, got {geometry!r}"
+            msg = f"geometry must be a table, got {show(geometry)}"
             raise SceneError(msg)
         unknown = set(items) - _SCENE_KEYS
         if unknown:
@@ -305,35 +357,41 @@ class Scene:
             )
             raise SceneError(msg)
 
-        def get(key: str) -> Any:
-            value = attrs[SCENE_ATTRS[key]]
-            return value.item() if isinstance(value, np.generic) else value
+        def number(key: str) -> Any:
+            return _attr_number(SCENE_ATTRS[key], attrs[SCENE_ATTRS[key]])
 
-        kind = get("kind")
+        kind = attrs[SCENE_ATTRS["kind"]]
+        if isinstance(kind, np.generic | np.ndarray) and np.ndim(kind) == 0:
+            kind = np.asarray(kind).item()
+        if not isinstance(kind, str) or kind not in ("silo", "hopper"):
+            msg = (f"geometry kind must be one of ['hopper', 'silo'] (dataset attribute "
+                   f"{SCENE_ATTRS['kind']!r}), got {show(kind)} of type {type(kind).__name__}")
+            raise SceneError(msg)
         geometry: dict[str, Any] = {
             "kind": kind,
-            "width": float(get("width")),
-            "orifice": float(get("orifice")),
-            "height": float(get("height")),
+            "width": number("width"),
+            "orifice": number("orifice"),
+            "height": number("height"),
         }
         if kind == "hopper":
-            geometry["angle"] = float(get("angle"))
+            geometry["angle"] = number("angle")
         elif SCENE_ATTRS["orifice_center"] in attrs:
-            geometry["orifice_center"] = float(get("orifice_center"))
+            geometry["orifice_center"] = number("orifice_center")
         if SCENE_ATTRS["depth"] in attrs:
-            geometry["depth"] = float(get("depth"))
+            geometry["depth"] = number("depth")
         data: dict[str, Any] = {
             "geometry": geometry,
-            "grain_diameter": float(get("grain_diameter")),
-            "flow_rate": float(get("flow_rate")),
+            "grain_diameter": number("grain_diameter"),
+            "flow_rate": number("flow_rate"),
         }
         if SCENE_ATTRS["observables"] in attrs:
-            data["observables"] = str(get("observables")).split()
+            names = attrs[SCENE_ATTRS["observables"]]
+            data["observables"] = names if isinstance(names, list | tuple) else str(names).split()
         if SCENE_ATTRS["tol"] in attrs:
-            data["tol"] = float(get("tol"))
+            data["tol"] = number("tol")
         for key in ("heights", "window"):
             if SCENE_ATTRS[key] in attrs:
-                data[key] = [float(v) for v in np.atleast_1d(attrs[SCENE_ATTRS[key]])]
+                data[key] = _attr_numbers(SCENE_ATTRS[key], attrs[SCENE_ATTRS[key]])
         return cls.from_dict(data)
 
     def to_toml(self, path: str | os.PathLike[str]) -> Path:
@@ -350,38 +408,184 @@ class Scene:
     def from_toml(cls, path: str | os.PathLike[str]) -> Scene:
         """Read a scene written by :meth:`to_toml` (or by hand).
 
-        Errors name the offending key and its line in the file.
+        Errors name the offending key and its line in the file. The file must
+        be a regular file of at most 1 MiB of UTF-8 text (a byte-order mark
+        is allowed), see :func:`read_toml`.
         """
-        if not isinstance(path, str | os.PathLike):
-            msg = f"scene file path must be a string or path, got {path!r}"
-            raise SceneError(msg)
+        data, text = read_toml(path, "scene file", SceneError)
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            msg = f"cannot read scene file {str(path)!r}: {exc.strerror or exc}"
-            raise SceneError(msg) from None
-        except UnicodeDecodeError:
-            msg = f"scene file {str(path)!r} is not UTF-8 text (a TOML scene is expected)"
-            raise SceneError(msg) from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            msg = f"{path}: invalid TOML: {exc}"
-            raise SceneError(msg) from None
         try:
             return cls.from_dict(data)
         except SceneError as exc:
             raise SceneError(locate_toml_error(str(exc), text, path)) from None
 
 
-def locate_toml_error(message: str, text: str, path: Path) -> str:
-    """Prefix ``message`` with the file and the line of the first key it names."""
-    names = re.findall(r"'([A-Za-z_][\w]*)'|\b([a-z_]+)(?:\[\d+\])?\b must", message)
-    for quoted, bare in names:
-        key = quoted or bare
-        for lineno, line in enumerate(text.splitlines(), start=1):
-            if re.match(rf"\s*{re.escape(key)}\s*=", line):
-                return f"{path}, line {lineno} ({key}): {message}"
-    return f"{path}: {message}"
+def _attr_number(name: str, value: Any) -> Any:
+    """A scene attribute's number (a plain int or float; a numeric string is read)."""
+    if isinstance(value, np.ndarray | np.generic) and value.size == 1:
+        if value.dtype.kind in "iuf":
+            return np.asarray(value).reshape(()).item()
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        return value
+    msg = (f"dataset attribute {name!r} must be a number, got {show(value)} of type "
+           f"{type(value).__name__}")
+    raise SceneError(msg)
 
+
+def _attr_numbers(name: str, value: Any) -> list[float]:
+    """A scene attribute's 1-D list of numbers (heights, window)."""
+    try:
+        arr = np.atleast_1d(np.asarray(value, dtype=float))
+    except (TypeError, ValueError, RecursionError, OverflowError):
+        arr = None
+    if arr is None or arr.ndim != 1:
+        msg = f"dataset attribute {name!r} must be a list of numbers (m), got {show(value)}"
+        raise SceneError(msg)
+    return [float(v) for v in arr]
+
+
+def read_toml(path: str | os.PathLike[str], what: str = "scene file",
+              error: type[Exception] = SceneError,
+              cap: int = INPUT_CAP_BYTES) -> tuple[dict[str, Any], str]:
+    """Parse a TOML input file; return ``(data, text)`` (``text`` for :func:`locate_toml_error`).
+
+    The file is read only if it is a regular file of at most ``cap`` bytes
+    (default 1 MiB): a FIFO does not block, a link to ``/dev/zero`` is not
+    read (:func:`granflow.core._files.read_input`). A UTF-8 byte-order mark
+    (written by some Windows editors) is skipped. ``error`` (naming ``what``
+    and the file) is raised for an unreadable file, text that is not UTF-8,
+    invalid TOML (with tomllib's line and column) or nesting too deep to parse.
+    """
+    if not isinstance(path, str | os.PathLike):
+        msg = f"{what} path must be a string or path, got {show(path)}"
+        raise error(msg)
+    raw = read_input(path, what, error, cap)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        msg = (f"{what} {str(path)!r} is not UTF-8 text (byte {exc.start}); "
+               "a TOML file is expected")
+        raise error(msg) from None
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = f"{path}: invalid TOML: {exc}"
+        raise error(msg) from None
+    except RecursionError:
+        msg = f"{path}: invalid TOML: arrays or tables nested too deeply to parse"
+        raise error(msg) from None
+    return data, text
+
+
+_GEOMETRY_KEYS = frozenset({"kind", "width", "orifice", "height", "depth", "orifice_center",
+                            "angle"})
+_KEY_PART = r"""(?:[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*"|'[^']*')"""
+_KEY = rf"{_KEY_PART}(?:\s*\.\s*{_KEY_PART})*"
+_HEADER_RE = re.compile(rf"\s*\[\[?\s*({_KEY})\s*\]\]?")
+_ASSIGN_RE = re.compile(rf"\s*({_KEY})\s*=")
+
+
+def _key_path(key: str) -> tuple[str, ...]:
+    parts = re.findall(_KEY_PART, key)
+    out = []
+    for part in parts:
+        if part[0] in "\"'":
+            try:
+                part = tomllib.loads(f"k = {part}")["k"]
+            except tomllib.TOMLDecodeError:
+                part = part[1:-1]
+        out.append(part)
+    return tuple(out)
+
+
+def _scan_value(text: str, depth: int) -> tuple[int, str | None]:
+    """Bracket depth after ``text`` (strings and comments skipped), and an open ``\"\"\"``."""
+    i = 0
+    while i < len(text):
+        c = text[i]
+        if c == "#":
+            break
+        if text.startswith(('"""', "'''"), i):
+            delim = text[i:i + 3]
+            close = text.find(delim, i + 3)
+            if close < 0:
+                return depth, delim
+            i = close + 3
+            continue
+        if c in "\"'":
+            j = i + 1
+            while j < len(text) and text[j] != c:
+                j += 2 if c == '"' and text[j] == "\\" else 1
+            i = j + 1
+            continue
+        depth += {"[": 1, "{": 1, "]": -1, "}": -1}.get(c, 0)
+        i += 1
+    return max(depth, 0), None
+
+
+def toml_key_lines(text: str) -> dict[tuple[str, ...], int]:
+    """The first line of every table header and key (as a full key path) in TOML ``text``."""
+    lines: dict[tuple[str, ...], int] = {}
+    table: tuple[str, ...] = ()
+    depth, open_string = 0, None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if open_string is not None:
+            end = line.find(open_string)
+            if end < 0:
+                continue
+            depth, open_string = _scan_value(line[end + 3:], depth)
+            continue
+        if depth > 0:
+            depth, open_string = _scan_value(line, depth)
+            continue
+        header = _HEADER_RE.match(line)
+        if header:
+            table = _key_path(header.group(1))
+            lines.setdefault(table, lineno)
+            continue
+        assign = _ASSIGN_RE.match(line)
+        if assign:
+            lines.setdefault(table + _key_path(assign.group(1)), lineno)
+            depth, open_string = _scan_value(line[assign.end():], 0)
+    return lines
+
+
+def _message_key(message: str) -> tuple[str, ...] | None:
+    """The TOML key path a scene or geometry error is about, from its wording."""
+    unknown = re.match(r"unknown (\w+) (?:key|field)\(s\) \[(['\"])(.*?)\2", message)
+    if unknown:
+        table = () if unknown.group(1) == "scene" else ("geometry",)
+        return (*table, unknown.group(3))
+    if re.match(r"\w+ geometry is missing|geometry (?:kind )?must", message):
+        return ("geometry", "kind") if "kind" in message.split(" must")[0] else ("geometry",)
+    if message.startswith("unknown observable"):
+        return ("observables",)
+    lead = re.match(r"([A-Za-z_]\w*)(?:\[\d+\]|\.\w+)?\b", message)
+    if lead is None:
+        return None
+    key = lead.group(1)
+    return ("geometry", key) if key in _GEOMETRY_KEYS else (key,)
+
+
+def locate_toml_error(message: str, text: str, path: Path) -> str:
+    """Prefix a scene error ``message`` with the file, and the line of the key it is about.
+
+    The key is found from the message's wording (its leading field name, or
+    the key an "unknown key" message names) and looked up as a full key path
+    in the file's tables, so a key of the same name in another table, a
+    quoted (non-ASCII) key or a name in the message's list of allowed keys
+    cannot mislead it. A missing key gets its table's line, or none.
+    """
+    key = _message_key(message)
+    if key:
+        lines = toml_key_lines(text)
+        for n in range(len(key), 0, -1):
+            if key[:n] in lines:
+                return f"{path}, line {lines[key[:n]]} ({key[n - 1]}): {message}"
+    return f"{path}: {message}"

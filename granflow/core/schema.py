@@ -15,10 +15,44 @@ Both carry SI units in CF ``units`` attributes, ``Conventions = "CF-1.10"``,
 the scene as flat ``scene_*`` global attributes (:meth:`granflow.Scene.to_attrs`)
 and ``granflow_schema_version``. The tables below are the single source of
 truth; :func:`validate` walks them.
+
+Measured data and model output
+    A dataset is *model output* when it carries a ``granflow_model``
+    attribute (:func:`granflow.solve` adds it; fields and tracks derived from
+    a model's result keep it); anything else is *data* (:func:`is_model_output`).
+    Data are held as measured: a measured field may have negative mean ``v``
+    (noise in stagnant cells, backflow, a bouncing free surface), with or
+    without ``v_std``/``count``. ``v >= 0`` is an invariant of model output
+    only: :func:`validate` checks it there (beyond round-off, or beyond 6
+    standard errors where ``v_std`` and ``count`` are present), and
+    :func:`granflow.solve` checks every backend's result
+    (``validate(result, check_sign=True)``), as does the conformance suite.
+Spread and counts
+    ``v_std``/``u_std`` (per-sample standard deviation, m s-1) are >= 0 or
+    NaN; NaN means "spread unknown" (e.g. a cell with fewer than two samples).
+    Zero is valid (identical samples, e.g. a stagnant cell of a lattice
+    model) and is stored as given: a fit weighting by ``1 / v_std**2`` must
+    not give such a cell infinite weight. ``count`` (samples per cell) holds
+    whole numbers >= 0, never NaN; ``0`` marks a cell without samples, whose
+    ``v`` should be NaN (:func:`field_dataset` warns otherwise). Negative or
+    infinite spreads and negative, fractional or NaN counts are a
+    :class:`~granflow.exceptions.SchemaError` naming the variable.
+Dtypes
+    Coordinates and the variables of the tables are stored as float64:
+    integer and float32 inputs are promoted (exactly: every float32 and
+    every integer below 2**53 is a float64). ``count`` and the integer
+    coordinates ``run``/``particle`` keep an integer dtype: ``count`` as
+    given, ``run``/``particle`` as int64. Extra variables (DataArrays with
+    their own units) are stored as given.
+Units
+    ``field_dataset(..., units=...)`` converts inputs in other units (mm,
+    grain diameters, tau, frames, pixels) to SI first and records the
+    original units; see :mod:`granflow.core.units`.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -27,8 +61,10 @@ import numpy.typing as npt
 import xarray as xr
 
 from granflow._version import __version__
+from granflow.core._schema_checks import check_layout, check_positions, check_spread, check_v_sign
 from granflow.core.scene import SCENE_ATTRS, Scene
-from granflow.exceptions import SchemaError
+from granflow.core.units import apply_units, record_units
+from granflow.exceptions import GranflowWarning, SchemaError
 
 __all__ = [
     "COORDS",
@@ -39,6 +75,7 @@ __all__ = [
     "TRACKS_DIMS",
     "TRACKS_VARIABLES",
     "field_dataset",
+    "is_model_output",
     "tracks_dataset",
     "validate",
 ]
@@ -142,6 +179,7 @@ def field_dataset(
     run: npt.ArrayLike | None = None,
     time: npt.ArrayLike | None = None,
     scene: Scene | Mapping[str, Any],
+    units: Mapping[str, Any] | None = None,
     **extra: Any,
 ) -> xr.Dataset:
     """Build a validated field dataset.
@@ -151,7 +189,9 @@ def field_dataset(
     x, z : array_like
         Cell-centre coordinates (m), strictly increasing.
     v : array_like
-        Downward speed (m s-1), shape ``(run?, time?, z, x)``.
+        Downward speed (m s-1), shape ``(run?, time?, z, x)``. Measured
+        values may be negative (see the module docstring); NaN marks a cell
+        without data.
     u : array_like, optional
         Horizontal velocity (m s-1), same shape as ``v``.
     run : array_like of int, optional
@@ -160,6 +200,13 @@ def field_dataset(
         Window mid-times (s) of an unsteady record; adds a ``time`` dimension.
     scene : Scene or mapping
         The scene the field belongs to (stored as ``scene_*`` attributes).
+    units : mapping, optional
+        Units the inputs are given in, converted to SI before validation:
+        per variable (``{"x": "mm", "v": "mm s-1"}``) or per kind
+        (``{"length": "d", "velocity": "d tau-1", "time": "tau"}``), with
+        calibration keys ``frame_rate``, ``pixel_size``, ``grain_diameter``
+        (default the scene's) and ``g``; see :mod:`granflow.core.units`.
+        Converted variables record ``granflow_original_units``.
     **extra : array_like, xarray.DataArray or xarray.Variable
         Further variables: ``psi``, ``v_std``, ``u_std``, ``count``,
         ``b_local`` (arrays of ``v``'s shape), or any DataArray (or Variable)
@@ -168,32 +215,54 @@ def field_dataset(
     Returns
     -------
     xarray.Dataset
-        ``granflow_kind = "field"``.
+        ``granflow_kind = "field"``; float64 coordinates and table variables
+        (integer and float32 inputs promoted), ``count`` in the integer dtype
+        given.
 
     Raises
     ------
     SchemaError
-        Naming the variable whose shape, dims or units are wrong.
+        Naming the variable whose shape, dims, units or values (negative
+        ``v_std``, negative or fractional ``count``) are wrong.
+
+    Warns
+    -----
+    GranflowWarning
+        Where ``count`` is 0 but ``v`` is finite (a value without samples).
     """
+    sc = _scene_of(scene)
+    arrays: dict[str, Any] = {"x": x, "z": z, "time": time, "v": v, "u": u, **extra}
+    si = {**{k: c["units"] for k, c in COORDS.items()},
+          **{k: t["units"] for k, t in FIELD_VARIABLES.items() if t["units"] != "1"}}
+    arrays, original, cal = apply_units(arrays, si, units, grain_diameter=sc.grain_diameter)
     coords: dict[str, xr.Variable] = {}
     dims: list[str] = []
     if run is not None:
         coords["run"] = _coord("run", run, integer=True)
         dims.append("run")
     if time is not None:
-        coords["time"] = _coord("time", time)
+        coords["time"] = _coord("time", arrays["time"])
         dims.append("time")
-    coords["z"] = _coord("z", z)
-    coords["x"] = _coord("x", x)
+    coords["z"] = _coord("z", arrays["z"])
+    coords["x"] = _coord("x", arrays["x"])
     dims += ["z", "x"]
     shape = tuple(coords[d].size for d in dims)
     data_vars: dict[str, xr.Variable] = {}
-    arrays = {"v": v, **({"u": u} if u is not None else {}), **extra}
     for name, value in arrays.items():
+        if name in ("x", "z", "time") or (name == "u" and value is None):
+            continue
         data_vars[name] = _variable(name, value, dims, shape, FIELD_VARIABLES)
-    sc = _scene_of(scene)
     ds = xr.Dataset(data_vars, coords=coords, attrs=_base_attrs("field", sc))
-    return _validate(ds, check_sign=True, scene=sc)
+    record_units(ds, original, cal)
+    out = _validate(ds, check_sign=None, scene=sc)
+    if "count" in ds.data_vars:
+        n = np.asarray(ds["count"].broadcast_like(ds["v"]).values)
+        empty = (n == 0) & np.isfinite(np.asarray(ds["v"].values, dtype=float))
+        if empty.any():
+            msg = (f"variable 'count' is 0 at {int(empty.sum())} cell(s) where 'v' is finite "
+                   "(a value without samples); set v to NaN there or give the real count")
+            warnings.warn(msg, GranflowWarning, stacklevel=2)
+    return out
 
 
 def tracks_dataset(
@@ -248,7 +317,7 @@ def tracks_dataset(
     attrs = _base_attrs("tracks", sc)
     attrs["featureType"] = "trajectory"
     ds = xr.Dataset(data_vars, coords=coords, attrs=attrs)
-    return _validate(ds, check_sign=True, scene=sc)
+    return _validate(ds, check_sign=None, scene=sc)
 
 
 def _float_array(name: str, value: Any) -> np.ndarray:
@@ -282,7 +351,10 @@ def _variable(
                 )
                 raise SchemaError(msg)
         attrs = {**table.get(name, {}), **value.attrs}
-        return xr.Variable(value.dims, value.values, attrs=attrs)
+        data = np.asarray(value.values)
+        if name in table and name != "count" and data.dtype.kind in "fiu":
+            data = data.astype(np.float64)
+        return xr.Variable(value.dims, data, attrs=attrs)
     if name not in table:
         msg = (
             f"unknown variable {name!r}: pass it as an xarray.DataArray with a 'units' "
@@ -301,26 +373,50 @@ def _variable(
     return xr.Variable(tuple(dims), arr, attrs=dict(table[name]))
 
 
-def validate(ds: xr.Dataset, *, check_sign: bool = True) -> xr.Dataset:
+def is_model_output(ds: xr.Dataset) -> bool:
+    """Whether ``ds`` is model output (it has a ``granflow_model`` attribute).
+
+    :func:`granflow.solve` sets ``granflow_model``; datasets derived from a
+    model's result keep it. The value ``"tracks"``, which
+    ``granflow.tracks.to_field`` writes for tracks that did not come from a
+    model, marks data, not a model.
+    """
+    model = ds.attrs.get("granflow_model")
+    return model is not None and model != "tracks"
+
+
+def validate(ds: xr.Dataset, *, check_sign: bool | None = None) -> xr.Dataset:
     """Check that ``ds`` follows the granflow data model and return it.
 
     Every problem is collected before raising, so one call reports them all.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A field or tracks dataset.
+    check_sign : bool, optional
+        Whether a field's ``v`` must be >= 0: ``None`` (default) checks model
+        output only (:func:`is_model_output`), so measured fields may hold
+        negative ``v``; ``True`` checks any field (:func:`granflow.solve`
+        checks every backend's result so); ``False`` never checks. The check
+        allows round-off (``1e-9 max|v|``), and where ``v_std`` and ``count``
+        are present 6 standard errors ``v_std / sqrt(count)`` (chance about
+        1e-9 per cell for Gaussian noise); cells with fewer than 4 samples or
+        an unknown (NaN) spread are not checked.
 
     Raises
     ------
     SchemaError
         Listing each problem: missing variable, wrong dims, missing or wrong
-        units, non-monotonic or NaN coordinates, negative ``v`` beyond
-        round-off (or beyond 6 standard errors when ``v_std`` and ``count``
-        are present; cells with fewer than 4 samples are not checked; off
-        with ``check_sign=False``, which the metrics use: a measured field
-        without uncertainties may scatter below zero in stagnant cells),
-        missing scene attributes, unknown schema version.
+        units, non-monotonic or NaN coordinates, infinite ``v``, negative
+        ``v`` where checked, negative or infinite ``v_std``/``u_std``,
+        negative, fractional or NaN ``count``, missing scene attributes,
+        unknown schema version.
     """
     return _validate(ds, check_sign=check_sign, scene=None)
 
 
-def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Dataset:
+def _validate(ds: xr.Dataset, *, check_sign: bool | None, scene: Scene | None) -> xr.Dataset:
     """:func:`validate`; ``scene``: the already validated scene the attributes came from."""
     if not isinstance(ds, xr.Dataset):
         msg = f"expected an xarray.Dataset, got {type(ds).__name__}"
@@ -371,13 +467,14 @@ def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Da
         except ValueError as exc:
             problems.append(f"scene attributes are invalid: {exc}")
     if kind == "field":
-        _check_layout(ds, FIELD_DIMS, ("z", "x"), FIELD_VARIABLES, _FIELD_REQUIRED, problems)
-        _check_v_sign(ds, problems, check_sign)
+        check_layout(ds, COORDS, FIELD_DIMS, ("z", "x"), FIELD_VARIABLES, _FIELD_REQUIRED,
+                     problems)
+        check_spread(ds, problems)
+        check_v_sign(ds, problems, is_model_output(ds) if check_sign is None else check_sign)
     elif kind == "tracks":
-        _check_layout(
-            ds, TRACKS_DIMS, ("particle", "time"), TRACKS_VARIABLES, _TRACKS_REQUIRED, problems
-        )
-        _check_positions(ds, problems, scene)
+        check_layout(ds, COORDS, TRACKS_DIMS, ("particle", "time"), TRACKS_VARIABLES,
+                     _TRACKS_REQUIRED, problems)
+        check_positions(ds, problems, scene)
         if attrs.get("featureType") != "trajectory":
             problems.append(
                 "attribute 'featureType' must be 'trajectory' for tracks, "
@@ -391,121 +488,3 @@ def _validate(ds: xr.Dataset, *, check_sign: bool, scene: Scene | None) -> xr.Da
         )
         raise SchemaError(msg)
     return ds
-
-
-def _check_layout(
-    ds: xr.Dataset,
-    order: tuple[str, ...],
-    required_dims: tuple[str, ...],
-    table: Mapping[str, Mapping[str, Any]],
-    required_vars: tuple[str, ...],
-    problems: list[str],
-) -> None:
-    for dim in required_dims:
-        if dim not in ds.dims:
-            problems.append(f"dimension {dim!r} is missing (dims are {tuple(ds.dims)})")
-    for present in ds.dims:
-        if present not in order:
-            problems.append(f"unexpected dimension {present!r}; allowed: {order}")
-    for name in order:
-        if name not in ds.coords:
-            if name in ds.dims:
-                problems.append(f"coordinate {name!r} is missing")
-            continue
-        coord = ds.variables[name]
-        units = coord.attrs.get("units")
-        want = COORDS[name]["units"]
-        if units != want:
-            problems.append(f"coordinate {name!r} must have units {want!r}, got {units!r}")
-        values = np.asarray(coord.values)
-        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
-            problems.append(f"coordinate {name!r} has NaN or infinite values")
-        elif values.ndim == 1 and values.size > 1 and np.any(np.diff(values) <= 0):
-            if name == "particle":
-                problems.append(f"coordinate {name!r} has duplicate or unsorted identifiers")
-            else:
-                problems.append(f"coordinate {name!r} must be strictly increasing")
-    for name in required_vars:
-        if name not in ds.data_vars:
-            problems.append(f"variable {name!r} is missing")
-    want_dims = tuple(d for d in order if d in ds.dims)
-    variables = ds.variables
-    for hashable in ds.data_vars:
-        name = str(hashable)
-        var = variables[name]
-        dims = var.dims
-        if name in table and dims != want_dims:
-            problems.append(f"variable {name!r} has dims {dims}; expected {want_dims}")
-        elif any(d not in order for d in dims):
-            problems.append(f"variable {name!r} has dims {dims}; allowed dims: {order}")
-        units = var.attrs.get("units")
-        if units is None:
-            problems.append(f"variable {name!r} has no 'units' attribute")
-        elif name in table and units != table[name]["units"]:
-            problems.append(
-                f"variable {name!r} must have units {table[name]['units']!r}, got {units!r}"
-            )
-
-
-def _check_v_sign(ds: xr.Dataset, problems: list[str], check_sign: bool = True) -> None:
-    if "v" not in ds.data_vars:
-        return
-    v = np.asarray(ds.variables["v"].values, dtype=float)
-    if np.any(np.isinf(v)):
-        problems.append(
-            f"variable 'v' (downward speed) has {int(np.isinf(v).sum())} infinite value(s); "
-            "use NaN for cells without data"
-        )
-    if not check_sign or not np.any(v < 0):  # NaN compares False
-        return
-    finite = v[np.isfinite(v)]
-    scale = float(np.max(np.abs(finite)))
-    allowed = np.full(v.shape, 1e-9 * scale)
-    if "v_std" in ds.data_vars and "count" in ds.data_vars:
-        std = np.asarray(ds["v_std"].broadcast_like(ds["v"]).values, dtype=float)
-        n = np.asarray(ds["count"].broadcast_like(ds["v"]).values, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            stderr = np.where(n > 0, std / np.sqrt(np.maximum(n, 1.0)), 0.0)
-        # measured fields: zero-mean stagnant cells scatter both ways; allow 6
-        # standard errors (chance 1e-9 per cell) and skip cells too sparse to
-        # estimate their spread
-        allowed = allowed + 6.0 * np.nan_to_num(stderr)
-        allowed[n < 4] = np.inf
-    bad = np.isfinite(v) & (v < -allowed)
-    if np.any(bad):
-        worst = float(np.min(v[bad]))
-        problems.append(
-            f"variable 'v' (downward speed) is negative beyond round-off at {int(bad.sum())} "
-            f"point(s), down to {worst!r} m s-1; v >= 0 is required"
-        )
-
-
-def _check_positions(ds: xr.Dataset, problems: list[str], scene: Scene | None) -> None:
-    """Tracks: some finite positions, none outside the container by more than d/2."""
-    if "x" not in ds.data_vars or "z" not in ds.data_vars:
-        return
-    x = np.asarray(ds.variables["x"].values, dtype=float)
-    z = np.asarray(ds.variables["z"].values, dtype=float)
-    if x.shape != z.shape:
-        return  # reported as a dims problem
-    seen = np.isfinite(x) & np.isfinite(z)
-    if np.any(np.isinf(x) | np.isinf(z)):
-        problems.append(
-            "variables 'x'/'z' have infinite positions; use NaN where a particle is unseen"
-        )
-    if x.size and not seen.any():
-        problems.append("variables 'x' and 'z' hold no finite position (every particle is unseen)")
-        return
-    if scene is None:
-        return  # the scene attributes are missing or invalid: reported already
-    tol = 0.5 * scene.grain_diameter
-    g = scene.geometry
-    xs, zs = x[seen], z[seen]
-    left, right = g.walls(np.clip(zs, 0.0, g.height))
-    outside = (xs < left - tol) | (xs > right + tol) | (zs < -tol) | (zs > g.height + tol)
-    if outside.any():
-        i = int(np.argmax(outside))
-        problems.append(
-            f"{int(outside.sum())} tracked position(s) lie outside the {g.kind} by more than "
-            f"d/2 = {tol!r} m, e.g. (x, z) = ({float(xs[i])!r}, {float(zs[i])!r}) m"
-        )

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from granflow.exceptions import ParameterError
+
 if TYPE_CHECKING:
     from granflow.core.scene import Scene
 
@@ -145,6 +147,10 @@ def default_params(g: Geometry) -> tuple[float, float]:
     return zs, kappa
 
 
+#: Most x points :func:`output_grid` chooses by itself (d/4 spacing); more need ``nx``.
+MAX_DEFAULT_NX = 1_000_000
+
+
 def output_grid(scene: Scene, nx: int | None) -> tuple[np.ndarray, np.ndarray]:
     """The ``(x, z)`` columns and rows a continuum backend reports (m).
 
@@ -155,7 +161,13 @@ def output_grid(scene: Scene, nx: int | None) -> tuple[np.ndarray, np.ndarray]:
     g = scene.geometry
     d = scene.grain_diameter
     if nx is None:
-        nx = max(65, int(round(g.width / (0.25 * d))) + 1)
+        n_default = g.width / (0.25 * d)
+        if not n_default <= MAX_DEFAULT_NX:
+            msg = (f"the default x grid (spacing d/4) of a {g.width / d:.3g} d wide container "
+                   f"would need {n_default:.3g} points, over {MAX_DEFAULT_NX}; pass nx "
+                   "(the number of x points) explicitly")
+            raise ParameterError(msg)
+        nx = max(65, int(round(n_default)) + 1)
     x = np.linspace(-0.5 * g.width, 0.5 * g.width, nx)
     if scene.heights is not None:
         z = np.asarray(scene.heights, dtype=float)

@@ -246,6 +246,10 @@ class ModelBackend(abc.ABC):
     install_hint: ClassVar[str] = ""
     #: Does the backend consume randomness (``seed`` parameter)?
     stochastic: ClassVar[bool] = False
+    #: Parameters that run a program or reach a host (``dem``'s ``executable``,
+    #: ``mpi_ranks``): never taken from a sweep or scene file, only from the
+    #: Python API or the command line (``granflow sweep --allow-executable``).
+    trusted_parameters: ClassVar[frozenset[str]] = frozenset()
 
     def __repr__(self) -> str:
         params = ", ".join(

@@ -11,8 +11,18 @@ Loading order:
 3. each plugin's hooks, called one plugin at a time so errors and conflicts
    name the plugin that caused them.
 
+The built-ins load first (their entry points, else the fallback), then the
+third-party entry points, so a name two plugins claim keeps the built-in one.
+
+A plugin's import or hook never ends the host: ``SystemExit`` (a plugin that
+calls ``sys.exit``) and any other ``BaseException`` count as a load failure,
+except ``KeyboardInterrupt``, which propagates (a real Ctrl-C stops granflow).
+
 ``GRANFLOW_STRICT_PLUGINS=1`` turns every load failure into a
-:class:`PluginError`. ``GRANFLOW_BLOCK_PLUGINS=a,b`` blocks plugins by name.
+:class:`PluginError` (a duplicate plugin, model or metric name into a
+:class:`PluginConflictError`); tolerant mode warns
+(:class:`GranflowPluginWarning`), keeps the first-registered one and goes
+on. ``GRANFLOW_BLOCK_PLUGINS=a,b`` blocks plugins by name.
 """
 
 from __future__ import annotations
@@ -77,6 +87,44 @@ def _fail(message: str, exc: BaseException) -> None:
     warnings.warn(f"{message}: {type(exc).__name__}: {exc}", GranflowPluginWarning, stacklevel=3)
 
 
+def _guarded(message: str, call: Callable[[], Any]) -> tuple[bool, Any]:
+    """``(True, call())``, or ``(False, None)`` after :func:`_fail` if the plugin failed.
+
+    Catches every ``BaseException`` but ``KeyboardInterrupt``: a plugin that
+    calls ``sys.exit()`` (``SystemExit``) or raises ``GeneratorExit`` or its
+    own ``BaseException`` while loading must not end the host, but a real
+    Ctrl-C must still stop it.
+    """
+    try:
+        return True, call()
+    except KeyboardInterrupt:
+        raise
+    except PluginConflictError:
+        raise
+    except BaseException as exc:  # noqa: BLE001 - a broken plugin must not break granflow
+        _fail(message, exc)
+        return False, None
+
+
+def _is_builtin(ep: importlib.metadata.EntryPoint) -> bool:
+    """An entry point of one of granflow's own backends (name and module as shipped)."""
+    return BUILTIN_PLUGINS.get(ep.name) == ep.value
+
+
+def _duplicate(pm: pluggy.PluginManager, providers: dict[str, str],
+               ep: importlib.metadata.EntryPoint, label: str) -> None:
+    """A second plugin under a name already loaded: skip it (the first stays)."""
+    old = pm.get_plugin(ep.name)
+    if getattr(old, "__name__", None) == ep.value.partition(":")[0]:
+        return  # the same module seen twice (e.g. two copies of one distribution on sys.path)
+    msg = (f"plugin name {ep.name!r} is provided by two plugins: {providers.get(ep.name, '?')} "
+           f"and {label}; keeping the first (uninstall one, or block one with "
+           "GRANFLOW_BLOCK_PLUGINS)")
+    if env_flag("GRANFLOW_STRICT_PLUGINS"):
+        raise PluginConflictError(msg)
+    warnings.warn(msg, GranflowPluginWarning, stacklevel=3)
+
+
 def _dist_label(ep: importlib.metadata.EntryPoint) -> str:
     dist = getattr(ep, "dist", None)
     if dist is None:
@@ -100,28 +148,19 @@ def build_plugin_manager(
     for name, (plugin, label) in _CORE_PLUGINS.items():
         pm.register(plugin, name=name)
         providers[name] = label
-    if not env_flag("GRANFLOW_DISABLE_PLUGIN_AUTOLOAD"):
-        for ep in (entry_points or _entry_points)():
-            if pm.is_blocked(ep.name) or pm.get_plugin(ep.name) is not None:
-                continue
-            label = f"'{ep.name}' ({_dist_label(ep)})"
-            try:
-                plugin = ep.load()
-                pm.register(plugin, name=ep.name)
-            except Exception as exc:  # a broken plugin must not break granflow
-                _fail(f"plugin {label} failed to load", exc)
-                continue
-            providers[ep.name] = label
+    eps = [] if env_flag("GRANFLOW_DISABLE_PLUGIN_AUTOLOAD") else list(
+        (entry_points or _entry_points)())
+    builtin = [ep for ep in eps if _is_builtin(ep)]
+    for ep in builtin:  # granflow's own first: they keep the names they have always had
+        _load_entry_point(pm, providers, ep)
     for name, module in BUILTIN_PLUGINS.items():
         if pm.is_blocked(name) or pm.get_plugin(name) is not None:
             continue
-        try:
-            plugin = importlib.import_module(module)
-            pm.register(plugin, name=name)
-        except Exception as exc:
-            _fail(f"built-in plugin '{name}' ({module}) failed to load", exc)
-            continue
-        providers[name] = f"'{name}' (built-in {module})"
+        _register(pm, providers, name, functools.partial(importlib.import_module, module),
+                  f"'{name}' (built-in {module})", f"built-in plugin '{name}' ({module})")
+    for ep in eps:
+        if not _is_builtin(ep):
+            _load_entry_point(pm, providers, ep)
     try:
         pm.check_pending()
     except pluggy.PluginValidationError as exc:
@@ -132,19 +171,40 @@ def build_plugin_manager(
     return pm, providers
 
 
+def _load_entry_point(pm: pluggy.PluginManager, providers: dict[str, str],
+                      ep: importlib.metadata.EntryPoint) -> None:
+    """Import and register one entry point (a failure warns or, strict, raises)."""
+    if pm.is_blocked(ep.name):
+        return
+    label = f"'{ep.name}' ({_dist_label(ep)})"
+    if pm.get_plugin(ep.name) is not None:
+        _duplicate(pm, providers, ep, label)
+        return
+    _register(pm, providers, ep.name, ep.load, label, f"plugin {label}")
+
+
+def _register(pm: pluggy.PluginManager, providers: dict[str, str], name: str,
+              load: Callable[[], Any], label: str, who: str) -> None:
+    """Load a plugin module and register it as ``name``, guarded (see :func:`_guarded`)."""
+    ok, plugin = _guarded(f"{who} failed to load", load)
+    if ok and _guarded(f"{who} failed to load", functools.partial(pm.register, plugin,
+                                                                   name=name))[0]:
+        providers[name] = label
+
+
 def _run_hook(
     pm: pluggy.PluginManager, providers: dict[str, str], hook_name: str, registry: Any
 ) -> None:
     hook = getattr(pm.hook, hook_name)
-    for impl in hook.get_hookimpls():  # registration order
+    rank = {name: i for i, name in enumerate(providers)}  # registration order: ours first
+    impls = sorted(hook.get_hookimpls(), key=lambda impl: rank.get(impl.plugin_name, len(rank)))
+    for impl in impls:  # (not pluggy's call order, which tryfirst/trylast would change)
         registry.current_provider = providers.get(impl.plugin_name, repr(impl.plugin_name))
         try:
-            impl.function(registry=registry)
-        except PluginConflictError:
-            raise
-        except Exception as exc:
-            _fail(f"plugin {registry.current_provider} failed in {hook_name}", exc)
-    registry.current_provider = "<unknown plugin>"
+            _guarded(f"plugin {registry.current_provider} failed in {hook_name}",
+                     functools.partial(impl.function, registry=registry))
+        finally:
+            registry.current_provider = "<unknown plugin>"
 
 
 @functools.lru_cache(maxsize=1)

@@ -2,18 +2,27 @@
 
 :class:`ModelRegistry` validates every backend as it is added, so a mistake
 is reported against the plugin that made it.
+
+A name registered twice (two plugins providing a model ``kinematic``, or a
+metric ``rms``): in tolerant mode the first-registered one stays (the plugin
+manager registers granflow's own first) and a :class:`GranflowPluginWarning`
+names both providers; with ``GRANFLOW_STRICT_PLUGINS=1`` it is a
+:class:`PluginConflictError`.
 """
 
 from __future__ import annotations
 
 import inspect
 import re
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
+from granflow.core.env import env_flag
 from granflow.core.scene import OBSERVABLES
 from granflow.exceptions import (
+    GranflowPluginWarning,
     MetricNotFoundError,
     ModelNotFoundError,
     PluginConflictError,
@@ -26,6 +35,16 @@ __all__ = ["MetricRegistry", "MetricSpec", "ModelRegistry"]
 _SLUG = re.compile(r"^[a-z][a-z0-9_]*$")
 _RESERVED = frozenset({"auto", "default", "all", "none"})
 _GEOMETRIES = frozenset({"silo", "hopper"})
+
+
+def _conflict(kind: str, name: str, first: str, second: str) -> None:
+    """Two providers for one name: strict raises, tolerant warns and keeps ``first``."""
+    msg = f"{kind} {name!r} is provided by two plugins: {first} and {second}"
+    if env_flag("GRANFLOW_STRICT_PLUGINS"):
+        raise PluginConflictError(
+            f"{msg}; uninstall one, or block one with GRANFLOW_BLOCK_PLUGINS")
+    warnings.warn(f"{msg}; keeping the first, {first} (uninstall or block the other with "
+                  "GRANFLOW_BLOCK_PLUGINS)", GranflowPluginWarning, stacklevel=4)
 
 
 class ModelRegistry:
@@ -41,22 +60,24 @@ class ModelRegistry:
     def add(self, backend: type[ModelBackend], *, replace: bool = False) -> None:
         """Validate and register a backend class.
 
+        A second class under a registered name (``replace=False``) is ignored
+        with a :class:`GranflowPluginWarning` naming both providers: the
+        first-registered backend stays.
+
         Raises
         ------
         PluginError
             If the class breaks the backend contract (the message names it).
         PluginConflictError
-            If another plugin already registered the same name.
+            With ``GRANFLOW_STRICT_PLUGINS=1``, if another plugin already
+            registered the same name.
         """
         provider = self.current_provider
         _check_backend(backend, provider)
         name = backend.name
         if name in self._classes and not replace and self._classes[name] is not backend:
-            msg = (
-                f"model {name!r} is provided by two plugins: {self._providers[name]} and "
-                f"{provider}; uninstall one, or block one with GRANFLOW_BLOCK_PLUGINS"
-            )
-            raise PluginConflictError(msg)
+            _conflict("model", name, self._providers[name], provider)
+            return
         self._classes[name] = backend
         self._providers[name] = provider
         self._instances.pop(name, None)
@@ -192,7 +213,12 @@ class MetricRegistry:
         description: str = "",
         kinds: tuple[str, ...] = ("field",),
     ) -> None:
-        """Register ``func`` as the metric ``name``."""
+        """Register ``func`` as the metric ``name``.
+
+        A second function under a registered name is ignored with a
+        :class:`GranflowPluginWarning` naming both providers (the first stays);
+        with ``GRANFLOW_STRICT_PLUGINS=1`` it raises :class:`PluginConflictError`.
+        """
         if not isinstance(name, str) or not _SLUG.match(name):
             msg = f"plugin {self.current_provider}: metric name {name!r} must be a lowercase slug"
             raise PluginError(msg)
@@ -200,11 +226,8 @@ class MetricRegistry:
             msg = f"plugin {self.current_provider}: metric {name!r} must be callable, got {func!r}"
             raise PluginError(msg)
         if name in self._specs and self._specs[name].func is not func:
-            msg = (
-                f"metric {name!r} is provided by two plugins: {self._providers[name]} and "
-                f"{self.current_provider}"
-            )
-            raise PluginConflictError(msg)
+            _conflict("metric", name, self._providers[name], self.current_provider)
+            return
         self._specs[name] = MetricSpec(name, func, description, kinds)
         self._providers[name] = self.current_provider
 

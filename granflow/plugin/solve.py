@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import xarray as xr
 
 from granflow._version import __version__
@@ -102,7 +104,7 @@ def stamp(
 ) -> xr.Dataset:
     """Validate a backend's result and add granflow's provenance attributes."""
     try:
-        validate(result)
+        validate(result, check_sign=True)  # v >= 0 is an invariant of model output
     except ValueError as exc:
         msg = f"model {model!r} returned an invalid dataset: {exc}"
         raise PluginError(msg) from None
@@ -113,7 +115,13 @@ def stamp(
             "in its result's attributes"
         )
         raise PluginError(msg)
-    error = float(attrs["granflow_error_estimate"])
+    raw = attrs["granflow_error_estimate"]
+    if isinstance(raw, bool | np.bool_) or not isinstance(raw, numbers.Real | np.number):
+        msg = (f"model {model!r} recorded 'granflow_error_estimate' = {raw!r} "
+               f"({type(raw).__name__}); it must be a real number >= 0 (the estimated "
+               "relative error)")
+        raise PluginError(msg)
+    error = float(raw)
     if math.isnan(error):
         msg = f"model {model!r} recorded a NaN 'granflow_error_estimate'"
         raise PluginError(msg)

@@ -8,17 +8,25 @@ Use it from a plugin's own tests::
         model_name = "toy"
 
 granflow runs it over every registered backend (``tests/models``).
+
+``v >= 0`` (the downward speed) is an invariant of model output, not of data:
+:func:`assert_v_nonnegative` checks it on every result, a field directly and
+tracks through the field binned from them, each within the result's own
+error estimate.
 """
 
 from __future__ import annotations
 
 import pickle
 import re
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+import xarray as xr
 
+from granflow.analysis.tracks import to_field
 from granflow.core import presets
 from granflow.core.scene import OBSERVABLES, Scene
 from granflow.core.schema import validate
@@ -26,7 +34,16 @@ from granflow.exceptions import ParameterError
 from granflow.plugin.backend import Estimate, ModelBackend
 from granflow.plugin.solve import models, solve
 
-__all__ = ["ModelBackendConformance", "conformance_scenes"]
+__all__ = ["ERROR_ESTIMATE_FACTOR", "ModelBackendConformance", "assert_v_nonnegative",
+           "conformance_scenes"]
+
+#: How far a backend's ``granflow_error_estimate`` may understate its true
+#: error (the kinematic PDE path's estimate is tested to agree within 10x;
+#: the series and erf paths give bounds).
+ERROR_ESTIMATE_FACTOR = 10.0
+#: Standard errors a binned cell mean may lie below zero (Gaussian chance
+#: about 1e-9 per cell), as :func:`granflow.validate` allows model output.
+SIGMAS = 6.0
 
 
 def conformance_scenes(backend: ModelBackend) -> list[Scene]:
@@ -38,6 +55,46 @@ def conformance_scenes(backend: ModelBackend) -> list[Scene]:
     if "hopper" in backend.geometries:
         scenes.append(presets.choi2005("hopper", angle=45, observables=wanted, tol=1e-3))
     return scenes
+
+
+def assert_v_nonnegative(ds: xr.Dataset) -> None:
+    """Assert that a model's result has ``v >= 0`` within its own error estimate.
+
+    A field: ``v >= -(ERROR_ESTIMATE_FACTOR * e + 64 eps) * max_x |v|`` in each
+    row, where ``e = granflow_error_estimate`` is the relative error of ``v``
+    (``max|v - v_exact| / max v`` per row) and ``eps`` the dtype's precision.
+    Tracks: the field binned from them (:func:`granflow.tracks.to_field`,
+    1.6 d cells) has ``v >= -(SIGMAS * v_std / sqrt(count) + 64 eps max|v|)``
+    in every cell with at least 4 samples (the binned field's own per-cell
+    error; a tracks result's ``granflow_error_estimate`` is only its order of
+    magnitude).
+    """
+    if ds.attrs["granflow_kind"] == "tracks":
+        field = to_field(ds)
+        v = np.asarray(field["v"].values, dtype=float)
+        n = np.asarray(field["count"].values, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stderr = np.asarray(field["v_std"].values, dtype=float) / np.sqrt(n)
+        eps = 64 * np.finfo(float).eps * float(np.nanmax(np.abs(v)))
+        checked = (n >= 4) & np.isfinite(v) & np.isfinite(stderr)
+        allowed = SIGMAS * stderr + eps
+        what = f"{SIGMAS:g} standard errors of the binned cell mean"
+    else:
+        v = np.asarray(ds["v"].values, dtype=float)
+        error = float(ds.attrs["granflow_error_estimate"])
+        assert np.isfinite(error) and error >= 0, f"granflow_error_estimate = {error!r}"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # rows without data
+            row = np.nanmax(np.abs(v), axis=-1, keepdims=True)
+        rel = ERROR_ESTIMATE_FACTOR * error + 64 * np.finfo(ds["v"].dtype).eps
+        allowed = rel * np.broadcast_to(row, v.shape)
+        checked = np.isfinite(v)
+        what = f"{ERROR_ESTIMATE_FACTOR:g} x the error estimate {error:.3g} of the row maximum"
+    assert checked.any(), "the result has no cell with data to check v >= 0 on"
+    bad = checked & (v < -allowed)
+    assert not bad.any(), (
+        f"{int(bad.sum())} cell(s) have v < 0 beyond {what}: down to "
+        f"{float(v[bad].min())!r} m s-1 (v >= 0 is an invariant of model output)")
 
 
 class ModelBackendConformance:
@@ -90,11 +147,7 @@ class ModelBackendConformance:
             assert ds.attrs["granflow_model"] == backend.name
             assert np.isfinite(ds.attrs["granflow_error_estimate"])
             assert Scene.from_attrs(ds.attrs) == scene
-            if ds.attrs["granflow_kind"] == "field":
-                v = ds["v"].values
-                inside = np.isfinite(v)
-                assert inside.any()
-                assert np.all(v[inside] >= -1e-12 * np.max(np.abs(v[inside])))
+            assert_v_nonnegative(ds)
             pickle.loads(pickle.dumps(ds))
 
     def test_estimate_is_an_estimate(

@@ -70,17 +70,19 @@ def scenes(draw: st.DrawFn, geometry: st.SearchStrategy[Geometry] | None = None)
     geom = draw(geometry if geometry is not None else geometries())
     d = geom.orifice * draw(_pos(0.01, 1.0))
     H = geom.height
-    heights = draw(
-        st.none()
-        | st.lists(_pos(0.0, H), min_size=1, max_size=4, unique=True)
-        .map(lambda h: tuple(sorted(h)))
-    )
     window = None
+    z_lo, z_hi = 0.0, H
     if draw(st.booleans()):
         half = 0.5 * geom.width
         xs = sorted(draw(st.lists(_pos(-half, half), min_size=2, max_size=2, unique=True)))
         zs = sorted(draw(st.lists(_pos(0.0, H), min_size=2, max_size=2, unique=True)))
         window = (xs[0], xs[1], zs[0], zs[1])
+        z_lo, z_hi = zs  # heights inside the window (outside it a scene warns)
+    heights = draw(
+        st.none()
+        | st.lists(_pos(z_lo, z_hi), min_size=1, max_size=4, unique=True)
+        .map(lambda h: tuple(sorted(h)))
+    )
     observables = draw(st.lists(st.sampled_from(OBSERVABLES), min_size=1, max_size=4, unique=True))
     return Scene(
         geom,
@@ -173,7 +175,8 @@ def field_datasets(
         extra["v_std"] = draw(field(0.0, 1.0))
     if draw(st.booleans()):
         dtype = draw(st.sampled_from([np.int32, np.int64]))
-        extra["count"] = draw(hnp.arrays(dtype, shape, elements=st.integers(0, 1000)))
+        # at least one sample per cell: count 0 with a finite v warns (a value without samples)
+        extra["count"] = draw(hnp.arrays(dtype, shape, elements=st.integers(1, 1000)))
     if draw(st.booleans()):
         values = draw(hnp.arrays(np.float32, (nz, nx), elements=st.floats(0, 1, width=32) | _NAN))
         extra["porosity"] = xr.DataArray(values, dims=("z", "x"), attrs={"units": "1"})

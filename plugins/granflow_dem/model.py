@@ -60,6 +60,10 @@ allocates the ranks, e.g. with Slurm::
     module load lammps          # any LAMMPS built with the GRANULAR package
     python my_study.py          # granflow.solve(scene, model="dem",
                                 #                executable="lmp", mpi_ranks=64)
+
+``executable`` and ``mpi_ranks`` name a program to run and how: they are
+:attr:`DemModel.trusted_parameters`, which a sweep file may not set (only the
+Python API, the command line, or a sweep file run with ``--allow-executable``).
 """
 
 from __future__ import annotations
@@ -112,6 +116,9 @@ class DemModel(ModelBackend):
     requires: ClassVar[tuple[str, ...]] = ("lammps",)
     install_hint: ClassVar[str] = "pip install granflow[dem]"
     stochastic: ClassVar[bool] = True
+    #: Parameters that run a program (and set its process count): only from the Python
+    #: API or the command line, never from a sweep file (see granflow.workflows.sweep).
+    trusted_parameters: ClassVar[frozenset[str]] = frozenset({"executable", "mpi_ranks"})
     parameters: ClassVar[tuple[ParameterSpec, ...]] = (
         ParameterSpec(name="polydispersity", units="1", default=0.1, bounds=(0.0, 0.5),
                       description="diameters uniform in [(1-p) d, (1+p) d]"),

@@ -275,67 +275,82 @@ def image_sum(y, lo_edges, hi_edges, Q, W, sd, b, psi, v, u):  # pragma: no cove
 
 # ------------------------------------------------------------ whole silo rows
 @numba.njit(cache=True)
-def cosine_tail_nb(N, z, L, Q, b, W):  # pragma: no cover
-    """Compiled twin of ``_series.cosine_tail`` (m/s)."""
-    a = b * (math.pi / L) ** 2 * z
-    if a <= 0:
+def cosine_tail_nb(N, a, L, W):  # pragma: no cover
+    """Compiled twin of ``_series._cosine_tail_rel``: the tail relative to Q/L.
+
+    ``a = b (pi/L)^2 z``; ``a = inf`` is the plug-flow limit (tail 0).
+    """
+    if not a > 0:
         return math.inf
+    if math.isinf(a):
+        return 0.0
     fac = 1.0 if W == 0 else min(1.0, 2.0 * L / (math.pi * W * (N + 1)))
-    return 2.0 * Q / L * fac * 0.5 * math.sqrt(math.pi / a) * math.erfc(N * math.sqrt(a))
+    tail = math.erfc(N * math.sqrt(a)) if N > 0 else 1.0
+    return 2.0 * fac * 0.5 * math.sqrt(math.pi / a) * tail
 
 
 @numba.njit(cache=True)
-def cosine_terms_nb(eps, z, L, Q, b, W, n_max):  # pragma: no cover
-    """Compiled twin of ``_series.cosine_terms``: ``(N, tail bound in m/s)``."""
-    a = b * (math.pi / L) ** 2 * z
-    if a <= 0:
+def cosine_terms_nb(eps, z, L, b, W, n_max):  # pragma: no cover
+    """Compiled twin of ``_series._cosine_terms_rel``: ``(N, tail relative to Q/L)``.
+
+    Free of Q (the problem is linear in it); every loop is bounded by ``n_max``.
+    """
+    k = math.pi / L
+    a = b * k * k * z
+    if not a > 0:
         return n_max, math.inf
-    target = eps * Q / L
     sa = math.sqrt(a)
-    pref = 2.0 * Q / L * 0.5 * math.sqrt(math.pi / a)
-    N = int(min(math.sqrt(max(math.log(max(pref / target, 1.0)), 0.0)) / sa, float(n_max)))
-    N = min(N, n_max)
-    t = cosine_tail_nb(N, z, L, Q, b, W)
-    if t <= target:
+    pref = math.sqrt(math.pi / a)
+    N = int(min(math.sqrt(max(math.log(max(pref / eps, 1.0)), 0.0)) / sa, float(n_max)))
+    t = cosine_tail_nb(N, a, L, W)
+    if t <= eps:
         while N > 0:
-            t2 = cosine_tail_nb(N - 1, z, L, Q, b, W)
-            if t2 > target:
+            t2 = cosine_tail_nb(N - 1, a, L, W)
+            if t2 > eps:
                 break
             N -= 1
             t = t2
         return N, t
     step = 1
-    while t > target and N < n_max:
+    while t > eps and N < n_max:
         N = min(N + step, n_max)
         step *= 2
-        t = cosine_tail_nb(N, z, L, Q, b, W)
+        t = cosine_tail_nb(N, a, L, W)
     lo = N - step // 2
     hi = N
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if cosine_tail_nb(mid, z, L, Q, b, W) <= target:
+        if cosine_tail_nb(mid, a, L, W) <= eps:
             hi = mid
         else:
             lo = mid
-    return hi, cosine_tail_nb(hi, z, L, Q, b, W)
+    return hi, cosine_tail_nb(hi, a, L, W)
 
 
 @numba.njit(cache=True)
-def image_count_nb(eps, z, L, Q, b, max_images):  # pragma: no cover
-    """Compiled twin of ``_series.image_count``."""
+def image_count_nb(eps, z, L, b, max_images):  # pragma: no cover
+    """Compiled twin of ``_series.image_count`` (bounded: at most ``max_images`` steps).
+
+    The start is compared as a float before it becomes an integer, so a huge
+    or infinite spread ``sqrt(4 b z)`` returns ``max_images + 1`` at once
+    instead of overflowing int64.
+    """
     sd = math.sqrt(4.0 * b * z)
-    M = max(0, math.floor(5.8 * sd / (2.0 * L)) - 1)
-    if M > max_images:
+    start = 5.8 * sd / (2.0 * L)
+    if not start <= max_images + 2:
         return max_images + 1
+    M = max(0, math.floor(start) - 1)
     rs = 1.0 / math.sqrt(math.pi)
-    while True:
-        D = 2.0 * M * L
-        r = D / sd
-        vt = 8.0 * Q * rs / sd * math.exp(-r * r) if M > 0 else math.inf
-        mt = 4.0 * math.erfc(D / sd) if M > 0 else math.inf
-        if vt <= eps * Q / L and mt <= 1e-16:
-            return M
+    while M <= max_images:
+        if M > 0:
+            if sd == 0.0:
+                return M
+            r = 2.0 * M * L / sd
+            vt = 8.0 * L * rs / sd * math.exp(-r * r)  # relative to Q/L
+            if vt <= eps and 4.0 * math.erfc(r) <= 1e-16:
+                return M
         M += 1
+    return max_images + 1
 
 
 @numba.njit(cache=True)
@@ -347,7 +362,11 @@ def silo_rows(x, z, Q, b, L, W, xc, eps, n_max, max_images, psi, v, u, form, ter
     sum, each truncated by its rigorous tail bound below ``eps Q/L`` (the same
     choices as ``_series.silo_exact``).  Fills ``psi, v, u`` (rows, len(x))
     and per row ``form`` (1 cosine, 2 images; rows with z = 0 are left to the
-    caller with form 0), ``terms`` and ``bound`` (relative to Q/L).
+    caller with form 0, as are rows whose spread ``4 b z`` underflows to 0),
+    ``terms`` and ``bound`` (relative to Q/L).  The term counts are chosen
+    relative to Q/L and bounded (``n_max``, ``max_images``), so no value of
+    ``b`` or ``Q`` can make the call loop for ever; ``b z`` beyond the float
+    range is the exact plug-flow limit (no cosine term left).
     """
     nx = x.shape[0]
     s = np.empty(nx)
@@ -357,13 +376,13 @@ def silo_rows(x, z, Q, b, L, W, xc, eps, n_max, max_images, psi, v, u, form, ter
     sc = xc + 0.5 * L
     for r in range(z.shape[0]):
         zr = z[r]
-        if zr == 0.0:
+        if zr == 0.0 or 4.0 * b * zr == 0.0:  # no spread (b z underflows): the orifice data
             form[r] = 0
             terms[r] = 0
             bound[r] = 0.0
             continue
-        N, tail = cosine_terms_nb(eps, zr, L, Q, b, W, n_max)
-        M = image_count_nb(eps, zr, L, Q, b, max_images)
+        N, tail = cosine_terms_nb(eps, zr, L, b, W, n_max)
+        M = image_count_nb(eps, zr, L, b, max_images)
         sd = math.sqrt(4.0 * b * zr)
         if 4 * (2 * M + 1) * 10 < N:
             ns = 2 * M + 1
@@ -396,7 +415,7 @@ def silo_rows(x, z, Q, b, L, W, xc, eps, n_max, max_images, psi, v, u, form, ter
         cosine_series(s, L, Q, av, ap, au, psi[r:r + 1], v[r:r + 1], u[r:r + 1])
         form[r] = 1
         terms[r] = N
-        bound[r] = tail * L / Q
+        bound[r] = tail
 
 
 @numba.njit(cache=True)

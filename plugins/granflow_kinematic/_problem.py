@@ -20,6 +20,8 @@ from granflow.numerics.checks import finite
 __all__ = ["KinematicError", "KinematicSolution", "KinematicToleranceError"]
 
 _METHODS = ("auto", "series", "erf", "pde")
+#: Speeds (m/s) the solver represents: Q/L and Q/W must lie within (see :func:`_check`).
+_SPEEDS = (1e-100, 1e100)
 
 
 class KinematicError(granflow.ParameterError):
@@ -42,7 +44,7 @@ class KinematicSolution:
     x_left, x_right : (len(z),) arrays
         Wall positions (m) per row.
     z, x : the requested heights and abscissae (m).
-    method : "series" | "erf" | "pde"
+    method : "series" | "erf" | "pde" | "plug" (a hopper's quasi-static limit at b >> L)
     reason : why this method was chosen.
     error_estimate : estimated (pde) or bounded (series, erf) max over rows of
         ``max|v - v_exact| / max v`` at that row.
@@ -101,6 +103,16 @@ def _check(L, W, xc, angle, Q, b, z, x, tol, method, max_nx) -> _Problem:
     xc = max(-lim, min(lim, xc))
     angle = 0.0 if angle is None else _finite("angle", angle, 0.0, 90.0)
     Q = _finite("Q", Q, 0.0, lo_open=True)
+    # the model is linear in Q: the speeds it sets (Q/L in the bulk, up to Q/W at the
+    # orifice) must be far inside the float range, or v, u and the error control
+    # overflow or underflow into 0 (a silent wrong answer)
+    slow, fast = Q / L, Q / (W if W > 0 else L)
+    if not (_SPEEDS[0] <= slow and fast <= _SPEEDS[1]):
+        raise KinematicError(
+            f"flow_rate Q = {Q!r} m^2/s is out of range for this container: the speeds "
+            f"Q/L = {slow:.3g} and Q/W = {fast:.3g} m/s must lie within "
+            f"[{_SPEEDS[0]:g}, {_SPEEDS[1]:g}] m/s "
+            "(the model is linear in Q: solve at a moderate Q and scale the result)")
     b = _finite("b", b, 0.0, lo_open=True)
     tol = _finite("tol", tol, 1e-12)
     if tol >= 1.0:

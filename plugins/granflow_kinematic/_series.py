@@ -142,17 +142,34 @@ def cosine_coefficients(n: np.ndarray, L: float, Q: float, W: float, xc: float
     return 2.0 * Q / L * np.cos(k * (xc + 0.5 * L)) * sinc
 
 
+def _cosine_tail_rel(N: int, a: float, L: float, W: float) -> float:
+    """:func:`cosine_tail` relative to ``Q/L`` for ``a = b (pi/L)^2 z`` (free of Q).
+
+    ``a = inf`` (a diffusion length so large that ``b z`` overflows) is the
+    plug-flow limit: every term has decayed, the tail is 0.
+    """
+    if not a > 0:
+        return math.inf
+    if math.isinf(a):
+        return 0.0
+    fac = 1.0 if W == 0 else min(1.0, 2.0 * L / (math.pi * W * (N + 1)))
+    tail = math.erfc(N * math.sqrt(a)) if N > 0 else 1.0
+    return 2.0 * fac * 0.5 * math.sqrt(math.pi / a) * tail
+
+
+def _decay_rate(z: float, L: float, b: float) -> float:
+    """``a = b (pi/L)^2 z`` (dimensionless); ``inf`` when it overflows (never an error)."""
+    k = math.pi / L
+    return b * k * k * z
+
+
 def cosine_tail(N: int, z: float, L: float, Q: float, b: float, W: float) -> float:
     """Rigorous bound (m/s) on ``sup_x |v - v_N|`` for the N-term cosine series.
 
     Uses ``|c_n| <= (2Q/L) min(1, 2/(k_n W))`` and
     ``sum_{n>N} exp(-a n^2) <= int_N^inf exp(-a t^2) dt``, ``a = b (pi/L)^2 z``.
     """
-    a = b * (math.pi / L) ** 2 * z
-    if a <= 0:
-        return math.inf
-    fac = 1.0 if W == 0 else min(1.0, 2.0 * L / (math.pi * W * (N + 1)))
-    return 2.0 * Q / L * fac * 0.5 * math.sqrt(math.pi / a) * math.erfc(N * math.sqrt(a))
+    return _cosine_tail_rel(N, _decay_rate(z, L, b), L, W) * Q / L
 
 
 def cosine_terms(eps: float, z: float, L: float, Q: float, b: float, W: float,
@@ -161,40 +178,46 @@ def cosine_terms(eps: float, z: float, L: float, Q: float, b: float, W: float,
 
     Returns ``(N, tail bound of v in m/s)``.  The accuracy of ``u`` and
     ``psi`` is not controlled separately (their tails are of the same order
-    relative to their own scales).
+    relative to their own scales).  The count is chosen relative to ``Q/L``
+    (the problem is linear in Q), so no flow rate can overflow the search,
+    and every loop is bounded by ``n_max``.
     """
-    a = b * (math.pi / L) ** 2 * z
-    if a <= 0:
+    N, rel = _cosine_terms_rel(eps, _decay_rate(z, L, b), L, W, n_max)
+    return N, rel * Q / L
+
+
+def _cosine_terms_rel(eps: float, a: float, L: float, W: float, n_max: int
+                      ) -> tuple[int, float]:
+    """:func:`cosine_terms` with the tail relative to ``Q/L``."""
+    if not a > 0:
         return n_max, math.inf
-    target = eps * Q / L
     sa = math.sqrt(a)
     # guess from tail <= (2Q/L) fac sqrt(pi/a)/2 exp(-a N^2) / (N sqrt(pi a)) ...
     # then walk: the bound is decreasing in N
-    pref = 2.0 * Q / L * 0.5 * math.sqrt(math.pi / a)
-    N = int(min(math.sqrt(max(math.log(max(pref / target, 1.0)), 0.0)) / sa, float(n_max)))
-    N = min(N, n_max)
-    t = cosine_tail(N, z, L, Q, b, W)
-    if t <= target:
+    pref = math.sqrt(math.pi / a)
+    N = int(min(math.sqrt(max(math.log(max(pref / eps, 1.0)), 0.0)) / sa, float(n_max)))
+    t = _cosine_tail_rel(N, a, L, W)
+    if t <= eps:
         while N > 0:
-            t2 = cosine_tail(N - 1, z, L, Q, b, W)
-            if t2 > target:
+            t2 = _cosine_tail_rel(N - 1, a, L, W)
+            if t2 > eps:
                 break
             N -= 1
             t = t2
         return N, t
     step = 1
-    while t > target and N < n_max:
+    while t > eps and N < n_max:
         N = min(N + step, n_max)
         step *= 2
-        t = cosine_tail(N, z, L, Q, b, W)
-    lo, hi = N - step // 2, N  # tail(lo) > target >= tail(hi)
+        t = _cosine_tail_rel(N, a, L, W)
+    lo, hi = N - step // 2, N  # tail(lo) > eps >= tail(hi)
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        if cosine_tail(mid, z, L, Q, b, W) <= target:
+        if _cosine_tail_rel(mid, a, L, W) <= eps:
             hi = mid
         else:
             lo = mid
-    return hi, cosine_tail(hi, z, L, Q, b, W)
+    return hi, _cosine_tail_rel(hi, a, L, W)
 
 
 def silo_cosine(x: np.ndarray, z: float, Q: float, b: float, L: float, W: float,
@@ -226,26 +249,35 @@ _POINT_ORIFICE = 1e-14
 _MAX_IMAGES = 100_000
 
 
-def image_count(eps: float, z: float, L: float, Q: float, b: float) -> int:
+def image_count(eps: float, z: float, L: float, Q: float, b: float,
+                max_images: int = _MAX_IMAGES) -> int:
     """Mirror-image order M so the omitted images add < ``eps Q/L`` to v.
 
     The omitted sources lie at least ``2 M L`` from any point of the silo;
-    also asks their flux (psi error) to be below ``1e-16 Q``.
+    also asks their flux (psi error) to be below ``1e-16 Q``.  Returns
+    ``max_images + 1`` ("not worth it: use the cosine series") when more
+    images would be needed, so the search is bounded whatever ``b`` and
+    ``z`` (a spread ``sqrt(4 b z)`` that is huge, infinite or 0).  ``Q``
+    scales out (the problem is linear in Q) and is not used.
     """
     sd = math.sqrt(4.0 * b * z)
     # erfc(D / sd) <= 2.5e-17 needs D / sd > 5.8: start there, and give up
-    # (the cosine series is then far cheaper) beyond _MAX_IMAGES
-    M = max(0, math.floor(5.8 * sd / (2.0 * L)) - 1)
-    if M > _MAX_IMAGES:
-        return _MAX_IMAGES + 1
-    while True:
-        D = 2.0 * M * L
-        r = D / sd
-        vt = 8.0 * Q / (_SQPI * sd) * math.exp(-r * r) if M > 0 else math.inf
-        mt = 4.0 * math.erfc(D / sd) if M > 0 else math.inf
-        if vt <= eps * Q / L and mt <= 1e-16:
-            return M
+    # (the cosine series is then far cheaper) beyond max_images; compared as
+    # a float first, so a huge or infinite spread cannot overflow the integer
+    start = 5.8 * sd / (2.0 * L)
+    if not start <= max_images + 2:
+        return max_images + 1
+    M = max(0, math.floor(start) - 1)
+    while M <= max_images:
+        if M > 0:
+            if sd == 0.0:  # no spread at all: every image is infinitely far
+                return M
+            r = 2.0 * M * L / sd
+            vt = 8.0 * L / (_SQPI * sd) * math.exp(-r * r)  # relative to Q/L
+            if vt <= eps and 4.0 * math.erfc(r) <= 1e-16:
+                return M
         M += 1
+    return max_images + 1
 
 
 def _image_edges(M: int, L: float, W: float, xc: float) -> tuple[np.ndarray, np.ndarray]:
@@ -296,7 +328,12 @@ def free_wall_effect(z: float, L: float, Q: float, b: float, W: float, xc: float
     free v at the walls, with a factor 1.5 for the further ones), and the free
     flux fraction outside the walls (relative to Q).
     """
-    vmax = _free_v(0.0, z, b, W)
+    spread = 4.0 * b * z
+    if spread == 0.0:  # no spread at all (b z underflows): the walls cannot matter
+        return 0.0, 0.0
+    vmax = _free_v(0.0, z, b, W) if math.isfinite(spread) else 0.0
+    if not vmax > 0.0:  # spread beyond the float range: the walls are all that matters
+        return math.inf, 1.0
     dv = 1.5 * (_free_v(-0.5 * L - xc, z, b, W) + _free_v(0.5 * L - xc, z, b, W)) / vmax
     sd = math.sqrt(4.0 * b * z)
     dl = (0.5 * L + xc - 0.5 * W) / sd
@@ -350,7 +387,7 @@ def silo_exact(x: np.ndarray, z: np.ndarray, Q: float, b: float, L: float, W: fl
     cos_rows: list[int] = []
     cos_N: list[int] = []
     for i, zi in enumerate(z.tolist()):
-        if zi == 0.0:
+        if zi == 0.0 or 4.0 * b * zi == 0.0:  # no spread (b z underflows): the orifice data
             psi[i], v[i], u[i] = initial_data(x, Q, W, xc)
             rows.append(SeriesRow("initial", 0, 0.0))
             continue
@@ -399,11 +436,23 @@ def silo_exact(x: np.ndarray, z: np.ndarray, Q: float, b: float, L: float, W: fl
 _FORMS = ("initial", "cosine", "images")
 
 
+#: Output values per compiled call of :func:`_silo_exact_compiled` (a few 0.1 s at most):
+#: between calls the interpreter runs, so Ctrl-C (SIGINT) is seen within a second.
+_CHUNK = 2**18
+
+
 def _silo_exact_compiled(K, x, z, Q, b, L, W, xc, eps, psi, v, u):
-    """:func:`silo_exact` with the per-row choice and evaluation in one numba call."""
+    """:func:`silo_exact` with the per-row choice and evaluation in numba, in row blocks.
+
+    Rows are independent, so blocks of ``_CHUNK // len(x)`` rows give the same
+    values as one call, while no compiled call holds the GIL for long.
+    """
     info = np.empty((3, z.size))  # form (0 initial, 1 cosine, 2 images), terms, bound
-    K.silo_rows(x, z, Q, b, L, W, xc, eps, 10**7, _MAX_IMAGES, psi, v, u, info[0], info[1],
-                info[2])
+    step = max(1, _CHUNK // max(x.size, 1))
+    for a in range(0, z.size, step):
+        c = min(a + step, z.size)
+        K.silo_rows(x, z[a:c], Q, b, L, W, xc, eps, 10**7, _MAX_IMAGES, psi[a:c], v[a:c],
+                    u[a:c], info[0, a:c], info[1, a:c], info[2, a:c])
     rows = []
     for i, (f, t, c) in enumerate(zip(*info.tolist())):
         if f == 0:  # z = 0: the orifice data

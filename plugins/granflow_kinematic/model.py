@@ -12,7 +12,10 @@ reason are recorded in the result's attributes):
 ``pde``
     Crank-Nicolson with a Rannacher start, growing steps landing on the
     requested heights and the hopper kink, in coordinates mapped onto the
-    moving walls, with Richardson error control.
+    moving walls, with Richardson error control;
+``plug``
+    (chosen by ``auto`` only) a hopper with ``b >> L``: the quasi-static limit
+    ``v = Q/L(z)``, when its error bound ``L cot(theta)/(3 b)`` is below tol/2.
 
 Output grid: ``x`` spans the container, ``nx`` columns (default: spacing
 ``d/4``, at least 65); outside a hopper's walls ``v``, ``u`` and ``psi`` are

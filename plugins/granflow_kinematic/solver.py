@@ -24,9 +24,18 @@ Method choice (``method="auto"``)
     discontinuous; for a point orifice the delta is carried by psi and v = 0).
 
 * Hopper (0 < angle < 90): ``"pde"`` (mapped-coordinate Crank-Nicolson with
-  Rannacher start-up, see ``_pde``).  ``angle = 90`` (or ``W = L``) is a
+  Rannacher start-up, see ``_pde``); but ``"plug"``, the quasi-static limit
+  ``v = Q/L(z)``, when ``b >> L`` makes its error bound ``L cot(theta)/(3 b)``
+  at most tol/2 (see ``_limits``).  ``angle = 90`` (or ``W = L``) is a
   vertical channel of width W with exact plug flow (``"series"``).  The free
   solution is never used for a hopper: its walls touch the orifice edges.
+
+Extremes: the series term counts are bounded and chosen relative to Q/L, so
+no ``b`` or ``Q`` can make them loop for ever; ``b z`` beyond the float range
+is the exact plug flow ``v = Q/L`` in a silo.  The PDE path refuses ``b > 1e6
+L`` (its ``u = b psi_xx`` would be round-off); ``Q`` must keep the speeds
+``Q/L`` and ``Q/W`` within [1e-100, 1e100] m/s; a result that still
+overflows inside the walls is a :class:`KinematicError`.
 
 Accuracy control (PDE)
 ----------------------
@@ -82,6 +91,7 @@ from granflow_kinematic._control import (
     _run,
     _solve_pde,
 )
+from granflow_kinematic._limits import check_finite, pde_allows_b, plug_bound, solve_plug
 from granflow_kinematic._problem import (
     KinematicError,
     KinematicSolution,
@@ -189,9 +199,15 @@ def _choose(p: _Problem) -> tuple[str, str]:
             raise KinematicError(
                 f"method = {p.method!r} is exact only for a flat-bottom silo; angle = "
                 f"{p.angle!r} is a hopper: use 'pde' or 'auto'")
+        if p.method == "auto" and plug_bound(p) <= _SAFE * p.tol:
+            return "plug", (f"hopper with b = {p.b:g} m >> L = {p.L:g} m: the quasi-static "
+                            f"limit, plug flow v = Q/L(z), is within {plug_bound(p):.2g} of "
+                            "the exact solution (below tol/2)")
+        pde_allows_b(p, "hoppers" if p.method == "auto" else "method 'pde'")
         return "pde", (f"hopper at {p.angle:g} deg: inclined walls have no closed-form "
                        "solution, so the mapped-coordinate PDE is integrated")
     if p.method == "pde":
+        pde_allows_b(p, "method 'pde'")
         return "pde", "method 'pde' was requested (the exact series exists for this silo)"
     if p.method == "series":
         return "series", "method 'series' was requested"
@@ -257,6 +273,8 @@ def solve_kinematic(*, L: float, W: float, xc: float = 0.0, angle: float | None 
     meth, reason = _choose(p)
     if p.kind == "channel":
         sol = _solve_channel(p)
+    elif meth == "plug":
+        sol = solve_plug(p, reason)
     elif meth == "pde":
         sol = _solve_pde(p, reason)
     else:
@@ -264,6 +282,7 @@ def solve_kinematic(*, L: float, W: float, xc: float = 0.0, angle: float | None 
         if sol.error_estimate > p.tol:
             raise KinematicToleranceError(
                 f"tol = {p.tol:g} not met by method {meth!r}: bound {sol.error_estimate:.3g}")
+    check_finite(p, sol)
     sol.compute_seconds = time.perf_counter() - t0
     return sol
 
@@ -311,6 +330,8 @@ def estimate_kinematic(**kwargs) -> tuple[str, float, float]:
     meth, _ = _choose(p)
     if p.kind == "channel":
         return "series", 2e-5, 0.0
+    if meth == "plug":
+        return "plug", 2e-5, float(plug_bound(p))
     if meth != "pde":
         from ._series import cosine_terms
 

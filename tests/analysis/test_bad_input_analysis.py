@@ -324,3 +324,85 @@ LINK_CASES = [
 def test_link_rejects_bad_input(frames: Any, kw: dict[str, Any], match: str) -> None:
     kw = {"search_radius": 0.66 * D, **kw}
     expect(lambda: granflow.link(frames, **kw), match)
+
+
+# ------------------------------------------------ metrics and diffusion arguments (issue 17, 19)
+def _one_column(ds: xr.Dataset) -> xr.Dataset:
+    return ds.isel(x=[ds.sizes["x"] // 2])
+
+
+METRIC_ARG_CASES = [
+    pytest.param(lambda ds: granflow.metrics.variance(_one_column(ds)),
+                 "variance.*at least two x points", id="variance-one-x"),
+    pytest.param(lambda ds: granflow.metrics.flux(_one_column(ds)),
+                 "flux.*at least two x points", id="flux-one-x"),
+    pytest.param(lambda ds: granflow.metrics.b_from_variance(_one_column(ds), 10 * D),
+                 "at least two x points", id="b_from_variance-one-x"),
+    pytest.param(lambda ds: granflow.metrics.flow_rate(ds, rows=2.5), "rows must be",
+                 id="flow_rate-rows-fraction"),
+    pytest.param(lambda ds: granflow.metrics.flow_rate(ds, rtol=-1.0), "rtol must be",
+                 id="flow_rate-rtol-neg"),
+    pytest.param(lambda ds: granflow.metrics.flow_rate(ds, rtol="a"), "rtol must be",
+                 id="flow_rate-rtol-str"),
+    pytest.param(lambda ds: granflow.metrics.b_from_variance(ds, 10 * D, weights="bogus"),
+                 "weights must be 'auto' or 'none'", id="b_from_variance-weights"),
+    pytest.param(lambda ds: granflow.metrics.b_from_variance(ds, NAN), "z_max must be",
+                 id="b_from_variance-z_max-nan"),
+]
+
+
+@pytest.mark.parametrize(("call", "match"), METRIC_ARG_CASES)
+def test_metrics_reject_bad_arguments(field: xr.Dataset, call: Callable[[xr.Dataset], Any],
+                                      match: str) -> None:
+    expect(lambda: call(field), match)
+
+
+BEVERLOO_ERR_CASES = [
+    pytest.param([0.01, 0.01, 0.0, 0.01], id="zero"),
+    pytest.param([0.01, NAN, 0.01, 0.01], id="nan"),
+    pytest.param([0.01, 0.01], id="length"),
+    pytest.param([0.01, -0.01, 0.01, 0.01], id="negative"),
+]
+
+
+@pytest.mark.parametrize("q_err", BEVERLOO_ERR_CASES)
+def test_beverloo_fit_rejects_errors_that_would_get_infinite_weight(q_err: list[float]) -> None:
+    w = np.array([4.0, 6.0, 8.0, 10.0]) * D
+    q = 0.02 * (w / D - 1.0) ** 1.5
+    expect(lambda: granflow.metrics.beverloo_fit(q, w, D, Q_err=q_err),
+           "Q_err must hold one finite standard error > 0")
+
+
+def _walk(n_frames: int = 40, time: Any = None) -> xr.Dataset:
+    rng = np.random.default_rng(0)
+    x = 0.01 * rng.standard_normal((20, 1)) + np.cumsum(1e-5 * rng.standard_normal((20, n_frames)),
+                                                        axis=1)
+    z = 0.05 + 0.01 * rng.random((20, 1)) - 1e-4 * np.arange(n_frames)
+    t = np.arange(n_frames) * 0.008 if time is None else time
+    return granflow.tracks_dataset(x, z, t, scene=tracks_scene())
+
+
+TRACK_ARG_CASES = [
+    pytest.param(lambda: granflow.tracks.diffusion(_walk(), resample="bogus"),
+                 "resample must be 'particle' or 'run'", id="resample-bogus"),
+    pytest.param(lambda: granflow.tracks.diffusion(_walk(), resample="run"),
+                 "resample='run' needs at least 3 runs", id="resample-run-without-runs"),
+    pytest.param(lambda: granflow.tracks.peclet(_walk(), alpha_band=0.0), "alpha_band must be",
+                 id="alpha_band-0"),
+    pytest.param(lambda: granflow.tracks.peclet(_walk(), alpha_band=NAN), "alpha_band must be",
+                 id="alpha_band-nan"),
+    pytest.param(lambda: granflow.tracks.peclet(_walk(), alpha_band="a"), "alpha_band must be",
+                 id="alpha_band-str"),
+    pytest.param(lambda: granflow.tracks.diffusion(
+        _walk(time=np.delete(np.arange(41), 20).astype(np.float32) * np.float32(0.008))),
+        "uniformly spaced frames.*missing frame", id="float32-missing-frame"),
+    pytest.param(lambda: granflow.tracks.diffusion(
+        _walk(time=(1e4 + np.arange(40) * 0.008).astype(np.float32))),
+        "cannot resolve the frames", id="float32-huge-t0"),
+]
+
+
+@pytest.mark.parametrize(("call", "match"), TRACK_ARG_CASES)
+@pytest.mark.filterwarnings("ignore::granflow.GranflowWarning")
+def test_diffusion_rejects_bad_arguments(call: Callable[[], Any], match: str) -> None:
+    expect(call, match)

@@ -127,3 +127,48 @@ def test_compare_errors():
     high = silo(z_d=(60.0, 70.0))
     with pytest.raises(granflow.SchemaError, match="do not overlap along 'z'"):
         compare(ds, high)
+
+
+# -- issue 17 (rows anywhere) and issue 19 (a silo against a hopper) ----------------
+
+
+def test_compare_at_heights_between_rows():
+    a = silo(cells=True, z_d=(8.0, 9.6, 11.2))
+    b = silo(b=1.6 * D, nx=201, z_d=(9.1, 10.0))
+    res = compare(a, b, z=[9.1 * D, 10.0 * D])
+    assert np.allclose(res["z"], [9.1 * D, 10.0 * D])
+    za = a["z"].values
+    f = (np.array([9.1, 10.0]) * D - za[[0, 1]]) / (za[[1, 2]] - za[[0, 1]])
+    va = a["v"].values
+    rows_a = (1 - f[:, None]) * va[[0, 1]] + f[:, None] * va[[1, 2]]
+    xa = a["x"].values  # the coarser grid: b interpolated onto it
+    rows_b = np.vstack([np.interp(xa, b["x"].values, row) for row in b["v"].values])
+    l2 = np.sqrt(np.mean((rows_a - rows_b) ** 2, axis=1))
+    assert np.allclose(res["l2"], l2, rtol=1e-9)
+    assert np.array_equal(compare(b, a, z=[9.1 * D, 10.0 * D])["l2"].values, res["l2"].values)
+    assert "linear in z" in res.attrs["grid_z"]
+    with pytest.raises(granflow.SchemaError, match=r"argument a: z=0\.036 m is not a row") as info:
+        compare(a, b, z=0.036)
+    assert "above the highest row, z = 0.0336 m (11.20 d)" in str(info.value)
+    assert "8.00 d" not in str(info.value)  # the nearest row, not all of them
+
+
+def test_compare_names_different_geometries():
+    scene = granflow.scenes.choi2005()
+    hopper = granflow.scenes.choi2005("hopper", angle=45)
+    a = granflow.solve(scene, model="kinematic", b=1.3 * D)
+    b = granflow.solve(hopper, model="kinematic", b=2.1 * D)
+    with pytest.warns(granflow.GranflowWarning, match=r"a is silo \(.*\), b is hopper \(.*45 deg"):
+        res = compare(a, b)
+    assert res.attrs["granflow_compare_same_geometry"] == 0
+    assert "hopper" in res.attrs["granflow_compare_geometry_b"]
+    narrow = granflow.solve(scene.replace(geometry=granflow.Silo(0.15, 0.016, 0.9), window=None),
+                            model="kinematic", b=1.3 * D)
+    with pytest.warns(granflow.GranflowWarning, match="width 50 d"):
+        compare(a, narrow)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", granflow.GranflowWarning)
+        same = compare(a, granflow.solve(scene, model="kinematic", b=1.6 * D, nx=137))
+    assert same.attrs["granflow_compare_same_geometry"] == 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from typing import ClassVar
 
 import numpy as np
@@ -294,3 +295,191 @@ def test_predict_with_a_given_fit_checks_its_height():
         predict(ds, z1, z2, fit=fit)
     pred = predict(ds, z2, z1, fit=fit)
     assert "predict(model='kinematic'" in pred.attrs["history"]
+
+
+# -- issue 17: the flux, honest errors, rows anywhere ------------------------------
+
+SMALL = granflow.Scene(granflow.Silo(30 * D, 5 * D, 60 * D), D, 3e-3,
+                       heights=(6 * D, 12 * D, 20 * D))
+
+
+@pytest.fixture(scope="module")
+def exact_small():
+    """An exact kinematic field (b = 1.5 d) on the model's own 61-column grid."""
+    return granflow.solve(SMALL, model="kinematic", b=1.5 * D, nx=61)
+
+
+def _field(ex, v, **extra):
+    return granflow.field_dataset(ex["x"].values, ex["z"].values, v, 0 * v, scene=SMALL, **extra)
+
+
+def test_a_flux_mismatch_is_not_absorbed_silently(exact_small):
+    """Failure 3: the data's flux is 0.92 of the scene's Q."""
+    ds = _field(exact_small, 0.92 * exact_small["v"].values)
+    with pytest.warns(granflow.GranflowWarning, match="flux differs.*flow_rate='rows'"):
+        scene = fit_b(ds, nx=61)
+    assert bool(scene["flux_mismatch"].all())
+    assert np.allclose(scene["flux_ratio"], 0.92, rtol=1e-9)
+    assert float(scene["b"].min()) > 1.05 * 1.5 * D  # the mismatch went into b
+    rows = fit_b(ds, nx=61, flow_rate="rows")
+    assert np.allclose(rows["b"], 1.5 * D, rtol=1e-6)
+    assert np.allclose(rows["amplitude"], 0.92, rtol=1e-9)
+    free = fit_b(ds, nx=61, flow_rate="free")
+    assert np.allclose(free["b"], 1.5 * D, rtol=1e-6)
+    assert np.allclose(free["amplitude"], 0.92, rtol=1e-6)
+    assert free.attrs["granflow_fit_flow_rate"] == "free"
+    with pytest.raises(granflow.ParameterError, match="flow_rate must be one of"):
+        fit_b(ds, flow_rate="data")
+
+
+def test_no_flux_warning_on_the_models_own_field(exact_small):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", granflow.GranflowWarning)
+        res = fit_b(_field(exact_small, exact_small["v"].values), nx=61)
+    assert not bool(res["flux_mismatch"].any())
+    assert np.allclose(res["flux_ratio"], 1.0, atol=1e-9)
+    assert float(res["flux_ratio_stderr"].max()) < 1e-3  # the curvature bound, not zero
+
+
+def test_misfit_scales_the_error(exact_small, rng):
+    """Failure 4: v_std five times too small; the chi-squared restores the error."""
+    sig = 0.02 * SMALL.plug_speed
+    v = exact_small["v"].values[None] + sig * rng.standard_normal((20, 3, 61))
+    runs = np.arange(20)
+
+    def fit(f):
+        ds = granflow.field_dataset(exact_small["x"].values, exact_small["z"].values, v, 0 * v,
+                                    run=runs, scene=SMALL, v_std=np.full(v.shape, f * sig),
+                                    count=np.ones(v.shape))
+        return fit_b(ds, nx=61)
+
+    right, small = fit(1.0), fit(0.2)
+    # chi2 of 58 degrees of freedom: relative sd sqrt(2 / 58) per fit, 60 fits
+    assert float(small["chi2_reduced"].mean()) == pytest.approx(25.0, rel=5 * 0.19 / 60**0.5)
+    ratio = small["b_stderr"] / right["b_stderr"]  # sqrt(chi2) / 5 per fit, sd ~ 0.09
+    assert float(np.median(ratio)) == pytest.approx(1.0, abs=0.1)
+    assert np.allclose(small["b"], right["b"], rtol=1e-6)  # same weights up to a factor
+
+
+def test_cells_without_spread_get_the_rows_median_error(exact_small):
+    v = exact_small["v"].values.copy()
+    std = 0.02 * SMALL.plug_speed * (0.2 + v / SMALL.plug_speed)  # heteroscedastic
+    cnt = np.ones(v.shape)
+    k = 36
+    v[:, k] += 5 * std[:, k]  # an outlier, in a cell that reports no spread
+    zero = std.copy()
+    zero[:, k] = 0.0
+    fixed = std.copy()
+    fixed[:, k] = np.median(np.delete(std, k, axis=1), axis=1)  # the others' median
+    tiny = std.copy()
+    tiny[:, k] = 1e-4 * fixed[:, k]
+    floored = std.copy()
+    floored[:, k] = 0.2 * np.median(tiny, axis=1)  # a positive spread counts in the median
+    b = {name: fit_b(_field(exact_small, v, v_std=s, count=cnt), nx=61)["b"].values
+         for name, s in (("zero", zero), ("fixed", fixed), ("tiny", tiny),
+                         ("floored", floored))}
+    assert np.allclose(b["zero"], b["fixed"], rtol=1e-9)
+    assert np.allclose(b["tiny"], b["floored"], rtol=1e-9)
+    nan = std.copy()
+    nan[:, k] = np.nan
+    assert np.allclose(fit_b(_field(exact_small, v, v_std=nan, count=cnt), nx=61)["b"],
+                       b["fixed"], rtol=1e-9)
+
+
+def test_unusable_errors_warn_and_say_why(exact_small):
+    """Issue 19: v_std zero, NaN or count 0 gave chi2_reduced = NaN without a word."""
+    v = exact_small["v"].values
+    for std, cnt in ((0 * v, 1 + 0 * v), (np.nan + 0 * v, 1 + 0 * v), (1e-3 + 0 * v, 0 * v)):
+        ds = _field(exact_small, v)
+        ds["v_std"], ds["count"] = (ds["v"].dims, std, {"units": "m s-1"}), \
+            (ds["v"].dims, cnt, {"units": "1"})
+        with pytest.warns(granflow.GranflowWarning, match="no usable standard error"):
+            res = fit_b(ds, nx=61)
+        assert res.attrs["granflow_fit_weighted"] == 0
+        assert "unweighted" in res["chi2_reduced"].attrs["comment"]
+        assert bool(np.isfinite(res["b_stderr"]).all())
+    bad = _field(exact_small, v, v_std=1e-3 + 0 * v, count=1 + 0 * v)
+    bad["v_std"].values[0, 3] = -1e-3
+    with pytest.raises(granflow.SchemaError, match="v_std"):
+        fit_b(bad, nx=61)
+    only = _field(exact_small, v, v_std=1e-3 + 0 * v)
+    with pytest.warns(granflow.GranflowWarning, match="without count"):
+        fit_b(only, nx=61)
+
+
+def test_bounds_and_convergence_are_flagged_and_warned(exact_small, monkeypatch):
+    ds = _field(exact_small, exact_small["v"].values)
+    with pytest.warns(granflow.GranflowWarning, match="stopped at a bound"):
+        res = fit_b(ds, nx=61, bounds=(0.5 * D, 1.0 * D))
+    assert res["at_bound"].dtype == np.int8 and bool(res["at_bound"].all())
+    assert not bool(res["converged"].any())
+    from granflow.analysis import _search
+
+    real = _search.Search.run
+
+    def capped(self, p):  # a run budget of two
+        if len(self.runs) < 2:
+            real(self, p)
+
+    monkeypatch.setattr(_search.Search, "run", capped)
+    with pytest.warns(granflow.GranflowWarning, match="did not converge"):
+        res = fit_b(ds, nx=61)
+    assert not bool(res["converged"].any()) and not bool(res["at_bound"].any())
+
+
+def test_heights_between_rows(exact_small):
+    """Failure 7: fit, predict and compare between 1.6 d cell rows."""
+    zc = np.arange(0.8 * D, 40 * D, 1.6 * D)
+    ex = granflow.solve(SMALL.replace(heights=tuple(zc)), model="kinematic", b=1.5 * D, nx=61)
+    ds = granflow.field_dataset(ex["x"].values, zc, ex["v"].values, 0 * ex["v"].values,
+                                scene=SMALL)
+    res = fit_b(ds, [10 * D, 12 * D], nx=61)
+    assert np.allclose(res["z"], [10 * D, 12 * D])
+    assert np.allclose(res["z_row_distance"], [0.4 * D, 0.0], atol=1e-12)
+    # the row itself is exact; linear interpolation 0.4 d from a row costs 0.3 % here
+    assert float(res["b"][1]) == pytest.approx(1.5 * D, rel=1e-6)
+    assert float(res["b"][0]) == pytest.approx(1.5 * D, rel=5e-3)
+    pred = predict(ds, 10 * D, 20 * D, nx=61)  # its own search: within the 1e-4 of log b
+    assert pred.attrs["granflow_fit_value"][0] == pytest.approx(float(res["b"][0]), rel=2e-4)
+    with pytest.raises(granflow.SchemaError, match=r"z=0\.3 m is not a row") as info:
+        fit_b(ds, 0.3)
+    text = str(info.value)
+    assert "above the highest row, z = 0.1176 m (39.20 d)" in text
+    assert "37.60 d" not in text and "0.80 d" not in text  # the nearest row, not all of them
+    for bad, match in (([], "heights z is empty"), ({0.03: 1}, "must be numbers"),
+                       ([math.inf], r"z=inf m is not a row of the data: heights must be finite")):
+        with pytest.raises(granflow.SchemaError, match=match):
+            fit_b(ds, bad)
+    with pytest.raises(granflow.SchemaError, match="nearest rows: z = .*9.60 d.*11.20 d"):
+        predict(ds, 10 * D, 20 * D, fit=fit_b(ds, [9.6 * D, 11.2 * D], nx=61).isel(z=[0, 1]))
+
+
+def test_interpolated_rows_propagate_errors():
+    from granflow.analysis._rows import plan_rows
+
+    plan = plan_rows(np.array([1.0, 2.0, 4.0]) * D, [1.5 * D, 2.0 * D], D, "t")
+    assert np.allclose(plan.f, [0.5, 0.0]) and np.array_equal(plan.k0, [0, 1])
+    sig = np.array([[[3.0], [4.0], [9.0]]])
+    assert np.allclose(plan.sigmas(sig)[0, :, 0], [2.5, 4.0])  # sqrt(1.5^2 + 2^2), exact row
+    assert np.allclose(plan.values(sig)[0, :, 0], [3.5, 4.0])
+
+
+def test_average_over_runs_and_its_errors(exact_small, rng):
+    sig = 0.02 * SMALL.plug_speed
+    v = exact_small["v"].values[None] + sig * rng.standard_normal((48, 3, 61))
+    ds = granflow.field_dataset(exact_small["x"].values, exact_small["z"].values, v, 0 * v,
+                                run=np.arange(48), scene=SMALL, v_std=np.full(v.shape, sig),
+                                count=np.ones(v.shape))
+    res = fit_b(ds, nx=61, average="run")
+    assert res["b"].dims == ("z",) and np.all(res["n_eff"] == 48)
+    assert np.all(res["stderr_dof"] == 47)  # the runs' spread: 47 degrees of freedom
+    per_run = fit_b(ds, nx=61)
+    # the mean of 48 runs: sqrt(48) times tighter than one run's fit; the mean's error,
+    # from 47 degrees of freedom, scatters by 1 / sqrt(94) = 0.10 per row
+    ratio = per_run["b_stderr"].median("run") / res["b_stderr"]
+    assert np.allclose(ratio, 48**0.5, rtol=3 * 0.10)
+    assert res.attrs["granflow_fit_average"] == "run"
+    with pytest.raises(granflow.ParameterError, match=r"average must name dims of v.*\['run'\]"):
+        fit_b(ds, nx=61, average="time")
+    with pytest.raises(granflow.ParameterError, match="at least 4 runs, got 3"):
+        fit_b(ds.isel(run=[0, 1, 2]), nx=61, average="run")

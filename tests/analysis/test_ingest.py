@@ -198,3 +198,30 @@ def test_round_trip_property(seed, n, frames, runs):
     want = df.sort_values(sort).reset_index(drop=True)
     np.testing.assert_array_equal(back[sort], want[sort])
     np.testing.assert_allclose(back[["x", "y"]], want[["x", "y"]], atol=1e-9)
+
+
+def test_arrays_in_grain_diameters_and_tau_float32(scene):
+    """Issue 17: a LAMMPS-style record in d and tau (float32) is stored in SI."""
+    d = scene.grain_diameter
+    tau = np.sqrt(d / 9.81)
+    t = (np.arange(5) * 0.5).astype(np.float32)
+    x = np.array([[1.0, 1.1, 1.2, 1.3, 1.4], [-3.0, -3.0, -3.0, -3.0, 500.0]], np.float32)
+    z = np.array([[40.0, 39.5, 39.0, 38.5, 38.0], [20.0, 19.0, 18.0, 17.0, 16.0]], np.float32)
+    units = {"length": "d", "time": "tau"}
+    with pytest.raises(granflow.SchemaError, match=r"outside the silo .*particle=1, time=4"):
+        tracks_from_arrays(x, z, t, scene=scene, units=units)
+    ds, report = tracks_from_arrays(x, z, t, scene=scene, units=units, drop_invalid=True)
+    eps = np.finfo(float).eps
+    np.testing.assert_allclose(ds["time"].values, t.astype(float) * tau, rtol=4 * eps)
+    want = z.astype(float) * d
+    want[1, 4] = np.nan  # dropped
+    np.testing.assert_allclose(ds["z"].values, want, rtol=4 * eps)
+    assert ds["x"].dtype == np.float64
+    assert ds["x"].attrs["granflow_original_units"] == "d"
+    assert ds["time"].attrs["granflow_original_units"] == "tau"
+    assert json.loads(ds.attrs["granflow_unit_calibration"]) == {"grain_diameter": d, "g": 9.81}
+    # the report is in SI, like the dataset
+    assert report["x"].tolist() == pytest.approx([500.0 * d], rel=4 * eps)
+    assert report["time"].tolist() == pytest.approx([2.0 * tau], rel=4 * eps)
+    with pytest.raises(granflow.SchemaError, match="no frame_rate was given"):
+        tracks_from_arrays(x, z, t, scene=scene, units={"time": "frame"})

@@ -265,3 +265,225 @@ def test_results_carry_units():
                 metrics.phi_estimate(ds)):
         for var in out.data_vars.values():
             assert "units" in var.attrs
+
+
+# -- flow_rate measures the discharge (issue 17, failure 5) --------------------------
+def cell_field(rng, *, top=110, noise=0.02, surface=3, runs=None):
+    """The paper's silo on 1.6 d cells (centres from the left wall), as binned tracks are.
+
+    ``v`` is the exact silo series at the cell centres plus Gaussian noise of
+    ``noise * v*`` per cell, stated by ``v_std / sqrt(count)``; the top
+    ``surface`` rows are a draining free surface: grains only over the
+    middle third, rolling down the crater at twice the plug speed (their
+    flux is 2/3 of Q, but their mean speed over the observed span is 2 v*).
+    """
+    scene = granflow.scenes.choi2005()
+    g = scene.geometry
+    c = 1.6 * D
+    x = -g.width / 2 + (np.arange(round(g.width / c)) + 0.5) * c
+    z = (np.arange(top) + 0.5) * c
+    v, u, _ = silo_series(x, z, scene.flow_rate, g.width, g.orifice, B)
+    vstar = scene.plug_speed
+    shape = v.shape if runs is None else (runs,) + v.shape
+    cnt = np.full(shape, 100)
+    vn = v + rng.normal(0.0, noise * vstar, shape)
+    if surface:
+        mid = np.abs(x) < g.width / 6
+        vn[..., -surface:, :] = np.where(mid, 2.0 * vstar, np.nan)
+    std = np.full(shape, noise * vstar * 10.0)
+    run = None if runs is None else np.arange(runs)
+    ds = granflow.field_dataset(x, z, vn, np.broadcast_to(u, shape), run=run, scene=scene,
+                                v_std=std, count=cnt)
+    return ds, v
+
+
+def test_flow_rate_skips_a_free_surface_instead_of_doubling_the_discharge(rng):
+    ds, exact = cell_field(rng)
+    scene = granflow.Scene.from_attrs(ds.attrs)
+    res = metrics.flow_rate(ds)
+    z_used = res.attrs["z_rows"]
+    assert z_used.max() < ds["z"].values[-3]  # the surface rows are left out
+    assert int(res["steady"]) == 1 and int(res["n_rows"]) == z_used.size >= 50
+    # the flux of the noise-free cells over the rows used (midpoint rule) is the truth of the
+    # estimator; its stated error (the per-row noise, not credited for averaging rows) covers it
+    c = 1.6 * D
+    used = np.isin(ds["z"].values, z_used)
+    truth = float((exact[used] * c).sum(axis=1).mean())
+    assert abs(float(res["Q"]) - truth) < 3 * float(res["Q_err"])
+    assert float(res["Q"]) == pytest.approx(scene.flow_rate, rel=0.01)
+    assert float(res["v_star"]) == pytest.approx(float(res["Q"]) / scene.geometry.width)
+    assert float(res["flux_flatness"]) < 0.1
+    # the old default (the three top rows) read the surface's 2 v* and returned 2 Q;
+    # rows=3 now takes the three highest rows of the steady region
+    top3 = metrics.flow_rate(ds, rows=3)
+    assert int(top3["n_rows"]) == 3
+    assert float(top3["Q"]) == pytest.approx(scene.flow_rate, rel=0.03)
+    assert res["steady_row"].values[-3:].tolist() == [0, 0, 0]
+    for name in res.data_vars:
+        assert "units" in res[name].attrs
+
+
+def test_flow_rate_keeps_runs_and_uses_their_scatter(rng):
+    ds, _ = cell_field(rng, runs=3, top=60)
+    res = metrics.flow_rate(ds)
+    assert res["Q"].dims == ("run",) and res["flux"].dims == ("run", "z")
+    scene = granflow.Scene.from_attrs(ds.attrs)
+    assert np.allclose(res["Q"], scene.flow_rate, rtol=0.02)
+
+
+def test_flow_rate_warns_without_a_steady_region(rng):
+    # a field whose flux grows by 4 % per row (far beyond its 0.1 % noise): no steady region
+    scene = granflow.scenes.choi2005()
+    x = np.linspace(-0.1, 0.1, 41)
+    z = np.arange(1, 9) * 0.01
+    v = scene.plug_speed * (1.0 + 0.04 * np.arange(8))[:, None] * np.ones((1, 41))
+    v = v * (1 + 1e-3 * rng.standard_normal(v.shape))
+    ds = granflow.field_dataset(x, z, v, 0 * v, scene=scene)
+    with pytest.warns(granflow.GranflowWarning, match="no steady region"):
+        res = metrics.flow_rate(ds)
+    assert int(res["steady"]) == 0
+
+
+def test_flow_rate_leaves_out_rows_whose_bulk_flux_changes_near_the_orifice(rng):
+    # dilation near the orifice (packing fraction 0.815 against 0.835 in the bulk) raises
+    # the bulk flux of the lowest rows by up to 2.5 %; the noise is far smaller, so flat
+    # means within k (about 3.4) times the rtol floor of 0.1 %: rows 1 % off must go
+    ds, _ = cell_field(rng, noise=0.001, surface=0, top=40)
+    zd = ds["z"].values / D
+    excess = 0.025 * np.exp(-zd / 4.0)
+    ds["v"] = ds["v"] * xr.DataArray(1 + excess, dims="z")
+    res = metrics.flow_rate(ds)
+    used = np.isin(ds["z"].values, res.attrs["z_rows"])
+    assert not used[excess > 0.01].any() and used[excess < 1e-4].all()
+    assert float(res["Q"]) == pytest.approx(granflow.scenes.choi2005().flow_rate, rel=2e-3)
+
+
+# -- honest errors: b_from_variance and beverloo_fit (issue 17, item 3) ---------------
+def _coverage(dev):
+    dev = np.abs(np.asarray(dev))
+    return float((dev < 1).mean()), float((dev < 2).mean())
+
+
+def _expected_coverage(dof, scaled_only_up):
+    """Coverage of +-1 and +-2 stated errors for a Gaussian estimate.
+
+    ``scaled_only_up``: the error is multiplied by ``max(1, s)`` with
+    ``s^2 ~ chi2_dof / dof`` independent of the estimate; otherwise by ``s``
+    (Student's t).
+    """
+    from scipy import integrate, stats
+
+    out = []
+    for c in (1.0, 2.0):
+        if not scaled_only_up:
+            out.append(2 * stats.t.cdf(c, dof) - 1)
+            continue
+
+        def f(x, c=c):
+            return (2 * stats.norm.cdf(c * max(1.0, math.sqrt(x / dof))) - 1) * stats.chi2.pdf(
+                x, dof)
+
+        out.append(integrate.quad(f, 0, np.inf, limit=200)[0])
+    return out
+
+
+def _binomial_tol(p, n):
+    return 3 * math.sqrt(p * (1 - p) / n)
+
+
+@pytest.mark.parametrize(("under", "weights"), [(1.0, "auto"), (3.0, "auto"), (1.0, "none")],
+                         ids=["stated", "understated-3x", "unweighted"])
+def test_b_from_variance_errors_cover_b_at_the_nominal_rate(under, weights):
+    """200 noisy copies of the exact erf field (20 rows): white noise of 2 % of the peak.
+
+    ``stated``: v_std / sqrt(count) is the true noise; ``understated``: a third
+    of it (as frame-correlated samples counted as independent would give);
+    ``unweighted``: no cell errors used. Expected coverage: Gaussian with the
+    error scaled up only (stated), Student's t with 18 dof (scaled by the
+    residuals both ways: understated, unweighted); tolerance 3 binomial
+    standard deviations of 200 trials.
+    """
+    rng = np.random.default_rng(17)
+    base = erf_field()
+    v0 = base["v"].values
+    s = 0.02 * v0.max()
+    dev, chi2 = [], []
+    for _ in range(200):
+        ds = granflow.field_dataset(base["x"].values, base["z"].values,
+                                    v0 + rng.normal(0.0, s, v0.shape), base["u"].values,
+                                    scene=base.attrs, v_std=np.full(v0.shape, 10 * s / under),
+                                    count=np.full(v0.shape, 100))
+        res = metrics.b_from_variance(ds, 20 * D, weights=weights)
+        dev.append((float(res["b"]) - B) / float(res["b_stderr"]))
+        chi2.append(float(res["chi2_reduced"]))
+    got = _coverage(dev)
+    want = _expected_coverage(18, scaled_only_up=(under == 1.0 and weights == "auto"))
+    for g, w in zip(got, want):
+        assert abs(g - w) < _binomial_tol(w, 200), (got, want)
+    if weights == "auto":
+        # chi2_reduced averages 1 for stated errors, under^2 for understated ones
+        # (its mean over 200 fits has a relative standard error sqrt(2 / 18 / 200) = 2.4 %)
+        assert np.mean(chi2) == pytest.approx(under**2, rel=0.08)
+        assert "weighted" in res.attrs["granflow_weights"]
+    else:
+        assert np.isnan(chi2).all() and res.attrs["granflow_weights"] == "unweighted"
+
+
+def test_b_from_variance_inflates_the_error_of_correlated_rows():
+    # noise correlated from row to row (AR(1), 0.7): the lag-1 correction inflates the
+    # error; measured over 300 fits, coverage about 60 % (1 sigma) and 83 % (2 sigma) against
+    # 45 % and 75 % without it (the correlation of 20 residuals is itself uncertain); 150 here
+    rng = np.random.default_rng(5)
+    base = erf_field()
+    v0 = base["v"].values
+    s = 0.02 * v0.max()
+    dev, scale = [], []
+    for _ in range(150):
+        e = rng.normal(0.0, s, v0.shape)
+        for j in range(1, e.shape[0]):
+            e[j] = 0.7 * e[j - 1] + math.sqrt(1 - 0.49) * e[j]
+        ds = granflow.field_dataset(base["x"].values, base["z"].values, v0 + e, base["u"].values,
+                                    scene=base.attrs, v_std=np.full(v0.shape, 10 * s),
+                                    count=np.full(v0.shape, 100))
+        res = metrics.b_from_variance(ds, 20 * D)
+        dev.append((float(res["b"]) - B) / float(res["b_stderr"]))
+        scale.append(float(res["error_scale"]))
+    one, two = _coverage(dev)
+    assert np.mean(scale) > 1.5
+    assert one > 0.5 and two > 0.75
+
+
+@pytest.mark.parametrize(("under", "k"), [(1.0, None), (3.0, None), (1.0, 0.94), (None, None)],
+                         ids=["stated", "understated-3x", "k-fixed", "no-Q_err"])
+def test_beverloo_errors_cover_the_exponent_at_the_nominal_rate(under, k):
+    """300 noisy sets of 8 flow rates (1 % noise) of Q = 0.02 (W/d - 0.94)^1.5.
+
+    Expected coverage as for b_from_variance, with 5 (k fitted) or 6 (k
+    fixed) degrees of freedom; tolerance 3 binomial standard deviations.
+    """
+    rng = np.random.default_rng(3)
+    w = np.array([4.0, 5.0, 5.33, 6.0, 6.67, 8.0, 10.0, 12.0])
+    q0 = 0.02 * (w - 0.94) ** 1.5
+    dev = []
+    for _ in range(300):
+        q = q0 * (1 + 0.01 * rng.standard_normal(w.size))
+        kw = {} if under is None else {"Q_err": 0.01 * q0 / under}
+        res = metrics.beverloo_fit(q, w * D, D, k=k, **kw)
+        dev.append((float(res["n"]) - 1.5) / float(res["n_stderr"]))
+        assert int(res["at_bound"]) == 0
+    dof = 5 if k is None else 6
+    want = _expected_coverage(dof, scaled_only_up=(under == 1.0))
+    got = _coverage(dev)
+    for g, w_ in zip(got, want):
+        assert abs(g - w_) < _binomial_tol(w_, 300), (got, want)
+    if under == 3.0:
+        assert float(res["error_scale"]) > 1.5
+
+
+def test_beverloo_fit_at_a_bound_warns_and_is_flagged():
+    # rates that fall with W: the exponent runs to its lower bound 0.1
+    w = np.array([4.0, 5.0, 6.0, 8.0, 10.0])
+    q = 0.02 * (w - 0.94) ** -0.5
+    with pytest.warns(granflow.GranflowWarning, match="ends on a bound"):
+        res = metrics.beverloo_fit(q, w * D, D, k=0.94)
+    assert int(res["at_bound"]) == 1

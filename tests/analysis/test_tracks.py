@@ -140,13 +140,19 @@ def test_ensemble_of_noisy_stagnant_runs_is_accepted_with_pooled_spread(scene):
     np.testing.assert_allclose(ens["v_std"].values, pooled, rtol=1e-12)
     np.testing.assert_array_equal(ens["count"].values, 150)
     # -6e-4 m/s in every run is within each run's 6 standard errors (about
-    # 8.5e-4) but not within the pooled ensemble's (about 4.9e-4): refused
+    # 8.5e-4) but not within the pooled ensemble's (about 4.9e-4). Issue 17 made
+    # measured fields hold negative v as measured (the ensemble keeps it), so the
+    # sign check is that of model output (validate(check_sign=True)), which must
+    # use the pooled spread: the runs pass it, their ensemble does not
     std[:] = 1e-3
     v[:, 0, 0] = -6e-4
     bad = granflow.field_dataset(xs, zs, v, np.zeros_like(v), run=[0, 1, 2], scene=scene,
                                  v_std=std, u_std=std, count=n)
+    granflow.validate(bad, check_sign=True)
+    ens_bad = gt.ensemble_mean(bad)
+    assert ens_bad["v"].values[0, 0] == pytest.approx(-6e-4, rel=1e-12)
     with pytest.raises(granflow.SchemaError, match="negative"):
-        gt.ensemble_mean(bad)
+        granflow.validate(ens_bad, check_sign=True)
 
 
 def test_field_provenance_and_errors(scene):
@@ -217,23 +223,20 @@ def test_random_walk_recovers_diffusion_and_peclet(scene):
 
 
 def test_default_mean_field_from_the_tracks(scene):
-    """With the mean flow binned from the same tracks the Pe estimate stays close.
+    """With the mean flow taken from the same tracks the Pe estimate is unbiased.
 
-    The cell means carry sampling noise: over one cell transit of m frames a
-    particle's residual gains m * (cell-mean error) * dt, of variance m^2 s^2 / N
-    (s^2 the per-step variance, N samples per cell) against the true m s^2, a
-    relative bias of order m / N (either sign: the particle's own steps enter
-    its cell mean too). Allow 3 sigma plus 2 m / N.
+    The old default removed the tracks' own binned field, whose cell means
+    hold each grain's own steps: a relative bias of order m / N (m frames
+    per cell transit, N samples per cell, here 0.12), which the test once
+    allowed for. Issue 17 made the default cross-fitted (the held-out flows
+    of diffusion()); the tolerance is now 3 bootstrap standard errors alone.
     """
     d = scene.grain_diameter
     tr = walks(scene, diff=V * d / PE_TRUE, n=2000, frames=300)
     diff = gt.diffusion(tr, max_lag=100)
     pe = gt.peclet(diff)
-    f = gt.to_field(tr)
-    m = 1.6 * d / (V * DT)
-    n_cell = float(f["count"].values[f["count"].values > 0].mean())
-    tol = 3 * pe["Pe_x_err"].item() + 2 * (m / n_cell) * PE_TRUE
-    assert abs(pe["Pe_x"].item() - PE_TRUE) < tol
+    for ax in ("x", "z"):
+        assert abs(pe[f"Pe_{ax}"].item() - PE_TRUE) < 3 * pe[f"Pe_{ax}_err"].item()
 
 
 def test_persistent_steps_give_a_crossover(scene):

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -89,7 +90,49 @@ CLI_CASES = [
     pytest.param(lambda p, s: ["run", _bad(p, "r.nc", b"\x89HDF\r\n\x1a\n\xff\xfe"),
                                "-o", str(p / "o")],
                  "UTF-8|utf-8|TOML|not a", 1, id="scene-is-binary"),
+    # issue 19: exit-3 crashes and misleading messages before
+    pytest.param(lambda p, s: ["run", _bad(p, "k.toml", GOOD_TOML.replace('"silo"', '["silo"]')),
+                               "-o", str(p / "o")],
+                 r"line 6 \(kind\): geometry kind must be one of", 1, id="kind-list"),
+    pytest.param(lambda p, s: ["run", _bad(p, "w.toml", GOOD_TOML.replace(
+        "width = 0.09", "width = 1" + "0" * 44)), "-o", str(p / "o")],
+                 r"width must be in \[1e-12, 1e\+12\] m", 1, id="width-1e44"),
+    pytest.param(lambda p, s: ["run", _bad(p, "q.toml", GOOD_TOML.replace(
+        "flow_rate = 0.003", "flow_rate = 5e-324")), "-m", "kinematic", "-o", str(p / "o")],
+                 r"flow_rate must be in \[1e-30", 1, id="flow-5e-324"),
+    pytest.param(lambda p, s: ["run", _bad(p, "big.toml", GOOD_TOML.replace(
+        "width = 0.09", "width = 1e300").replace("orifice = 0.015", "orifice = 1e299")
+        .replace("height = 0.18", "height = 1e300")), "-m", "kinematic", "-o", str(p / "o")],
+                 r"width must be in", 1, id="silo-1e300"),
+    pytest.param(lambda p, s: ["run", _bad(p, "d.toml", "x = " + "[" * 5000 + "]" * 5000 + "\n"),
+                               "-o", str(p / "o")],
+                 "nested too deeply", 1, id="deep-nesting"),
+    pytest.param(lambda p, s: ["run", _bad(p, "m.toml", GOOD_TOML.replace("width = 0.09\n", "")),
+                               "-o", str(p / "o")],
+                 r"silo geometry is missing the required field\(s\) width \(m\)$", 1,
+                 id="missing-width"),
+    pytest.param(lambda p, s: ["run", _link(p / "z.toml", "/dev/zero"), "-o", str(p / "o")],
+                 "cannot read scene file .*a character device, not a regular file", 1,
+                 id="scene-dev-zero"),
+    pytest.param(lambda p, s: ["run", _fifo(p / "f.toml"), "-o", str(p / "o")],
+                 r"cannot read scene file .*a FIFO \(named pipe\)", 1, id="scene-fifo"),
+    pytest.param(lambda p, s: ["validate", _fifo(p / "f.nc")], r"f.nc: .*a FIFO \(named pipe\)",
+                 1, id="validate-fifo"),
+    pytest.param(lambda p, s: ["validate", _link(p / "l.nc", p / "l.nc")],
+                 "a symbolic link loop", 1, id="validate-symlink-loop"),
+    pytest.param(lambda p, s: ["validate", _link(p / "z.nc", "/dev/zero")],
+                 "a character device, not a regular file", 1, id="validate-dev-zero"),
 ]
+
+
+def _fifo(path: Path) -> str:
+    os.mkfifo(path)
+    return str(path)
+
+
+def _link(path: Path, target: str | Path) -> str:
+    path.symlink_to(target)
+    return str(path)
 
 
 @pytest.mark.parametrize(("argv", "match", "status"), CLI_CASES)
@@ -132,3 +175,37 @@ def test_cli_subprocess_error_is_one_line(tmp_path: Path) -> None:
     assert len(lines) == 1 and lines[0].startswith("granflow: error: "), proc.stderr
     assert "width must be finite" in lines[0] and "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_cli_reads_a_scene_with_a_byte_order_mark(capsys: pytest.CaptureFixture[str],
+                                                  tmp_path: Path) -> None:
+    scene = _write(tmp_path / "bom.toml", b"\xef\xbb\xbf" + GOOD_TOML.encode())
+    rc = granflow.cli.main(["run", str(scene), "-m", "kinematic", "-o", str(tmp_path / "o"), "-q"])
+    assert rc == 0, capsys.readouterr().err
+    written = granflow.Scene.from_toml(tmp_path / "o" / "scene.toml")
+    assert written == granflow.Scene.from_toml(scene)
+
+
+def test_cli_a_plugin_error_estimate_that_is_not_a_number(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, scene_toml: Path, register_backend: Any,
+) -> None:
+    """A backend recording ``granflow_error_estimate = "not a number"`` is a plugin error."""
+    from granflow import ModelBackend
+
+    class Sloppy(ModelBackend):
+        name = "testsloppy"
+        observables = frozenset({"velocity"})
+        geometries = frozenset({"silo"})
+
+        def solve(self, scene, /):  # type: ignore[no-untyped-def]
+            g = scene.geometry
+            x = np.linspace(-g.width / 2, g.width / 2, 5)
+            z = np.asarray(scene.heights)
+            v = np.full((len(z), len(x)), scene.plug_speed)
+            ds = granflow.field_dataset(x, z, v, 0 * v, scene=scene)
+            ds.attrs["granflow_error_estimate"] = "not a number"
+            return ds
+
+    register_backend(Sloppy)
+    _cli_error(capsys, ["run", str(scene_toml), "-m", "testsloppy", "-o", str(tmp_path / "o")],
+               r"model 'testsloppy' recorded 'granflow_error_estimate' = 'not a number'", 1)

@@ -85,6 +85,57 @@ def test_geometry_rejects_inconsistent_values(make: Callable[[], Any], match: st
     expect(make, match, exc=granflow.SceneError)
 
 
+#: lengths outside what floating point handles (ZeroDivisionError, np.linspace size before)
+LENGTH_CASES = [
+    pytest.param(lambda: granflow.Silo(1e300, 1e299, 1e300),
+                 r"width must be in \[1e-12, 1e\+12\] m", id="1e300"),
+    pytest.param(lambda: granflow.Silo(1e-300, 1e-300, 1e-300),
+                 r"width must be in \[1e-12, 1e\+12\] m", id="1e-300"),
+    pytest.param(lambda: granflow.Silo(10**44, 5 * D, 60 * D), r"width must be in \[1e-12",
+                 id="int-1e44"),
+    pytest.param(lambda: granflow.Silo(10**400, 5 * D, 60 * D), "width must be finite",
+                 id="int-1e400"),
+    pytest.param(lambda: granflow.Silo(0.2, 0.016, 0.9, depth=1e13), "depth must be in",
+                 id="depth"),
+    pytest.param(lambda: granflow.Silo(10.0, 1e-12, 1.0),
+                 r"orifice = 1e-12 m is too small next to width = 10.0 m.*orifice/width >= 1e-12",
+                 id="W/L"),
+    pytest.param(lambda: granflow.Silo(1e-3, 1e-3, 1e10), "width = 0.001 m is too small next "
+                 "to height", id="L/H"),
+    pytest.param(lambda: granflow.Hopper(1e6, 1e-7, 45, 1.0), "orifice = 1e-07 m is too small",
+                 id="hopper-W/L"),
+    pytest.param(lambda: granflow.Scene(granflow.Silo(1e6, 1.0, 1e6), 1e-7, 1.0),
+                 "grain_diameter = 1e-07 m is too small next to width", id="d/L"),
+    pytest.param(lambda: granflow.Scene(silo(), D, 5e-324),
+                 r"flow_rate must be in \[1e-30, 1e\+30\] m2 s-1", id="flow-5e-324"),
+    pytest.param(lambda: granflow.Scene(silo(), D, 1e308), r"flow_rate must be in \[1e-30",
+                 id="flow-1e308"),
+    pytest.param(lambda: granflow.Scene(silo(), D, 10**400), "flow_rate must be finite",
+                 id="flow-int-1e400"),
+]
+
+
+@pytest.mark.parametrize(("make", "match"), LENGTH_CASES)
+def test_lengths_and_flow_rates_stay_where_floating_point_works(make: Callable[[], Any],
+                                                                match: str) -> None:
+    expect(make, match, exc=granflow.SceneError)
+
+
+@pytest.mark.parametrize(
+    "scene",
+    [
+        pytest.param(lambda: granflow.Scene(granflow.Silo(1e300, 1e299, 1e300), 1e298, 1.0),
+                     id="1e300"),
+        pytest.param(lambda: granflow.Scene(granflow.Silo(1e-300, 1e-300, 1e-300), 1e-300, 1.0),
+                     id="1e-300"),
+        pytest.param(lambda: granflow.Scene(silo(), D, 5e-324, heights=(5 * D,)), id="flow"),
+    ],
+)
+def test_solve_of_an_absurd_scene_names_the_field(scene: Callable[[], Any]) -> None:
+    """These reached a ZeroDivisionError in the kinematic series (exit 3 from the CLI)."""
+    expect(lambda: granflow.solve(scene(), "kinematic"), "must be in", exc=granflow.SceneError)
+
+
 # ------------------------------------------------------------------ scene
 SCENE_CASES = [
     ("grain_diameter", NAN, "grain_diameter must be finite"),
@@ -111,6 +162,12 @@ SCENE_CASES = [
     ("heights", 0.05, "heights must be a sequence"),
     ("heights", [], "heights must not be empty"),
     ("heights", [None], r"heights\[0\] must be a real number"),
+    ("heights", {0.01: 1, 0.02: 2}, r"heights must be a sequence .*got \{0.01: 1, 0.02: 2\} of "
+     "type dict"),
+    ("heights", {0.02, 0.01}, "heights must be a sequence .*of type set"),
+    ("heights", np.array([[0.01, 0.02]]), "heights must be a 1-D sequence"),
+    ("heights", [[0.01]], r"heights\[0\] must be a real number"),
+    ("window", {"x_min": 0}, "window must be"),
     ("window", (0, 1), "window must have 4 values"),
     ("window", (NAN, 0.0, 0.0, 0.1), "window.x_min must be finite"),
     ("window", (-1.0, 0.0, 0.0, 0.1), "window x range"),
@@ -133,6 +190,36 @@ def test_scene_rejects_bad_fields(name: str, value: Any, match: str) -> None:
 def test_scene_rejects_a_non_geometry(geometry: Any) -> None:
     expect(lambda: granflow.Scene(geometry, D, 1e-3), "geometry must be a granflow.Silo",
            exc=granflow.SceneError)
+
+
+def test_heights_outside_the_window_are_answered_with_a_warning() -> None:
+    """The window is the observed region; a model may be asked beyond it, but say so."""
+    window = (-15 * D, 15 * D, 0.0, 20 * D)
+    with pytest.warns(granflow.GranflowWarning,
+                      match=r"heights \[0.15\] m lie outside the window's z range \[0.0, 0.06\]"):
+        scene = granflow.Scene(silo(), D, 3e-3, heights=(10 * D, 50 * D), window=window)
+    assert scene.heights == (10 * D, 50 * D)
+
+
+SCENE_ATTR_CASES = [
+    pytest.param({"scene_geometry": ["silo"]}, r"geometry kind must be one of .*'scene_geometry'"
+                 r".*got \['silo'\] of type list", id="geometry-list"),
+    pytest.param({"scene_geometry": {"kind": "silo"}}, "geometry kind must be one of .*of type "
+                 "dict", id="geometry-dict"),
+    pytest.param({"scene_width": "wide"}, "dataset attribute 'scene_width' must be a number, "
+                 "got 'wide'", id="width-text"),
+    pytest.param({"scene_width": [0.1, 0.2]}, "dataset attribute 'scene_width' must be a number",
+                 id="width-list"),
+    pytest.param({"scene_heights": [[0.01], [0.02, 0.03]]}, "dataset attribute 'scene_heights' "
+                 "must be a list of numbers", id="heights-ragged"),
+    pytest.param({"scene_width": 1e300}, "width must be in", id="width-huge"),
+]
+
+
+@pytest.mark.parametrize(("attrs", "match"), SCENE_ATTR_CASES)
+def test_scene_from_attrs_names_the_attribute(attrs: dict[str, Any], match: str) -> None:
+    good = field_scene().to_attrs()
+    expect(lambda: granflow.Scene.from_attrs({**good, **attrs}), match, exc=granflow.SceneError)
 
 
 def test_scene_replace_rejects_unknown_fields() -> None:
@@ -177,7 +264,6 @@ FIELD_DATASET_CASES = [
     pytest.param((_FX[::-1], _FZ, _FV), {}, "'x' must be strictly increasing", id="x-unsorted"),
     pytest.param((_FX, [0.01, 0.01], _FV), {}, "'z' must be strictly increasing", id="z-dup"),
     pytest.param((_FX, _FZ, np.ones((5, 2))), {}, "variable 'v' must have shape", id="shape"),
-    pytest.param((_FX, _FZ, -_FV), {}, "'v' .*is negative", id="v-negative"),
     pytest.param((_FX, _FZ, "abc"), {}, "variable 'v' must be numeric", id="v-str"),
     pytest.param((_FX, _FZ, None), {}, "variable 'v' must be numeric", id="v-None"),
     pytest.param((_FX, _FZ, _FV * 1j), {}, "variable 'v' must be numeric", id="v-complex"),
@@ -202,6 +288,14 @@ def test_field_dataset_rejects_bad_input(args: tuple[Any, ...], kw: dict[str, An
                                          match: str) -> None:
     kw = {"scene": field_scene(), **kw}
     expect(lambda: granflow.field_dataset(*args, **kw), match, exc=granflow.SchemaError)
+
+
+def test_a_measured_field_may_hold_negative_v() -> None:
+    """Data as measured (noise, backflow); only model output must have v >= 0 (#17)."""
+    ds = granflow.field_dataset(_FX, _FZ, -_FV, scene=field_scene())
+    assert float(ds["v"].max()) < 0.0
+    expect(lambda: granflow.validate(ds, check_sign=True), "'v' .*is negative",
+           exc=granflow.SchemaError)
 
 
 TRACKS_DATASET_CASES = [
@@ -322,13 +416,69 @@ def test_open_dataset_rejects_wrong_units_in_a_file(archive: tuple[Path, bytes],
         (lambda p: (xr.Dataset({"a": ("q", [1.0])}).to_netcdf(p / "plain.nc"), p / "plain.nc")[1],
          "is not a granflow file"),
         pytest.param(lambda p: None, "path|file"),
+        (lambda p: _fifo(p / "pipe.nc"), r"it is a FIFO \(named pipe\), not a regular file"),
+        (lambda p: _link(p / "zero.nc", "/dev/zero"), "it is a character device, not a regular"),
+        (lambda p: _link(p / "loop.nc", p / "loop.nc"), "a symbolic link loop"),
     ],
-    ids=["missing", "directory", "text", "empty", "plain-netcdf", "None"],
+    ids=["missing", "directory", "text", "empty", "plain-netcdf", "None", "fifo", "dev-zero",
+         "symlink-loop"],
 )
 def test_open_dataset_rejects_non_archives(tmp_path: Path, make: Callable[[Path], Any],
                                            match: str) -> None:
     target = make(tmp_path)
     expect(lambda: granflow.open_dataset(target), match, exc=granflow.SchemaError)
+
+
+def _fifo(path: Path) -> Path:
+    import os
+
+    os.mkfifo(path)
+    return path
+
+
+def _link(path: Path, target: str | Path) -> Path:
+    path.symlink_to(target)
+    return path
+
+
+def test_deeply_nested_attributes_are_refused(archive: tuple[Path, bytes], tmp_path: Path,
+                                              field: xr.Dataset) -> None:
+    """5,000 levels: a RecursionError in json before; now an error naming the attribute."""
+    deep: list[Any] = []
+    for _ in range(5000):
+        deep = [deep]
+    expect(lambda: granflow.to_netcdf(_with(field, user_deep=deep), tmp_path / "deep.nc"),
+           "global attribute 'user_deep' is nested too deeply to store", exc=granflow.SchemaError)
+    assert not list(tmp_path.iterdir())
+    import json
+
+    src = _write(tmp_path / "src.nc", archive[1])
+    with netCDF4.Dataset(src) as nc:
+        manifest = json.loads(nc.getncattr("granflow_encoding"))
+    manifest["attrs"][""]["user_deep"] = "list"
+    bad = _edit(src, tmp_path / "bad.nc", user_deep="[" * 5000 + "]" * 5000,
+                granflow_encoding=json.dumps(manifest))
+    expect(lambda: granflow.open_dataset(bad), "attribute 'user_deep' is nested too deeply",
+           exc=granflow.SchemaError)
+    worse = _edit(src, tmp_path / "worse.nc", granflow_encoding="[" * 5000 + "]" * 5000)
+    expect(lambda: granflow.open_dataset(worse), "'granflow_encoding' is nested too deeply",
+           exc=granflow.SchemaError)
+
+
+@pytest.mark.parametrize("stored", ['["silo"]', '{"kind": "silo"}'], ids=["list", "dict"])
+def test_open_dataset_with_a_non_text_scene_geometry(archive: tuple[Path, bytes], tmp_path: Path,
+                                                     stored: str) -> None:
+    """``scene_geometry`` stored as a list or dict: TypeError unhashable before."""
+    import json
+
+    src = _write(tmp_path / "src.nc", archive[1])
+    with netCDF4.Dataset(src) as nc:
+        manifest = json.loads(nc.getncattr("granflow_encoding"))
+    manifest["attrs"][""]["scene_geometry"] = "list" if stored[0] == "[" else "dict"
+    bad = _edit(src, tmp_path / "bad.nc", scene_geometry=stored,
+                granflow_encoding=json.dumps(manifest))
+    expect(lambda: granflow.open_dataset(bad), "geometry kind must be one of .*'scene_geometry'",
+           exc=granflow.SchemaError)
 
 
 # ------------------------------------------------------------------ TOML
@@ -366,6 +516,35 @@ TOML_CASES = [
                  "flow_rate must be a real", id="date"),
     pytest.param(GOOD_TOML.replace("grain_diameter = 0.003\n", ""), "missing the required key "
                  "'grain_diameter'", id="missing-key"),
+    pytest.param(GOOD_TOML.replace("width = 0.09\n", ""), r"line 5 \(geometry\): silo geometry "
+                 r"is missing the required field\(s\) width \(m\)$", id="missing-width"),
+    pytest.param(GOOD_TOML.replace('kind = "silo"', 'kind = ["silo"]'), r"line 6 \(kind\): "
+                 r"geometry kind must be one of \['hopper', 'silo'\], got \['silo'\]",
+                 id="kind-list"),
+    pytest.param(GOOD_TOML.replace("width = 0.09", "width = 1" + "0" * 44),
+                 r"line 7 \(width\): width must be in \[1e-12, 1e\+12\] m", id="int-width-1e44"),
+    pytest.param(GOOD_TOML.replace("flow_rate = 0.003", "flow_rate = 5e-324"),
+                 r"line 2 \(flow_rate\): flow_rate must be in", id="flow-denormal"),
+    pytest.param("x = " + "[" * 5000 + "]" * 5000 + "\n" + GOOD_TOML, "nested too deeply",
+                 id="deep-top"),
+    pytest.param(GOOD_TOML + "depth = " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply",
+                 id="deep-geometry"),
+    pytest.param(GOOD_TOML + "depth = " + "[" * 50 + "]" * 50 + "\n",
+                 r"line 10 \(depth\): depth must be a real number, got \[\[\[\[\.\.\.\]\]\]\]",
+                 id="nested-depth"),
+    pytest.param(GOOD_TOML.replace("heights = [0.03]", "heights = {a = 0.03}"),
+                 r"line 3 \(heights\): heights must be a sequence .*of type dict",
+                 id="heights-table"),
+    pytest.param('"gr\u00f6\u00dfe" = 1\n' + GOOD_TOML,
+                 r"line 1 \(gr\u00f6\u00dfe\): unknown scene key", id="unicode-key"),
+    pytest.param(GOOD_TOML + '"\u00e9paisseur" = 1\n',
+                 r"line 10 \(\u00e9paisseur\): unknown silo field", id="unicode-geometry-key"),
+    pytest.param(GOOD_TOML + "width = 0.1\n", r"invalid TOML: Cannot overwrite a value \(at line "
+                 r"10, column 12\)", id="duplicate-key"),
+    pytest.param(GOOD_TOML.replace("[geometry]", "[geometry]\n# width = 2 (a comment)\n"
+                                   "'orifice' = 0.015").replace("orifice = 0.015\n", "")
+                 .replace("width = 0.09", 'width = "wide"'),
+                 r"line 9 \(width\)", id="comment-and-quoted-key"),
 ]
 
 
@@ -384,13 +563,47 @@ def test_scene_from_toml_names_the_key(tmp_path: Path, text: str, match: str) ->
         pytest.param(lambda p: _write(p / "binary.toml", b"\x89HDF\r\n\x1a\n\xff\xfe"),
                      "UTF-8|utf-8|TOML"),
         pytest.param(lambda p: None, "path|file"),
+        (lambda p: _fifo(p / "pipe.toml"), r"cannot read scene file .*FIFO \(named pipe\)"),
+        (lambda p: _link(p / "zero.toml", "/dev/zero"), "cannot read scene file .*character "
+         "device, not a regular file"),
+        (lambda p: _link(p / "loop.toml", p / "loop.toml"), "cannot read scene file .*a symbolic "
+         "link loop"),
+        (lambda p: _write(p / "huge.toml", b"# " + b"x" * (1 << 20) + b"\n"),
+         "cannot read scene file .* more than the 1048576-byte limit"),
+        (lambda p: _write(p / "latin1.toml", "# \u00e9t\u00e9\n".encode("latin-1")),
+         r"is not UTF-8 text \(byte 2\)"),
     ],
-    ids=["missing", "directory", "binary", "None"],
+    ids=["missing", "directory", "binary", "None", "fifo", "dev-zero", "symlink-loop", "huge",
+         "latin-1"],
 )
 def test_scene_from_toml_rejects_unreadable_files(tmp_path: Path, make: Callable[[Path], Any],
                                                   match: str) -> None:
     target = make(tmp_path)
     expect(lambda: granflow.Scene.from_toml(target), match, exc=granflow.SceneError)
+
+
+def test_scene_toml_with_a_byte_order_mark_is_read(tmp_path: Path) -> None:
+    """A UTF-8 BOM (Windows editors) was "Invalid statement (at line 1, column 1)"."""
+    plain, bom = tmp_path / "plain.toml", tmp_path / "bom.toml"
+    plain.write_text(GOOD_TOML)
+    bom.write_bytes(b"\xef\xbb\xbf" + GOOD_TOML.encode())
+    assert granflow.Scene.from_toml(bom) == granflow.Scene.from_toml(plain)
+
+
+def test_toml_errors_find_the_key_in_its_own_table(tmp_path: Path) -> None:
+    """A key of the same name in another table (a sweep file) does not mislead the line."""
+    from granflow.core.scene import locate_toml_error
+
+    text = ("model = 'kinematic'\n[sweep]\norifice = [0.01, 0.02]\nwidth = [0.1]\n"
+            "[geometry]\nkind = 'silo'\nwidth = 'wide'\norifice = 0.015\nheight = 0.18\n")
+    where = locate_toml_error("width must be a real number", text, tmp_path / "s.toml")
+    assert where.startswith(f"{tmp_path / 's.toml'}, line 7 (width): ")
+    where = locate_toml_error("unknown scene key(s) ['model']; allowed: ['width']", text,
+                              tmp_path / "s.toml")
+    assert where.startswith(f"{tmp_path / 's.toml'}, line 1 (model): ")
+    where = locate_toml_error("scene is missing the required key 'flow_rate'", text,
+                              tmp_path / "s.toml")
+    assert where == f"{tmp_path / 's.toml'}: scene is missing the required key 'flow_rate'"
 
 
 def test_scene_toml_round_trip_is_exact(tmp_path: Path) -> None:

@@ -3,9 +3,12 @@
 * Writing over an existing archive is atomic: when the write fails mid-way the
   old file stays byte-identical and no temporary file is left; a reader in
   another process sees either the old or the new file, never a partial one.
-* An interrupted ``granflow run`` (a backend raising mid-way, or
-  ``KeyboardInterrupt``) leaves every earlier result readable and no
-  temporary files behind.
+* An interrupted ``granflow run`` (a backend raising mid-way, a
+  ``KeyboardInterrupt``, a full disk) leaves the earlier result and scene file
+  as they were (both new files or neither) and no temporary files behind.
+* One Ctrl-C stops a large netCDF write at once (no deadlock in the
+  library's lock); a full disk or a read-only directory is reported naming
+  the target; temporary files of a killed writer go on the next write.
 * A file written by this version reads back identically in a fresh process.
 """
 
@@ -21,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from bad_input_helpers import break_netcdf_writes
 
 import granflow
 import granflow.cli
@@ -84,19 +88,6 @@ def old_archive(tmp_path: Path) -> tuple[Path, bytes]:
     return path, path.read_bytes()
 
 
-def _partial_then(exc: BaseException):  # type: ignore[no-untyped-def]
-    """A stand-in for ``Dataset.to_netcdf`` that writes half a file, then raises."""
-    original = xr.Dataset.to_netcdf
-
-    def to_netcdf(self, path, *args, **kwargs):  # type: ignore[no-untyped-def]
-        original(self, path, *args, **kwargs)
-        data = Path(path).read_bytes()
-        Path(path).write_bytes(data[: len(data) // 2])
-        raise exc
-
-    return to_netcdf
-
-
 @pytest.mark.parametrize(
     "exc",
     [OSError(28, "No space left on device"), RuntimeError("NetCDF: HDF error"),
@@ -107,10 +98,11 @@ def test_failed_overwrite_keeps_the_old_file(monkeypatch: pytest.MonkeyPatch,
                                              old_archive: tuple[Path, bytes],
                                              exc: BaseException) -> None:
     path, before = old_archive
-    monkeypatch.setattr(xr.Dataset, "to_netcdf", _partial_then(exc))
+    calls = break_netcdf_writes(monkeypatch, exc)
     with pytest.raises(type(exc)):
         granflow.to_netcdf(_build(1), path)
     monkeypatch.undo()
+    assert len(calls) > 1  # it failed part-way, after writing data
     assert path.read_bytes() == before
     assert _leftovers(path.parent, {path.name}) == []
     assert granflow.open_dataset(path).identical(_build(0))
@@ -283,7 +275,7 @@ def test_interrupt_while_writing_the_result_leaves_earlier_results(
     earlier_run: tuple[Path, dict[str, bytes]], exc: BaseException,
 ) -> None:
     outdir, files = earlier_run
-    monkeypatch.setattr(xr.Dataset, "to_netcdf", _partial_then(exc))
+    break_netcdf_writes(monkeypatch, exc)
     rc = granflow.cli.main(["run", str(outdir / "scene.toml"), "-m", "kinematic",
                             "-o", str(outdir), "-p", "b=0.005"])
     monkeypatch.undo()
@@ -309,10 +301,8 @@ def test_interrupt_while_writing_the_scene_leaves_readable_files(
     monkeypatch.undo()
     capsys.readouterr()
     assert rc == 130
-    # the new result may already be in place, but every file is whole and readable
-    assert sorted(p.name for p in outdir.iterdir()) == sorted(files)
-    granflow.open_dataset(outdir / "result.nc")
-    assert (outdir / "scene.toml").read_bytes() == files["scene.toml"]
+    # both files or neither: the new result is not put in place without its scene
+    _assert_earlier_intact(outdir, files)
 
 
 # ------------------------------------------------------------------ fresh process
@@ -437,3 +427,352 @@ def test_new_files_get_the_umask_permissions_and_old_ones_keep_theirs(tmp_path: 
     old.chmod(0o604)
     atomic_write_bytes(old, b"b")
     assert old.read_bytes() == b"b" and old.stat().st_mode & 0o777 == 0o604
+
+
+# ------------------------------------------------------------------ Ctrl-C while writing
+#: Writes a large archive (about 64 MB of values) over an old one. During its second
+#: large library write (inside xarray's lock) another thread sends it a SIGINT, as a
+#: Ctrl-C would; it prints how many values it had handed to the library by then.
+CTRL_C_WRITER = BUILD + textwrap.dedent(
+    """
+    import os, signal, sys, threading, time
+    from xarray.backends.netCDF4_ import NetCDF4ArrayWrapper
+
+    d = 3e-3
+    n = 100
+    scene = granflow.Scene(granflow.Silo(30 * d, 5 * d, 60 * d), d, 3e-3)
+    rng = np.random.default_rng(5)
+    big = granflow.field_dataset(np.linspace(-15 * d, 15 * d, 200), np.linspace(0, 60 * d, 200),
+                                 rng.random((n, 200, 200)), rng.random((n, 200, 200)),
+                                 time=np.arange(n) * 0.01, scene=scene)
+    writes, started = [], threading.Event()
+
+    def ctrl_c():
+        started.wait()
+        time.sleep(0.05)  # the main thread is in the library's write by now
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=ctrl_c, daemon=True).start()
+    original = NetCDF4ArrayWrapper.__setitem__
+
+    def setitem(self, key, value):
+        writes.append(np.size(value))
+        if sum(w > 1000 for w in writes) == 2:
+            started.set()
+        original(self, key, value)  # no Python frame between its lock and the library
+
+    NetCDF4ArrayWrapper.__setitem__ = setitem
+    try:
+        granflow.to_netcdf(big, sys.argv[1])
+    except KeyboardInterrupt:
+        print("interrupted", sum(writes), "of", 2 * big["v"].size, flush=True)
+        sys.exit(130)
+    print("finished", flush=True)
+    """
+)
+
+
+def test_one_ctrl_c_stops_a_large_netcdf_write(tmp_path: Path) -> None:
+    """One SIGINT mid-write: no deadlock in the library's lock, old file kept, no temp.
+
+    ``Dataset.to_netcdf`` writes a variable in one library call; a SIGINT
+    during it raised ``KeyboardInterrupt`` inside xarray's lock release (the
+    first Python code after the call), and the store's close then waited for
+    that lock forever (3 of 3 tries in the issue).
+    """
+    path = granflow.to_netcdf(_build(0), tmp_path / "archive.nc")
+    before = path.read_bytes()
+    child = subprocess.Popen([sys.executable, "-c", CTRL_C_WRITER, str(path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:  # a hang guard, not a timing assertion: a deadlock never returns
+        out, err = child.communicate(timeout=90)
+    except subprocess.TimeoutExpired:
+        child.kill()
+        child.communicate()
+        pytest.fail("the writer did not stop after one Ctrl-C (a deadlock)")
+    assert child.returncode == 130, out + err
+    done, _, total = out.split()[1:4]
+    assert int(done) < int(total), out  # it stopped part-way
+    assert "Traceback" not in err, err
+    assert path.read_bytes() == before
+    assert _leftovers(tmp_path, {path.name}) == []
+
+
+def test_ctrl_c_is_held_back_only_inside_the_write(monkeypatch: pytest.MonkeyPatch,
+                                                   old_archive: tuple[Path, bytes]) -> None:
+    """In process: the interrupt is raised at the next block, the old file stays."""
+    import signal
+
+    from xarray.backends.netCDF4_ import NetCDF4ArrayWrapper
+
+    path, before = old_archive
+    original = NetCDF4ArrayWrapper.__setitem__
+    calls: list[int] = []
+
+    def setitem(self, key, value):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives inside the library's lock
+        original(self, key, value)
+
+    monkeypatch.setattr(NetCDF4ArrayWrapper, "__setitem__", setitem)
+    with pytest.raises(KeyboardInterrupt):
+        granflow.to_netcdf(_build(1), path)
+    monkeypatch.undo()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert path.read_bytes() == before
+    assert _leftovers(path.parent, {path.name}) == []
+    granflow.to_netcdf(_build(1), path)  # no lock is left held: the next write works
+    assert granflow.open_dataset(path).identical(_build(1))
+
+
+def test_blocks_cover_every_value_once_in_whole_chunks() -> None:
+    from granflow.core.io import BLOCK_ELEMENTS, _blocks
+
+    for shape, chunks in [((100, 200, 200), (1, 200, 200)), ((7, 5000), (3, 1024)),
+                          ((3000, 700), (3000, 700)), ((10,), (10,))]:
+        seen = np.zeros(shape, dtype=int)
+        for block in _blocks(shape, chunks):
+            seen[block] += 1
+            sizes = [s.stop - s.start for s in block]
+            for size, start, chunk, n in zip(sizes, [s.start for s in block], chunks, shape,
+                                             strict=True):
+                assert start % chunk == 0 and (size % chunk == 0 or start + size == n)
+            assert np.prod(sizes) <= max(BLOCK_ELEMENTS, np.prod(chunks))
+        assert (seen == 1).all(), (shape, chunks)
+
+
+# ------------------------------------------------------------------ disk full
+def _no_space(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The file system reports no free space (as it does after a failed write)."""
+    import granflow.core._files as files
+
+    monkeypatch.setattr(files, "_free_bytes", lambda directory: 0)
+
+
+def test_disk_full_in_the_netcdf_library_is_named(monkeypatch: pytest.MonkeyPatch,
+                                                  old_archive: tuple[Path, bytes]) -> None:
+    """HDF5 reports a full disk as "NetCDF: HDF error" (a RuntimeError): say what it is."""
+    import errno
+
+    path, before = old_archive
+    break_netcdf_writes(monkeypatch, RuntimeError("NetCDF: HDF error"))
+    _no_space(monkeypatch)
+    with pytest.raises(OSError, match=rf"^no space left writing {path}$") as info:
+        granflow.to_netcdf(_build(1), path)
+    monkeypatch.undo()
+    assert isinstance(info.value, granflow.GranflowError) and info.value.errno == errno.ENOSPC
+    assert info.value.filename == str(path)
+    assert path.read_bytes() == before
+    assert _leftovers(path.parent, {path.name}) == []
+
+
+@pytest.mark.parametrize("where", ["write", "fsync"])
+def test_disk_full_writing_text_names_the_target(monkeypatch: pytest.MonkeyPatch,
+                                                 tmp_path: Path, where: str) -> None:
+    import builtins
+    import errno
+
+    target = tmp_path / "scene.toml"
+    target.write_text(SCENE_TOML)
+    scene = granflow.Scene.from_toml(target).replace(tol=1e-2)
+
+    def full(*args: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    if where == "fsync":
+        monkeypatch.setattr(os, "fsync", full)
+    else:
+        real_open = builtins.open
+
+        class Full:
+            def __init__(self, fh):  # type: ignore[no-untyped-def]
+                self.fh = fh
+
+            def __enter__(self):  # type: ignore[no-untyped-def]
+                return self
+
+            def __exit__(self, *exc: object) -> None:
+                self.fh.close()
+
+            def write(self, data: bytes) -> int:
+                self.fh.write(data[: len(data) // 2])
+                full()
+                return 0
+
+        def opener(file, mode="r", *args, **kwargs):  # type: ignore[no-untyped-def]
+            fh = real_open(file, mode, *args, **kwargs)
+            return Full(fh) if "w" in mode and ".scene.toml." in str(file) else fh
+
+        monkeypatch.setattr(builtins, "open", opener)
+    with pytest.raises(OSError, match=rf"^no space left writing {target}$"):
+        scene.to_toml(target)
+    monkeypatch.undo()
+    assert target.read_text() == SCENE_TOML
+    assert _leftovers(tmp_path, {"scene.toml"}) == []
+
+
+@pytest.mark.parametrize("full", ["result", "scene"])
+@pytest.mark.parametrize("fresh", [False, True], ids=["over-earlier", "fresh-outdir"])
+def test_run_on_a_full_disk_writes_both_files_or_neither(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    earlier_run: tuple[Path, dict[str, bytes]], full: str, fresh: bool,
+) -> None:
+    import errno
+
+    outdir, files = earlier_run
+    scene_file = outdir.parent / "scene.toml"
+    if fresh:
+        outdir = outdir.parent / "fresh"
+        files = {}
+    if full == "result":
+        break_netcdf_writes(monkeypatch, RuntimeError("NetCDF: HDF error"))
+        _no_space(monkeypatch)
+    else:  # the result is written, then the disk is full
+        def no_room(fd: int) -> None:
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        monkeypatch.setattr(os, "fsync", no_room)
+    rc = granflow.cli.main(["run", str(scene_file), "-m", "kinematic", "-o", str(outdir),
+                            "-p", "b=0.005"])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    name = "result.nc" if full == "result" else "scene.toml"
+    assert err == f"granflow: error: no space left writing {outdir / name}\n"
+    if fresh:
+        assert sorted(p.name for p in outdir.iterdir()) == []  # neither file
+    else:
+        _assert_earlier_intact(outdir, files)  # both old files, byte for byte
+
+
+def test_a_failed_second_rename_puts_the_first_file_back(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    earlier_run: tuple[Path, dict[str, bytes]],
+) -> None:
+    """Both or neither even when the rename of the scene file fails after the result's."""
+    import errno
+
+    outdir, files = earlier_run
+    real_replace = os.replace
+
+    def replace(src: object, dst: object) -> None:
+        if Path(str(dst)) == outdir / "scene.toml":
+            raise PermissionError(errno.EACCES, "Permission denied", str(dst))
+        real_replace(src, dst)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "replace", replace)
+    rc = granflow.cli.main(["run", str(outdir / "scene.toml"), "-m", "kinematic",
+                            "-o", str(outdir), "-p", "b=0.005"])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert err.startswith(f"granflow: error: cannot write {outdir / 'scene.toml'}: "), err
+    _assert_earlier_intact(outdir, files)
+
+
+def test_read_only_directory_names_the_target(monkeypatch: pytest.MonkeyPatch,
+                                              capsys: pytest.CaptureFixture[str],
+                                              tmp_path: Path) -> None:
+    """The hidden temporary file is an implementation detail: errors name the target."""
+    import errno
+    import tempfile
+
+    def refuse(*args: object, prefix: str = "", dir: object = None, **kw: object) -> None:
+        raise PermissionError(errno.EACCES, "Permission denied", f"{dir}/{prefix}x1y2z3w4.tmp")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(PermissionError) as info:
+        granflow.to_netcdf(_build(0), tmp_path / "archive.nc")
+    assert str(info.value) == (f"cannot write {tmp_path / 'archive.nc'}: Permission denied "
+                               "(is the directory read-only?)")
+    scene = tmp_path / "scene.toml"
+    scene.write_text(SCENE_TOML)
+    rc = granflow.cli.main(["run", str(scene), "-m", "kinematic", "-o", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.startswith(f"granflow: error: cannot write {tmp_path / 'o' / 'result.nc'}: "), err
+    assert ".tmp" not in err
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root writes into read-only directories")
+def test_really_read_only_directory_names_the_target(tmp_path: Path) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        with pytest.raises(PermissionError, match=rf"^cannot write {folder / 'a.nc'}: "):
+            granflow.to_netcdf(_build(0), folder / "a.nc")
+    finally:
+        folder.chmod(0o755)
+
+
+# ------------------------------------------------------------------ stale temporary files
+def _dead_pid() -> int:
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    return int(proc.stdout)
+
+
+def _temp(folder: Path, name: str, age_s: float) -> Path:
+    path = folder / name
+    path.write_bytes(b"\x89HDF partial")
+    then = time.time() - age_s
+    os.utime(path, (then, then))
+    return path
+
+
+def test_stale_temps_are_removed_on_the_next_write(old_archive: tuple[Path, bytes]) -> None:
+    from granflow.core import _files
+
+    path, _ = old_archive
+    folder, host = path.parent, _files._HOST
+    dead, alive = _dead_pid(), os.getppid()
+    other_host = "000000" if host != "000000" else "111111"
+    stale = [
+        _temp(folder, f".archive.nc.{dead}-{host}.abcd1234.tmp", 30),  # its writer is gone
+        _temp(folder, ".archive.nc.k2j4h5g6.tmp", 2 * 3600),  # an old one without a pid
+        _temp(folder, f".archive.nc.{alive}-{other_host}.q1w2e3r4.tmp", 2 * 3600),
+    ]
+    kept = [
+        _temp(folder, f".archive.nc.{alive}-{host}.zxcv5678.tmp", 2 * 3600),  # a live writer's
+        _temp(folder, f".archive.nc.{dead}-{host}.fresh123.tmp", 1),  # just written
+        _temp(folder, ".archive.nc.k2j4h5g7.tmp", 60),  # recent, writer unknown
+        _temp(folder, f".archive.nc.{dead}-{other_host}.asdf1234.tmp", 60),  # another machine
+        _temp(folder, f".other.nc.{dead}-{host}.abcd1234.tmp", 30),  # another target's
+        _temp(folder, ".archive.nc.notes", 2 * 3600),  # not our pattern
+        _temp(folder, "archive.nc.abcd1234.tmp", 2 * 3600),  # not hidden: not ours
+    ]
+    granflow.to_netcdf(_build(1), path)
+    assert [p.name for p in stale if p.exists()] == []
+    assert [p.name for p in kept if not p.exists()] == []
+    removed = _files.remove_stale_temps(folder)  # a whole store: every target's stale temps
+    assert [p.name for p in removed] == [kept[4].name]
+
+
+KILLED_WRITER = CTRL_C_WRITER.replace(
+    "os.kill(os.getpid(), signal.SIGINT)", 'print("writing", flush=True)')
+
+
+def test_temp_of_a_killed_writer_is_removed_by_the_next_write(tmp_path: Path) -> None:
+    import signal
+
+    path = granflow.to_netcdf(_build(0), tmp_path / "archive.nc")
+    child = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(path)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "writing"
+        child.send_signal(signal.SIGKILL)
+        child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.communicate()
+    left = _leftovers(tmp_path, {path.name})
+    assert len(left) == 1 and left[0].startswith(f".archive.nc.{child.pid}-"), left
+    then = time.time() - 30  # older than the guard against a pid-namespace neighbour
+    os.utime(tmp_path / left[0], (then, then))
+    granflow.to_netcdf(_build(1), path)
+    assert _leftovers(tmp_path, {path.name}) == []

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 import xarray as xr
+from bad_input_helpers import break_netcdf_writes
 
 import granflow
 from granflow.core import io as gio
@@ -222,12 +223,7 @@ class TestWrite:
 
     @pytest.fixture
     def failing_writer(self, monkeypatch: pytest.MonkeyPatch) -> None:
-        def fail(self: xr.Dataset, path: Any, *args: Any, **kwargs: Any) -> None:
-            with open(path, "wb") as fh:
-                fh.write(b"\x89HDF\r\n\x1a\n partial contents")
-            raise RuntimeError("disk full (injected)")
-
-        monkeypatch.setattr(xr.Dataset, "to_netcdf", fail)
+        break_netcdf_writes(monkeypatch, RuntimeError("disk full (injected)"))
 
     def test_failure_leaves_no_partial_file(
         self, field: xr.Dataset, tmp_path: Path, failing_writer: None
@@ -243,15 +239,11 @@ class TestWrite:
         path = granflow.to_netcdf(field, tmp_path / "old.nc")
         before = path.read_bytes()
 
-        def fail(self: xr.Dataset, target: Any, *args: Any, **kwargs: Any) -> None:
-            with open(target, "wb") as fh:
-                fh.write(b"partial")
-            raise RuntimeError("killed (injected)")
-
-        monkeypatch.setattr(xr.Dataset, "to_netcdf", fail)
+        calls = break_netcdf_writes(monkeypatch, RuntimeError("killed (injected)"))
         with pytest.raises(RuntimeError, match="injected"):
             granflow.to_netcdf(tracks, path)
         monkeypatch.undo()
+        assert len(calls) > 1  # it failed part-way, after writing data
         assert path.read_bytes() == before
         assert self._leftovers(tmp_path) == ["old.nc"]
         assert_archived_exactly(granflow.open_dataset(path), field)

@@ -66,7 +66,6 @@ def test_extra_variables(scene):
         ({"u": np.ones((2, 11))}, r"variable 'u' must have shape"),
         ({"x": X[::-1]}, "coordinate 'x' must be strictly increasing"),
         ({"z": [0.01, np.nan, 0.05]}, "coordinate 'z' has NaN"),
-        ({"v": -np.ones((3, 11))}, "variable 'v' .* negative beyond round-off"),
         ({"run": [0.5]}, "coordinate 'run' must hold integers"),
         ({"v": np.full((3, 11), "a")}, "variable 'v' must be numeric"),
         ({"scene": None}, "scene must be a granflow.Scene"),
@@ -110,14 +109,117 @@ def test_validate_kind_and_type(scene):
         validate(ds)
 
 
+def as_model_output(ds: xr.Dataset) -> xr.Dataset:
+    out = ds.copy()
+    out.attrs["granflow_model"] = "kinematic"
+    return out
+
+
 def test_negative_v_within_noise_is_accepted(scene):
     v = np.ones((3, 11))
     v[0, 0] = -0.01
     std = np.full((3, 11), 0.05)
     count = np.full((3, 11), 25)
-    field_dataset(X, Z, v, scene=scene, v_std=std, count=count)
+    # model output too: 6 standard errors are 6 * 0.05 / 5 = 0.06 > 0.01
+    validate(as_model_output(field_dataset(X, Z, v, scene=scene, v_std=std, count=count)))
     v[0, 0] = -1e-15  # round-off
-    field_dataset(X, Z, v, scene=scene)
+    validate(as_model_output(field_dataset(X, Z, v, scene=scene)))
+
+
+def test_measured_v_may_be_negative(scene):
+    """Issue 17: a measured field with noise or backflow is data, not an error."""
+    v = np.ones((3, 11))
+    v[0, :3] = [-0.01, -0.2, -1.0]  # stagnant noise and real backflow, no v_std/count
+    ds = field_dataset(X, Z, v, scene=scene)
+    assert not granflow.core.schema.is_model_output(ds)
+    np.testing.assert_array_equal(ds["v"].values, v)  # held as measured
+    assert validate(ds) is ds
+    with pytest.raises(SchemaError, match="'v' .* negative beyond round-off .* 3 point"):
+        validate(ds, check_sign=True)  # what granflow.solve asks of a backend's result
+    # a binned field of measured tracks (to_field writes granflow_model="tracks") is data
+    ds.attrs["granflow_model"] = "tracks"
+    validate(ds)
+
+
+def test_model_output_must_have_non_negative_v(scene):
+    v = -np.ones((3, 11))
+    model = as_model_output(field_dataset(X, Z, v, scene=scene))
+    with pytest.raises(SchemaError, match="'v' .* negative beyond round-off .* model output"):
+        validate(model)
+    assert validate(model, check_sign=False) is model
+    # beyond 6 standard errors with v_std and count: refused
+    std, count = np.full((3, 11), 0.05), np.full((3, 11), 25)
+    noisy = as_model_output(field_dataset(X, Z, np.where(v < 0, -0.07, v), scene=scene,
+                                          v_std=std, count=count))
+    with pytest.raises(SchemaError, match="negative beyond round-off"):
+        validate(noisy)
+
+
+def test_solve_refuses_a_backend_returning_negative_v(scene):
+    """granflow.solve validates every backend result with check_sign=True."""
+    from granflow.plugin.solve import stamp
+
+    result = field_dataset(X, Z, -np.ones((3, 11)), scene=scene)
+    result.attrs["granflow_error_estimate"] = 1e-6
+    with pytest.raises(granflow.PluginError, match="(?s)returned an invalid dataset.*negative"):
+        stamp(result, model="toy", params={}, wall_time=0.0)
+    result["v"] = -result["v"]
+    assert stamp(result, model="toy", params={}, wall_time=0.0).attrs["granflow_model"] == "toy"
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "match"),
+    [
+        ("v_std", -0.1, r"variable 'v_std' \(a standard deviation\) is negative at 1 point"),
+        ("u_std", -0.1, r"variable 'u_std' \(a standard deviation\) is negative"),
+        ("v_std", np.inf, "variable 'v_std' has 1 infinite"),
+        ("count", -3, r"variable 'count' is negative at 1 point\(s\), down to -3"),
+        ("count", 2.5, "variable 'count' must hold whole numbers of samples; got 2.5"),
+        ("count", np.nan, r"variable 'count' has NaN at 1 point\(s\)"),
+        ("count", np.inf, "variable 'count' must hold whole numbers"),
+    ],
+)
+def test_bad_spread_and_counts(scene, name, value, match):
+    """Issue 19 item 9: impossible spreads and counts are refused, naming the variable."""
+    arr = np.full((3, 11), 0.05 if name.endswith("_std") else 10.0)
+    arr[1, 2] = value
+    with pytest.raises(SchemaError, match=match):
+        field_dataset(X, Z, np.ones((3, 11)), scene=scene, **{name: arr})
+    good = field_dataset(X, Z, np.ones((3, 11)), scene=scene)
+    bad = good.assign({name: (("z", "x"), arr, {"units": "1" if name == "count" else "m s-1"})})
+    with pytest.raises(SchemaError, match=match):
+        validate(bad)
+
+
+def test_zero_spread_zero_count_and_unknown_spread_are_allowed(scene, recwarn):
+    v = np.ones((3, 11))
+    std = np.full((3, 11), 0.05)
+    std[0, 0] = 0.0  # identical samples (a stagnant lattice cell)
+    std[0, 1] = np.nan  # spread unknown (one sample)
+    count = np.full((3, 11), 8)
+    count[0, 1] = 1
+    v[0, 2], count[0, 2] = np.nan, 0  # a cell without samples
+    ds = field_dataset(X, Z, v, scene=scene, v_std=std, count=count)
+    assert ds["v_std"].values[0, 0] == 0.0 and np.isnan(ds["v_std"].values[0, 1])
+    assert not [w for w in recwarn if issubclass(w.category, granflow.GranflowWarning)]
+    v[0, 2] = 0.5  # a value without samples: kept, with a warning
+    with pytest.warns(granflow.GranflowWarning, match="'count' is 0 at 1 cell"):
+        field_dataset(X, Z, v, scene=scene, v_std=std, count=count)
+
+
+def test_dtypes_are_promoted_or_kept_as_documented(scene):
+    x32, z32 = X.astype(np.float32), Z.astype(np.float32)
+    v32 = np.ones((3, 11), dtype=np.float32) / 3
+    ds = field_dataset(x32, z32, v32, np.zeros((3, 11), dtype=np.int16), scene=scene,
+                       count=np.full((3, 11), 4, dtype=np.int32),
+                       v_std=xr.DataArray(np.ones((3, 11), np.float32), dims=("z", "x")))
+    for name in ("x", "z", "v", "u", "v_std"):
+        assert ds[name].dtype == np.float64, name
+    np.testing.assert_array_equal(ds["v"].values, v32.astype(np.float64))  # exact
+    assert ds["count"].dtype == np.int32
+    tr = tracks_dataset(np.zeros((2, 3), np.float32), np.zeros((2, 3), np.int64),
+                        np.arange(3, dtype=np.float32), scene=scene)
+    assert tr["x"].dtype == tr["z"].dtype == tr["time"].dtype == np.float64
 
 
 def test_tracks_problems(scene):
@@ -129,3 +231,17 @@ def test_tracks_problems(scene):
     del ds.attrs["featureType"]
     with pytest.raises(SchemaError, match="featureType"):
         validate(ds)
+
+
+def test_conformance_checks_model_v_within_its_error_estimate(scene):
+    from granflow.testing.conformance import ERROR_ESTIMATE_FACTOR, assert_v_nonnegative
+
+    v = np.ones((3, 11))
+    v[1, :] = np.nan  # a row without data is skipped
+    v[0, 0] = -0.5 * ERROR_ESTIMATE_FACTOR * 1e-3  # within 10 x a 1e-3 relative error
+    ds = as_model_output(field_dataset(X, Z, v, scene=scene))
+    ds.attrs["granflow_error_estimate"] = 1e-3
+    assert_v_nonnegative(ds)
+    ds["v"][0, 0] = -2 * ERROR_ESTIMATE_FACTOR * 1e-3
+    with pytest.raises(AssertionError, match="1 cell.* v < 0 beyond 10 x the error estimate"):
+        assert_v_nonnegative(ds)

@@ -8,7 +8,6 @@ tolerance tested here).
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -346,22 +345,13 @@ def test_validation_messages(bad, name):
 def test_estimate_predicts_method_cost_error(angle, W, tol):
     kw = dict(L=L, W=W, angle=angle, Q=Q, b=b, z=ZP, x=XP, tol=tol)
     s = solve_kinematic(**kw)
-    # Cost honesty (the planner's 5x rule). Both the estimate's one-off
-    # calibration and the measurement are wall times: on a machine whose
-    # load changes between the two they can disagree, so a disagreement is
-    # re-measured (fresh calibration, best of 5) up to three times.
-    for _attempt in range(3):
-        solver._COST.clear()
-        meth, secs, err = estimate_kinematic(**kw)
-        best = math.inf
-        for _ in range(5):
-            t = time.perf_counter()
-            solve_kinematic(**kw)
-            best = min(best, time.perf_counter() - t)
-        if 0.2 <= secs / best <= 5.0:
-            break
+    # The predicted cost against measured wall time depends on the CPU and its
+    # load: benchmarks/planner.py checks it. Here: the method, a finite
+    # positive cost, and an error not below the true one.
+    solver._COST.clear()
+    meth, secs, err = estimate_kinematic(**kw)
+    assert math.isfinite(secs) and secs > 0.0
     assert meth == s.method
-    assert 0.2 <= secs / best <= 5.0, (secs, best)
     if angle == 0:
         true = rel_rows(s.v, S.silo_exact(XP, ZP, Q, b, L, W, 0.0, eps=1e-15)[1])
     else:

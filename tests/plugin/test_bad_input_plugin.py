@@ -94,6 +94,8 @@ def test_solve_rejects_bad_parameters(model: str, name: str, value: Any, why: st
         ("kinematic", {"method": "series"},
          "method = 'series' is exact only for a flat-bottom silo"),
         ("kinematic", {"method": "erf"}, "method = 'erf' is exact only for a flat-bottom silo"),
+        ("kinematic", {"method": "pde", "b": 1e40},
+         r"b = 1e\+40 m is out of range for the PDE path \(method 'pde'\): need b <= "),
         ("void", {"variant": "bogus"}, "'variant'.*must be one of"),
         ("void", {"a": 1e-5}, "'a'.*must be >= d"),
         ("void", {"a": NAN}, "'a'.*finite"),
@@ -128,13 +130,35 @@ def test_kinematic_unreachable_tolerance_is_a_tolerance_error() -> None:
            exc=granflow.ToleranceError)
 
 
-@pytest.mark.parametrize("b", [pytest.param(1e20), 1e6])
+@pytest.mark.parametrize("b", [pytest.param(1e20), 1e6, 1e40, 1.7e308])
 def test_kinematic_huge_b_answers_plug_flow_quickly(b: float) -> None:
     signal.alarm(5)  # plug flow at once: a few seconds are plenty
     ds = granflow.solve(field_scene(heights=(10 * D,)), "kinematic", b=b)
     v = ds["v"].values
     assert np.all(np.isfinite(v))
     np.testing.assert_allclose(v, 3e-3 / (30 * D), rtol=1e-6)
+
+
+def test_kinematic_huge_b_in_a_hopper_is_its_plug_flow_limit() -> None:
+    signal.alarm(5)  # the quasi-static limit at once
+    geo = granflow.Hopper(30 * D, 6 * D, 45.0, 60 * D)
+    ds = granflow.solve(granflow.Scene(geo, D, 3e-3, heights=(2 * D, 10 * D)), "kinematic",
+                        b=1e40)
+    assert ds.attrs["granflow_method"] == "plug"
+    width = np.minimum(30 * D, 6 * D + 2 * ds["z"].values)  # cot 45 = 1
+    v = ds["v"].values
+    inside = np.isfinite(v)
+    assert inside.sum(axis=1).min() > 0 and np.all(np.isfinite(ds["u"].values[inside]))
+    np.testing.assert_allclose(v, np.where(inside, 3e-3 / width[:, None], np.nan), rtol=1e-12)
+
+
+@pytest.mark.parametrize("q", [1e120, 1e-120])
+def test_kinematic_flow_rate_beyond_the_float_range_is_refused(q: float) -> None:
+    from granflow_kinematic.solver import solve_kinematic
+
+    expect(lambda: solve_kinematic(L=0.2, W=0.016, Q=q, b=0.004, z=np.array([0.03]),
+                                   x=np.linspace(-0.1, 0.1, 9)),
+           "flow_rate Q = .* m\\^2/s is out of range", exc=granflow.ParameterError)
 
 
 # -------------------------------------------------------------- particles in impossible containers

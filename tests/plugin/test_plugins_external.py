@@ -195,7 +195,8 @@ def test_broken_plugin_raises_in_strict_mode(
         granflow.models()
 
 
-def test_two_plugins_one_model_name_conflict(fake_dists: FakeDists) -> None:
+def test_two_plugins_one_model_name_conflict(fake_dists: FakeDists, strict: None) -> None:
+    # strict mode only since issue 19: tolerant mode keeps the first (next test)
     fake_dists.add("a", "1.0", GOOD_PLUGIN.format(model="clash"))
     fake_dists.add("b", "2.0", GOOD_PLUGIN.format(model="clash"))
     refresh_models()
@@ -205,6 +206,191 @@ def test_two_plugins_one_model_name_conflict(fake_dists: FakeDists) -> None:
     assert "'clash'" in message
     assert "'fakea' (granflow-fake-a 1.0)" in message
     assert "'fakeb' (granflow-fake-b 2.0)" in message
+
+
+def test_two_plugins_one_model_name_keep_the_first_in_tolerant_mode(
+    fake_dists: FakeDists, tolerant: None
+) -> None:
+    fake_dists.add("a", "1.0", GOOD_PLUGIN.format(model="clash"))
+    fake_dists.add("b", "2.0", GOOD_PLUGIN.format(model="clash"))
+    refresh_models()
+    with pytest.warns(granflow.GranflowPluginWarning) as record:
+        models = granflow.models()
+    (message,) = [str(w.message) for w in record if "'clash'" in str(w.message)]
+    assert "'fakea' (granflow-fake-a 1.0)" in message
+    assert "'fakeb' (granflow-fake-b 2.0)" in message
+    kept = get_model_registry().provider("clash")
+    assert f"keeping the first, {kept}" in message
+    assert "clash" in models and "kinematic" in models
+    granflow.solve(granflow.scenes.choi2005(), model="clash")
+
+
+# a third-party backend that takes the name of a built-in one
+SHADOW_KINEMATIC = GOOD_PLUGIN.format(model="kinematic").replace(
+    "@granflow.hookimpl", "@granflow.hookimpl(trylast=True)")
+
+SHADOW_METRIC = """
+import granflow
+
+
+def flux(ds):
+    raise AssertionError("the shadowing metric must not be used")
+
+
+@granflow.hookimpl
+def granflow_register_metrics(registry):
+    registry.add("flux", flux, description="a shadow of the built-in flux")
+"""
+
+
+def test_a_plugin_shadowing_a_builtin_model_keeps_the_builtin_in_tolerant_mode(
+    fake_dists: FakeDists, tolerant: None
+) -> None:
+    # issue 19, item 5: this used to make every solve fail with PluginConflictError
+    fake_dists.add("shadow", "6.6", SHADOW_KINEMATIC)
+    refresh_models()
+    with pytest.warns(granflow.GranflowPluginWarning) as record:
+        registry = get_model_registry()
+    (message,) = [str(w.message) for w in record if "'kinematic'" in str(w.message)]
+    builtin = registry.provider("kinematic")
+    assert "granflow-fake-shadow" not in builtin and "granflow" in builtin
+    assert f"keeping the first, {builtin}" in message
+    assert "'fakeshadow' (granflow-fake-shadow 6.6)" in message
+    ds = granflow.solve(granflow.scenes.choi2005(), model="kinematic")
+    assert ds.attrs["granflow_method"] == "series"  # the built-in, not the fake point source
+
+
+def test_a_plugin_shadowing_a_builtin_model_raises_in_strict_mode(
+    fake_dists: FakeDists, strict: None
+) -> None:
+    fake_dists.add("shadow", "6.6", SHADOW_KINEMATIC)
+    refresh_models()
+    with pytest.raises(granflow.PluginConflictError,
+                       match=r"model 'kinematic' is provided by two plugins: .*granflow.* and "
+                             r"'fakeshadow' \(granflow-fake-shadow 6\.6\)"):
+        granflow.models()
+
+
+@pytest.mark.parametrize("mode", ["tolerant", "strict"])
+def test_a_plugin_shadowing_a_builtin_metric(
+    fake_dists: FakeDists, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    from granflow.plugin.manager import get_metric_registry
+
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "1" if mode == "strict" else "0")
+    fake_dists.add("metric", "0.1", SHADOW_METRIC)
+    refresh_models()
+    if mode == "strict":
+        with pytest.raises(granflow.PluginConflictError,
+                           match=r"metric 'flux' is provided by two plugins: .*core.* and "
+                                 r"'fakemetric' \(granflow-fake-metric 0\.1\)"):
+            get_metric_registry()
+        return
+    with pytest.warns(granflow.GranflowPluginWarning, match=r"metric 'flux' .* keeping the first"):
+        registry = get_metric_registry()
+    assert "core" in registry._providers["flux"]
+    assert registry.get("flux").description != "a shadow of the built-in flux"
+
+
+def _entry_named(fakes: FakeDists, entry: str, stem: str, source: str) -> None:
+    """A distribution whose entry point is called ``entry`` (e.g. a built-in's name)."""
+    fakes.add(stem, "1.0", source)
+    info = fakes.root / f"granflow_fake_{stem}-1.0.dist-info" / "entry_points.txt"
+    info.write_text(f"[granflow]\n{entry} = granflow_fake_{stem}\n")
+    importlib.invalidate_caches()
+
+
+@pytest.mark.parametrize("mode", ["tolerant", "strict"])
+def test_a_plugin_taking_a_builtin_plugin_name(
+    fake_dists: FakeDists, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "1" if mode == "strict" else "0")
+    _entry_named(fake_dists, "kinematic", "impostor", GOOD_PLUGIN.format(model="impostor"))
+    refresh_models()
+    match = r"plugin name 'kinematic' is provided by two plugins: .* and 'kinematic' " \
+            r"\(granflow-fake-impostor 1\.0\)"
+    if mode == "strict":
+        with pytest.raises(granflow.PluginConflictError, match=match):
+            granflow.models()
+        return
+    with pytest.warns(granflow.GranflowPluginWarning, match=match):
+        models = granflow.models()
+    assert "impostor" not in models and "kinematic" in models
+    assert "granflow_fake_impostor" not in sys.modules  # never imported
+
+
+# ------------------------------------------- a plugin ending the host at import
+EXITS = {
+    "sys.exit(0)": "import sys\nsys.exit(0)\n",
+    "sys.exit('bye')": "import sys\nsys.exit('bye')\n",
+    "BaseException": "class Quit(BaseException):\n    pass\n\n\nraise Quit('own')\n",
+    "GeneratorExit": "raise GeneratorExit('gen')\n",
+}
+EXIT_IN_HOOK = """
+import sys
+
+import granflow
+
+
+@granflow.hookimpl
+def granflow_register_models(registry):
+    sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("source", [*EXITS.values(), EXIT_IN_HOOK],
+                         ids=[*EXITS, "sys.exit in the hook"])
+def test_a_plugin_exiting_at_import_warns_and_granflow_goes_on(
+    fake_dists: FakeDists, tolerant: None, source: str
+) -> None:
+    # issue 19, item 3: SystemExit used to pass through the loader and end the host
+    fake_dists.add("good", "1.0", GOOD_PLUGIN.format(model="fakegood"))
+    fake_dists.add("exit", "0.1", source)
+    refresh_models()
+    with pytest.warns(granflow.GranflowPluginWarning) as record:
+        models = granflow.models()
+    (message,) = [str(w.message) for w in record if "fakeexit" in str(w.message)]
+    assert "'fakeexit' (granflow-fake-exit 0.1) failed" in message
+    kind = "SystemExit" if "exit" in source else source.rsplit("raise ", 1)[1].split("(")[0]
+    assert f"{kind}: " in message
+    assert {"fakegood", "kinematic"} <= set(models)
+    granflow.solve(granflow.scenes.choi2005(), model="kinematic")
+
+
+@pytest.mark.parametrize("source", [*EXITS.values(), EXIT_IN_HOOK],
+                         ids=[*EXITS, "sys.exit in the hook"])
+def test_a_plugin_exiting_at_import_is_a_plugin_error_in_strict_mode(
+    fake_dists: FakeDists, strict: None, source: str
+) -> None:
+    fake_dists.add("exit", "0.1", source)
+    refresh_models()
+    with pytest.raises(granflow.PluginError,
+                       match=r"'fakeexit' \(granflow-fake-exit 0\.1\) failed"):
+        granflow.models()
+
+
+@pytest.mark.parametrize("mode", ["tolerant", "strict"])
+def test_ctrl_c_while_loading_a_plugin_still_stops(
+    fake_dists: FakeDists, monkeypatch: pytest.MonkeyPatch, mode: str
+) -> None:
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "1" if mode == "strict" else "0")
+    fake_dists.add("slow", "0.1", "raise KeyboardInterrupt\n")
+    refresh_models()
+    with pytest.raises(KeyboardInterrupt):
+        granflow.models()
+
+
+def test_a_plugin_exiting_at_import_does_not_end_the_cli(
+    fake_dists: FakeDists, tmp_path: Path
+) -> None:
+    fake_dists.add("exit", "0.1", EXITS["sys.exit(0)"])
+    env = {**os.environ, "GRANFLOW_STRICT_PLUGINS": "0",
+           "PYTHONPATH": os.pathsep.join([str(fake_dists.root), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-m", "granflow", "models"], capture_output=True,
+                          text=True, env=env, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "kinematic" in proc.stdout  # the command did its work ...
+    assert "fakeexit" in proc.stderr and "SystemExit" in proc.stderr  # ... and said why
 
 
 def test_blocked_plugin_is_not_loaded(

@@ -200,7 +200,9 @@ def test_registry_rejects_bad_backends(backend, match):
         assert "acme" in str(info.value)
 
 
-def test_registry_conflict_names_both_providers():
+def test_registry_conflict_names_both_providers(monkeypatch):
+    # strict mode only since issue 19 (tolerant mode keeps the first: the next test)
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "1")
     registry = ModelRegistry()
     registry.current_provider = "'one' (dist-one 1.0)"
     registry.add(Plug)
@@ -213,6 +215,53 @@ def test_registry_conflict_names_both_providers():
                        match=r"'one' \(dist-one 1.0\) and 'two' \(dist-two 0.3\)"):
         registry.add(Other)
     registry.add(Plug)  # the same class again is not a conflict
+
+
+def test_registry_conflict_keeps_the_first_in_tolerant_mode(monkeypatch):
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "0")
+    registry = ModelRegistry()
+    registry.current_provider = "'one' (dist-one 1.0)"
+    registry.add(Plug)
+
+    class Other(Plug):
+        name = "testplug"
+
+    registry.current_provider = "'two' (dist-two 0.3)"
+    with pytest.warns(granflow.GranflowPluginWarning,
+                      match=r"model 'testplug' is provided by two plugins: 'one' \(dist-one 1.0\) "
+                            r"and 'two' \(dist-two 0.3\); keeping the first, 'one'"):
+        registry.add(Other)
+    assert type(registry.get("testplug")) is Plug
+    assert registry.provider("testplug") == "'one' (dist-one 1.0)"
+    registry.add(Other, replace=True)  # an explicit replacement is not a conflict
+    assert type(registry.get("testplug")) is Other
+
+
+@pytest.mark.parametrize("mode", ["tolerant", "strict"])
+def test_metric_registry_conflict(monkeypatch, mode):
+    from granflow.plugin.registry import MetricRegistry
+
+    monkeypatch.setenv("GRANFLOW_STRICT_PLUGINS", "1" if mode == "strict" else "0")
+    registry = MetricRegistry()
+    registry.current_provider = "'one' (dist-one 1.0)"
+
+    def first(ds):  # type: ignore[no-untyped-def]
+        return 1
+
+    def second(ds):  # type: ignore[no-untyped-def]
+        return 2
+
+    registry.add("score", first)
+    registry.current_provider = "'two' (dist-two 0.3)"
+    match = r"metric 'score' is provided by two plugins: 'one' \(dist-one 1.0\) and 'two'"
+    if mode == "strict":
+        with pytest.raises(PluginConflictError, match=match):
+            registry.add("score", second)
+    else:
+        with pytest.warns(granflow.GranflowPluginWarning, match=match):
+            registry.add("score", second)
+    assert registry.get("score").func is first
+    registry.add("score", first)  # the same function again is not a conflict
 
 
 def test_model_not_found_is_a_key_error_with_a_readable_message():

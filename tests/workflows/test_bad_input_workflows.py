@@ -41,9 +41,12 @@ def sweep_mod():  # type: ignore[no-untyped-def]
         ({"runs": 0}, "runs"),
         ({"params": {"b": [NAN]}}, "'b'"),
         ({"params": {"bogus": [1.0]}}, "bogus"),
+        ({"workers": 0}, "workers must be an integer >= 1"),
+        ({"workers": "2"}, "workers must be an integer >= 1"),
+        ({"workers": True}, "workers must be an integer >= 1"),
     ],
     ids=["model", "scheduler", "retries-neg", "retries-str", "runs-0", "param-nan",
-         "param-unknown"],
+         "param-unknown", "workers-0", "workers-str", "workers-bool"],
 )
 def test_sweep_rejects_bad_arguments(sweep_mod: Any, tmp_path: Path, kw: dict[str, Any],
                                      match: str) -> None:
@@ -56,3 +59,21 @@ def test_sweep_rejects_bad_arguments(sweep_mod: Any, tmp_path: Path, kw: dict[st
 def test_sweep_rejects_a_non_scene(sweep_mod: Any, tmp_path: Path) -> None:
     expect(lambda: sweep_mod.sweep("silo", "kinematic", store=tmp_path / "s", progress=False),
            "scene", value=False)
+
+
+@pytest.mark.parametrize(
+    ("prepare", "match"),
+    [
+        (lambda d: (d / "store").write_text("a file"), "exists and is not a directory"),
+        (lambda d: ((d / "store").mkdir(), (d / "store" / "manifest.json").write_text("{}")),
+         "holds a manifest.json that is not a granflow sweep manifest"),
+        (lambda d: ((d / "store").mkdir(), (d / "store" / "data.csv").write_text("1,2")),
+         r"is not empty \('data.csv'\) and is not a granflow sweep store"),
+    ],
+    ids=["file", "foreign-manifest", "not-empty"],
+)
+def test_sweep_refuses_a_store_that_is_not_ours(sweep_mod: Any, tmp_path: Path, prepare: Any,
+                                                match: str) -> None:
+    prepare(tmp_path)
+    expect(lambda: sweep_mod.sweep(field_scene(tol=1e-2), "kinematic", store=tmp_path / "store",
+                                   scheduler="sync", progress=False), match, value=False)

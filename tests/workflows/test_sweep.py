@@ -357,6 +357,20 @@ def test_sweep_toml_errors_name_the_key(tmp_path, edit, match):
         read_sweep_toml(path)
 
 
+@pytest.mark.usefixtures("watchdog")
+def test_sweep_toml_is_read_as_utf8_text_from_a_regular_file(tmp_path):
+    path = tmp_path / "sweep.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + SWEEP_TOML.encode())  # a UTF-8 byte-order mark
+    assert read_sweep_toml(path)["model"] == "kinematic"
+    path.write_bytes(SWEEP_TOML.encode().replace(b"kinematic", b"kin\xe9matic"))
+    with pytest.raises(SweepError, match=r"sweep.toml: not UTF-8 text \(byte \d+\)"):
+        read_sweep_toml(path)
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(SweepError, match="fifo.toml"):  # refused at once, never blocks
+        read_sweep_toml(fifo)
+
+
 def test_cli_sweep_runs_and_resumes(tmp_path, capsys):
     path = tmp_path / "sweep.toml"
     path.write_text(SWEEP_TOML)

@@ -41,17 +41,6 @@ def _rows_at(ens: xr.Dataset, heights: tuple[float, ...]) -> xr.Dataset:
     return out
 
 
-def _flow_rate(ens: xr.Dataset, d: float) -> xr.Dataset:
-    """Flow rate from the plug rows ``z <= 160 d`` (the 20 highest of them).
-
-    The window's top row straddles the window edge and is sparsely sampled,
-    so the rows used stop a few d below it.
-    """
-    from granflow.analysis import metrics
-
-    return metrics.flow_rate(ens.sel(z=slice(None, 160.0 * d)), rows=20)
-
-
 def _f(ds: xr.Dataset, name: str) -> float:
     return float(np.asarray(ds[name].values).mean())
 
@@ -63,16 +52,20 @@ def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float, z2: float
     from granflow.analysis.fitting import fit_b, predict
 
     ens = gt.ensemble_mean(fld)
-    prof = _rows_at(ens, (z1, z2))
-    fit = fit_b(prof, [z1, z2], model="kinematic")
-    pred = predict(prof, z1, z2, fit=fit)
+    prof = _rows_at(ens, (z1, z2))  # the profiles shown and archived
+    # fit_b takes heights between cell rows itself; each row's own measured flux
+    # (flow_rate="rows"): the particle models' bulk flux is not exactly the
+    # scene's Q (flux_ratio records by how much), and b is a property of the
+    # profile's shape
+    fit = fit_b(ens, [z1, z2], model="kinematic", flow_rate="rows")
+    pred = predict(ens, z1, z2, fit=fit)
     var_fit = metrics.b_from_variance(ens, 30.0 * d)
     x2 = metrics.variance(ens)
     try:
         table = metrics.phi_estimate(ens, bins=10)
     except GranflowError:
         table = None
-    flow = _flow_rate(ens, d)
+    flow = metrics.flow_rate(ens)
     res.datasets[f"{name}_field"] = fld
     res.datasets[f"{name}_profiles"] = prof
     res.datasets[f"{name}_prediction"] = pred
@@ -88,7 +81,8 @@ def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float, z2: float
         "b_z1_err": float(fit["b_stderr"].values[0]), "b_z2_err": float(fit["b_stderr"].values[1]),
         "b_pred_value": float(np.mean(pred.attrs["granflow_fit_value"])),
         "b_var": _f(var_fit, "b"), "b_var_err": _f(var_fit, "b_stderr"),
-        "local_b": table, "Q": _f(flow, "Q"), "v_star": _f(flow, "v_star"),
+        "local_b": table, "Q": _f(flow, "Q"), "Q_err": _f(flow, "Q_err"),
+        "v_star": _f(flow, "v_star"),
     }
 
 
@@ -135,23 +129,29 @@ def _flow_rate_series(res: StudyResult, cfg: StudyConfig, done: dict[str, dict[s
     from granflow.core.presets import CHOI2005, beverloo_flow_rate
 
     d = CHOI2005["grain_diameter"]
-    widths, rates, inputs = [], [], []
+    widths: list[float] = []
+    rates: list[float] = []
+    errors: list[float] = []
+    inputs: list[float] = []
     for W in cfg.flow_orifices:
         key = "silo_W16" if abs(W - CHOI2005["silo_orifice"]) < 1e-9 else f"silo_W{W * 1e3:g}"
         if key == "silo_W16":
-            Q = res.geometries[key]["Q"]
+            Q, Q_err = res.geometries[key]["Q"], res.geometries[key]["Q_err"]
         else:
             ens = gt.ensemble_mean(done[key]["field"])
             res.datasets[f"{key}_field"] = done[key]["field"]
-            flow = _flow_rate(ens, d)
+            flow = metrics.flow_rate(ens)  # the steady rows, found from the data
             res.results[f"{key}_flow_rate"] = flow
-            Q = _f(flow, "Q")
+            Q, Q_err = _f(flow, "Q"), _f(flow, "Q_err")
         widths.append(W)
         rates.append(Q)
+        errors.append(Q_err)
         inputs.append(beverloo_flow_rate(W, d))
     Wa, Qa, Qin = np.array(widths), np.array(rates), np.array(inputs)
-    bev_free = metrics.beverloo_fit(Qa, Wa, d) if Wa.size >= 4 else None
-    bev_k1 = metrics.beverloo_fit(Qa, Wa, d, k=1.0)
+    Qe = np.array(errors)
+    err = {"Q_err": Qe} if np.all(np.isfinite(Qe) & (Qe > 0)) else {}
+    bev_free = metrics.beverloo_fit(Qa, Wa, d, **err) if Wa.size >= 4 else None
+    bev_k1 = metrics.beverloo_fit(Qa, Wa, d, k=1.0, **err)
     flow_table = xr.Dataset(
         {"Q": ("W", Qa, {"units": "m2 s-1", "long_name": "measured bulk flow rate v* L"}),
          "Q_input": ("W", Qin, {"units": "m2 s-1",

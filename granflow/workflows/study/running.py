@@ -130,12 +130,16 @@ def _solve_task(task: _Task, max_elements: int) -> dict[str, Any]:
     out: dict[str, Any] = {"key": task.key, "field": fld, "solve_s": t_solve,
                            "attrs": dict(tr.attrs), "tracks": None, "diffusion": None}
     if task.keep_tracks:
-        ens = gt.ensemble_mean(fld)
         d = scene.grain_diameter
+        runs = int(tr.sizes.get("run", 1))
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
-                out["diffusion"] = gt.diffusion(tr, window=_plug_window(d), field=ens)
+                # the mean flow held out from each step's own block (no self-bias;
+                # the tracks' own field biased Pe_x about 9 % high)
+                out["diffusion"] = gt.diffusion(
+                    tr, window=_plug_window(d),
+                    **({"resample": "run"} if runs >= 3 else {}))
         except GranflowError as exc:
             out["diffusion_error"] = str(exc)
         out["tracks"] = _thin(tr, max_elements)

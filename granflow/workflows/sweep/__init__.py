@@ -49,7 +49,10 @@ task its coordinates, scene, parameters, seed, file, status (``pending``,
 (``solves``) and the last error. A rerun skips a task whose file opens with
 :func:`granflow.open_dataset` and records the same model, scene and
 parameters (a damaged or mismatched file is recomputed), so an interrupted
-or partly failed sweep resumes with only the missing tasks.
+or partly failed sweep resumes with only the missing tasks. An existing
+directory becomes a store only if it is empty or already one (its
+``manifest.json`` has ``granflow_sweep_version``): an unrelated directory or
+``manifest.json`` is refused, never written into.
 
 Scheduling
 ----------
@@ -58,9 +61,10 @@ With a ``distributed.Client`` the tasks are submitted to it with
 ``scheduler`` picks dask's local ``"threads"`` (default; shares the
 process, so test-only backends work), ``"processes"``, ``"sync"``, or
 ``"distributed"`` (a temporary ``LocalCluster`` of ``workers`` single-thread
-processes, closed afterwards). An exception raised by a backend is never
-retried: it is recorded and, after all other tasks have finished, raised as
-one :class:`SweepError` listing every failed task.
+processes on the loopback interface, without a dashboard, closed
+afterwards). An exception raised by a backend is never retried: it is
+recorded and, after all other tasks have finished, raised as one
+:class:`SweepError` listing every failed task.
 
 Modules
 -------
@@ -70,7 +74,9 @@ Modules
   manifest, the combined dataset, :func:`open_task`;
 * :mod:`~granflow.workflows.sweep.execution`: :func:`sweep`, the schedulers
   and the progress line;
-* :mod:`~granflow.workflows.sweep.toml_file`: sweeps defined in TOML files.
+* :mod:`~granflow.workflows.sweep.toml_file`: sweeps defined in TOML files
+  (data only: no program, scheduler address or store outside the file's
+  directory; those come from the Python API or the command line).
 """
 
 from __future__ import annotations

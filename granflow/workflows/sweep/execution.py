@@ -31,6 +31,7 @@ from granflow.workflows.sweep.store import (
     MANIFEST,
     MANIFEST_VERSION,
     Manifest,
+    adopt_store,
     combine,
     run_task,
 )
@@ -151,7 +152,9 @@ def sweep(
     client : distributed.Client, optional
         Run on this cluster (tasks retried ``retries`` times if a worker dies).
     store : path
-        Directory for the result files and ``manifest.json`` (created).
+        Directory for the result files and ``manifest.json``: created if
+        missing; an existing one must be empty or a granflow sweep store
+        (an unrelated directory or ``manifest.json`` is never written into).
     progress : bool or callable, optional
         ``None``: a progress line on stderr (tasks done, solved, skipped,
         failed) when it is a terminal; ``True``/``False`` force it on/off; a
@@ -188,9 +191,13 @@ def sweep(
         raise SweepError(f"scheduler must be one of {allowed}, got {scheduler!r}")
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise SweepError(f"retries must be an integer >= 0, got {retries!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise SweepError(f"workers must be an integer >= 1 (or None: one per core), "
+                         f"got {workers!r}")
     plan = plan_tasks(scenes, model, params, runs, seed, store_path)
     tasks = plan["tasks"]
-    store_path.mkdir(parents=True, exist_ok=True)
+    adopt_store(store_path)
     header = {
         "granflow_sweep_version": MANIFEST_VERSION, "granflow_version": __version__,
         "model": model, "runs": runs, "seed": int(seed), "seeded": plan["seeded"],
@@ -215,8 +222,10 @@ def sweep(
             from distributed import Client, LocalCluster
 
             n = workers or os.cpu_count() or 1
+            # on this machine only: no dashboard, the scheduler on the loopback interface
             with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                              dashboard_address=":0") as cluster, Client(cluster) as own:
+                              host="127.0.0.1", dashboard_address=None) as cluster, \
+                    Client(cluster) as own:
                 _run_distributed(own, tasks, retries, on_done)
         else:
             _run_local(scheduler, workers, tasks, on_done)

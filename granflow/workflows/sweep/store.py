@@ -24,13 +24,14 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from granflow.core._files import atomic_write_bytes
+from granflow.core._files import atomic_write_bytes, remove_stale_temps
 from granflow.core.scene import Scene
 from granflow.exceptions import GranflowError, SceneError, SweepError
 from granflow.plugin.solve import params_to_json
 from granflow.workflows.sweep.grid import SCENE_FIELDS
 
-__all__ = ["MANIFEST", "MANIFEST_VERSION", "Manifest", "combine", "open_task", "run_task"]
+__all__ = ["MANIFEST", "MANIFEST_VERSION", "Manifest", "adopt_store", "combine", "open_task",
+           "run_task"]
 
 #: Name of the manifest file in a store.
 MANIFEST = "manifest.json"
@@ -39,6 +40,62 @@ MANIFEST_VERSION = 1
 #: netCDF-C/HDF5 are not thread-safe (xarray leaves attribute reads unlocked):
 #: one process-wide lock serialises a task's file checks and writes.
 _IO_LOCK = threading.Lock()
+
+
+def _is_our_temp(name: str) -> bool:
+    """A hidden temporary file of granflow's atomic writes (``.<name>.<...>.tmp``)."""
+    return name.startswith(".") and name.endswith(".tmp")
+
+
+def adopt_store(store: Path) -> Path:
+    """Make ``store`` the sweep's directory: new, empty, or already a granflow store.
+
+    A missing directory is created (with its parents). An existing one is
+    adopted only if it holds a granflow sweep manifest (a ``manifest.json``
+    with ``granflow_sweep_version``) or nothing but granflow's own temporary
+    files: an unrelated directory, or one with somebody else's
+    ``manifest.json``, is never written into.
+
+    Raises
+    ------
+    SweepError
+        Naming the directory and why it is refused.
+    """
+    manifest = store / MANIFEST
+    if not store.exists():
+        try:
+            store.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SweepError(f"cannot create the sweep store {str(store)!r}: "
+                             f"{exc.strerror or exc}") from None
+        return store
+    if not store.is_dir():
+        raise SweepError(f"the sweep store {str(store)!r} exists and is not a directory")
+    if manifest.exists() or manifest.is_symlink():
+        if manifest.is_symlink() or not manifest.is_file():
+            why = "is not a regular file"
+        else:
+            try:
+                data = json.loads(manifest.read_bytes())
+            except (OSError, ValueError):
+                data = None
+            if isinstance(data, dict) and "granflow_sweep_version" in data:
+                remove_stale_temps(store)  # a resumed sweep: temps of killed task writers
+                return store
+            why = "is not a granflow sweep manifest"
+        raise SweepError(f"the sweep store {str(store)!r} holds a {MANIFEST} that {why}: "
+                         "refusing to overwrite it; choose a new or empty directory")
+    try:
+        others = sorted(e.name for e in os.scandir(store) if not _is_our_temp(e.name))
+    except OSError as exc:
+        raise SweepError(f"cannot list the sweep store {str(store)!r}: "
+                         f"{exc.strerror or exc}") from None
+    if others:
+        shown = ", ".join(map(repr, others[:3])) + (", ..." if len(others) > 3 else "")
+        raise SweepError(f"the sweep store {str(store)!r} is not empty ({shown}) and is not a "
+                         f"granflow sweep store (no {MANIFEST}); choose a new or empty "
+                         "directory")
+    return store
 
 
 def _matches(path: Path, task: dict[str, Any]) -> str | None:
