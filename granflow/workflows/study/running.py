@@ -200,7 +200,6 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
                 bar.advance(task.cost)
         return done
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS"):
@@ -208,14 +207,27 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
     # fork where the platform has it: the workers only simulate, and a script
     # calling run_study need not guard itself with ``if __name__ == "__main__"``
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    with ProcessPoolExecutor(max_workers=min(cfg.workers, len(tasks)),
-                             mp_context=mp.get_context(method)) as pool:
-        futures = {pool.submit(_solve_task, t, cfg.max_track_elements): t.key for t in tasks}
-        for fut in as_completed(futures):
-            res = fut.result()
+    # a multiprocessing pool rather than concurrent.futures: on Ctrl-C (or any
+    # error) terminate() stops the running simulations at once, where an
+    # executor's shutdown would wait for every queued task to finish
+    pool = mp.get_context(method).Pool(processes=min(cfg.workers, len(tasks)))
+    try:
+        jobs = [(t, cfg.max_track_elements) for t in tasks]
+        for res in pool.imap_unordered(_solve_job, jobs):
             done[res["key"]] = res
             say(describe(res, by_key[res["key"]]))
             if bar is not None:
                 bar.advance(by_key[res["key"]].cost)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
     return done
+
+
+def _solve_job(job: tuple[_Task, int]) -> dict[str, Any]:
+    """:func:`_solve_task` on one ``(task, max_elements)`` pair (a pool worker's call)."""
+    return _solve_task(*job)
 
