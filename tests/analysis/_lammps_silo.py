@@ -12,7 +12,6 @@ custom FILE id type x y modify append yes``, a LAMMPS custom dump.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +31,6 @@ def run(path: Path, lammps: type, seed: int = 7) -> dict[str, float]:
     k_n, gam = 1.0e4, 50.0
     law = f"{k_n!r} {2 / 7 * k_n!r} {gam!r} {gam / 2!r} 0.5 1"
     lmp = lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-    t0 = time.perf_counter()
     lmp.commands_list([
         "units lj", "dimension 2", "boundary f f p", "atom_style sphere",
         "atom_modify map array",
@@ -76,4 +74,4 @@ def run(path: Path, lammps: type, seed: int = 7) -> dict[str, float]:
         lmp.command(f"write_dump all custom {path} id type x y modify append yes")
     left = int(lmp.get_natoms())
     lmp.close()
-    return {"n": float(n), "left": float(left), "lammps_s": time.perf_counter() - t0}
+    return {"n": float(n), "left": float(left)}

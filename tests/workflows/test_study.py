@@ -8,7 +8,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -37,22 +36,17 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[StudyResult, str, float]:
-    """One tiny study for the whole module (about 10-20 s), with its progress lines.
-
-    The third item is the study's wall time (s); it is not asserted on here
-    (timings belong in ``benchmarks/``).
-    """
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[StudyResult, str]:
+    """One tiny study for the whole module (about 10-20 s), with its progress lines."""
     out = tmp_path_factory.mktemp("study")
     err = io.StringIO()
-    t0 = time.perf_counter()
     with contextlib.redirect_stderr(err):
         res = run_study(out, config=TINY, seed=7, progress=True)
-    return res, err.getvalue(), time.perf_counter() - t0
+    return res, err.getvalue()
 
 
 def test_every_file_exists_and_granflow_archives_open(
-    tiny: tuple[StudyResult, str, float],
+    tiny: tuple[StudyResult, str],
 ) -> None:
     res = tiny[0]
     names = set(res.paths)
@@ -79,7 +73,7 @@ def test_every_file_exists_and_granflow_archives_open(
             assert ds.attrs["granflow_kind"] in ("field", "tracks")
 
 
-def test_fit_heights_are_the_papers(tiny: tuple[StudyResult, str, float]) -> None:
+def test_fit_heights_are_the_papers(tiny: tuple[StudyResult, str]) -> None:
     res = tiny[0]
     fit = res.results["silo_W16_fit_b"]
     d = granflow.scenes.CHOI2005["grain_diameter"]
@@ -89,7 +83,7 @@ def test_fit_heights_are_the_papers(tiny: tuple[StudyResult, str, float]) -> Non
     assert np.ravel(pred.attrs["granflow_fit_from_z"]) / d == pytest.approx([9.1])
 
 
-def test_report_mentions_every_section_and_figure(tiny: tuple[StudyResult, str, float]) -> None:
+def test_report_mentions_every_section_and_figure(tiny: tuple[StudyResult, str]) -> None:
     res = tiny[0]
     text = res.paths["report"].read_text()
     for title in SECTIONS:
@@ -108,7 +102,7 @@ def test_report_mentions_every_section_and_figure(tiny: tuple[StudyResult, str, 
 
 
 def test_summary_has_paper_and_granflow_columns_and_statuses(
-    tiny: tuple[StudyResult, str, float],
+    tiny: tuple[StudyResult, str],
 ) -> None:
     res = tiny[0]
     rows = res.summary
@@ -128,7 +122,7 @@ def test_summary_has_paper_and_granflow_columns_and_statuses(
     assert csv.startswith("quantity,paper,granflow,status")
 
 
-def test_progress_one_line_per_stage(tiny: tuple[StudyResult, str, float]) -> None:
+def test_progress_one_line_per_stage(tiny: tuple[StudyResult, str]) -> None:
     lines = tiny[1].strip().splitlines()
     assert len(lines) >= 10
     assert all(line.startswith("granflow study [") for line in lines)
@@ -189,18 +183,16 @@ def test_bench_quick_one_benchmark(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_granflow_run_quick_under_a_minute(tmp_path: Path) -> None:
+def test_granflow_run_quick_writes_the_report(tmp_path: Path) -> None:
     env = {**os.environ, "MPLBACKEND": "Agg"}
-    t0 = time.perf_counter()
+    # its wall time is a benchmark's business (benchmarks/), not this test's
     proc = subprocess.run([sys.executable, "-m", "granflow.cli", "run", "--quick", "-o",
                            str(tmp_path)], capture_output=True, text=True, env=env,
                           timeout=300, check=False)
-    wall = time.perf_counter() - t0
     assert proc.returncode == 0, proc.stderr
     assert "| quantity | paper | granflow | status |" in proc.stdout
     assert (tmp_path / "report.md").is_file()
     assert re.search(r"report: .*report\.md", proc.stderr)
-    assert wall < 90.0  # target 60 s on an idle 2-core machine; slack for a loaded one
 
 
 @pytest.mark.slow
