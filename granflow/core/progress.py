@@ -25,6 +25,8 @@ import time
 from collections.abc import Callable
 from typing import IO, Any
 
+from granflow.core.interrupt import check_interrupt
+
 __all__ = ["Progress", "format_seconds"]
 
 
@@ -136,7 +138,13 @@ class Progress:
         return text
 
     def update(self, done: float) -> None:
-        """Report that ``done`` of ``total`` is finished."""
+        """Report that ``done`` of ``total`` is finished.
+
+        On a worker thread this is also where a Ctrl-C in the main thread
+        arrives (``granflow.core.interrupt.check_interrupt``): long
+        work that reports progress per chunk stops at its next chunk.
+        """
+        check_interrupt()
         with self._lock:
             self.done = float(done)
             if self.callback is not None:

@@ -5,11 +5,38 @@ The catalogue the planner and ``solve`` share.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar
+
 from granflow.core.scene import Scene
+from granflow.exceptions import PluginError
 from granflow.plugin.backend import ModelBackend
 from granflow.plugin.manager import get_model_registry
 
-__all__ = ["capable_models", "incapable", "models"]
+__all__ = ["backend_call", "capable_models", "incapable", "models"]
+
+T = TypeVar("T")
+
+
+def backend_call(model: str, what: str, func: Callable[..., T], /, *args: Any,
+                 **kwargs: Any) -> T:
+    """Call a backend's ``what`` (``"solve"``, ``"estimate"``): it may raise, never end the host.
+
+    Exceptions pass through unchanged (a backend's :class:`ParameterError` is
+    the user's answer) and so does ``KeyboardInterrupt`` (Ctrl-C stops). A
+    ``SystemExit`` (a plugin calling ``sys.exit``), ``GeneratorExit`` or a
+    plugin's own ``BaseException`` becomes a :class:`PluginError` naming the
+    model and its provider, so a sweep records one failed task and goes on.
+    """
+    try:
+        return func(*args, **kwargs)
+    except (Exception, KeyboardInterrupt):
+        raise
+    except BaseException as exc:  # noqa: BLE001 - SystemExit and the like from plugin code
+        provider = get_model_registry().provider(model)
+        msg = (f"model {model!r} ({provider}) raised {type(exc).__name__}({exc!s}) in {what}(); "
+               "a backend must raise an exception, never end the program")
+        raise PluginError(msg) from exc
 
 
 def models() -> dict[str, ModelBackend]:

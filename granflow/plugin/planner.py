@@ -17,7 +17,7 @@ from granflow.core.env import env_flag
 from granflow.core.scene import Scene
 from granflow.exceptions import GranflowError, ModelNotFoundError
 from granflow.plugin.backend import Estimate
-from granflow.plugin.catalog import incapable, models
+from granflow.plugin.catalog import backend_call, incapable, models
 
 __all__ = ["Plan", "plan"]
 
@@ -72,7 +72,7 @@ def plan(scene: Scene, **params: Any) -> Plan:
             continue
         try:
             checked = backend.check_params(params)
-            est = backend.estimate(scene, **checked)
+            est = backend_call(name, "estimate", backend.estimate, scene, **checked)
         except GranflowError as exc:
             candidates[name] = f"cannot estimate: {exc}"
             continue

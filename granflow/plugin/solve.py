@@ -16,7 +16,7 @@ from granflow.core.provenance import append_history, params_to_json, to_json
 from granflow.core.scene import Scene
 from granflow.core.schema import validate
 from granflow.exceptions import ModelNotFoundError, PluginError, SceneError
-from granflow.plugin.catalog import capable_models, incapable, models
+from granflow.plugin.catalog import backend_call, capable_models, incapable, models
 from granflow.plugin.manager import get_model_registry
 
 __all__ = ["capable_models", "models", "params_to_json", "solve", "to_json"]
@@ -53,6 +53,16 @@ def solve(scene: Scene, model: str | None = None, **params: Any) -> xr.Dataset:
         the backends that can).
     ParameterError
         For an unknown, mistyped or out-of-bounds parameter.
+
+    Examples
+    --------
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> field = granflow.solve(scene, model="kinematic", b=1.3 * scene.grain_diameter)
+    >>> field.attrs["granflow_kind"], field.attrs["granflow_model"]
+    ('field', 'kinematic')
+    >>> sorted(field.data_vars)[:3]
+    ['psi', 'u', 'v']
     """
     if not isinstance(scene, Scene):
         msg = f"scene must be a granflow.Scene, got {scene!r} of type {type(scene).__name__}"
@@ -83,7 +93,7 @@ def solve(scene: Scene, model: str | None = None, **params: Any) -> xr.Dataset:
         raise ModelNotFoundError(msg)
     checked = backend.check_params(params)
     t0 = time.perf_counter()
-    result = backend.solve(scene, **checked)
+    result = backend_call(model, "solve", backend.solve, scene, **checked)
     wall = time.perf_counter() - t0
     if not isinstance(result, xr.Dataset):
         msg = (

@@ -11,7 +11,9 @@ after every other task has finished.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing
 import os
 import uuid
 from collections.abc import Callable, Mapping, Sequence
@@ -22,6 +24,7 @@ from typing import Any
 import xarray as xr
 
 from granflow._version import __version__
+from granflow.core.interrupt import WorkerGroup
 from granflow.core.progress import Progress
 from granflow.core.scene import Scene
 from granflow.exceptions import SweepError
@@ -84,6 +87,16 @@ def _run_distributed(client: Any, tasks: list[dict[str, Any]], retries: int,
     keys = [f"granflow-sweep-{token}-{t['index']}" for t in tasks]
     futures = client.map(run_task, tasks, key=keys, pure=False, retries=retries)
     by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
+    try:
+        _collect(futures, by_key, retries, on_done, as_completed)
+    except KeyboardInterrupt:  # the queued tasks must not run on after Ctrl-C
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
+        raise
+
+
+def _collect(futures: list[Any], by_key: dict[Any, dict[str, Any]], retries: int,
+             on_done: Callable[[dict[str, Any]], None], as_completed: Any) -> None:
     for fut, result in as_completed(futures, with_results=True, raise_errors=False):
         task = by_key[fut.key]
         if isinstance(result, dict):
@@ -107,13 +120,42 @@ def _run_local(scheduler: str, workers: int | None, tasks: list[dict[str, Any]],
                 on_done(result)
 
     token = uuid.uuid4().hex[:8]
-    graph = [dask.delayed(run_task, pure=False)(t, dask_key_name=f"granflow-sweep-{token}-{i}")
+    # On threads, a Ctrl-C reaches only this thread: the group tells the tasks in
+    # flight to stop at their next progress update and waits for them.
+    group = WorkerGroup()
+    func = group.wrap(run_task) if scheduler == "threads" else run_task
+    graph = [dask.delayed(func, pure=False)(t, dask_key_name=f"granflow-sweep-{token}-{i}")
              for i, t in enumerate(tasks)]
     kwargs: dict[str, Any] = {"scheduler": scheduler}
     if workers is not None and scheduler != "sync":
         kwargs["num_workers"] = workers
-    with _Posttask():
-        dask.compute(*graph, **kwargs)
+    if scheduler != "processes":
+        with _Posttask(), group.waiting():
+            dask.compute(*graph, **kwargs)
+        return
+    # Our own pool, so that one Ctrl-C ends its processes: dask's default executor
+    # would leave a worker running its queued tasks on after this process is gone.
+    import multiprocessing
+
+    n = workers or os.cpu_count() or 1
+    pool = multiprocessing.get_context("spawn").Pool(n, initializer=_ignore_sigint)
+    try:
+        with _Posttask():
+            dask.compute(*graph, scheduler="processes", pool=pool)
+    except BaseException:
+        pool.terminate()  # SIGTERM: the workers stop now, mid-task
+        raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
+
+
+def _ignore_sigint() -> None:
+    """Pool-worker initializer: Ctrl-C is the parent's to handle (it terminates the pool)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def sweep(
@@ -222,11 +264,19 @@ def sweep(
             from distributed import Client, LocalCluster
 
             n = workers or os.cpu_count() or 1
+            before = set(multiprocessing.active_children())
             # on this machine only: no dashboard, the scheduler on the loopback interface
             with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                               host="127.0.0.1", dashboard_address=None) as cluster, \
                     Client(cluster) as own:
-                _run_distributed(own, tasks, retries, on_done)
+                try:
+                    _run_distributed(own, tasks, retries, on_done)
+                except KeyboardInterrupt:
+                    # a worker busy in compiled code answers its nanny's close only after
+                    # seconds: end the worker processes this cluster started, now
+                    for proc in set(multiprocessing.active_children()) - before:
+                        proc.terminate()
+                    raise
         else:
             _run_local(scheduler, workers, tasks, on_done)
     except Exception as exc:  # the scheduler itself failed (a crashed process pool ...)
