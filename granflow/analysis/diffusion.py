@@ -10,8 +10,11 @@ the mean flow from a field or from the tracks themselves
 removing the mean flow along each path (compiled lag sums over chunks of
 particles; the mean of a product of two random displacements when a
 held-out mean flow is given), its local exponent, the crossover to
-diffusive motion and bootstrap errors over particles or runs. The Peclet
-numbers are in :mod:`granflow.analysis._peclet`.
+diffusive motion and bootstrap errors over particles or runs, and the
+stationarity check (the MSDs of the segments starting in each third of the
+record, their contrast against its bootstrap error, a warning beyond
+:data:`STATIONARITY_Z`). The Peclet numbers are in
+:mod:`granflow.analysis._peclet`.
 
 This module does not bin: the mean flow comes in as a function
 ``mean_flow(x, z) -> (u, v)``. Heavy imports (numba) happen on first use.
@@ -27,13 +30,18 @@ from typing import Any, NamedTuple
 import numpy as np
 import xarray as xr
 
+from granflow.analysis._meanflow import block_edges
 from granflow.analysis._peclet import crossover, local_exponent
 from granflow.analysis.checks import require_kind
 from granflow.core.scene import Scene
 from granflow.exceptions import GranflowWarning, ParameterError, SchemaError
 
-__all__ = ["Frames", "HeldOut", "MeanFlow", "check_tracks", "crossover", "local_exponent",
-           "random_displacements", "uniform_frames"]
+__all__ = ["STATIONARITY_Z", "Frames", "HeldOut", "MeanFlow", "check_tracks", "crossover",
+           "local_exponent", "random_displacements", "uniform_frames"]
+
+#: A block contrast beyond this many of its standard errors flags the record as not stationary
+#: (two-sided; a false alarm in 0.27 % of stationary records per axis for a Gaussian contrast).
+STATIONARITY_Z = 3.0
 
 #: ``mean_flow(x, z) -> (u, v)``: mean velocities (m s-1) at positions (m).
 MeanFlow = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -45,30 +53,27 @@ HeldOut = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
 _KERNELS: dict[str, Any] = {}
 
 
-def _lag_sums_py(rx, rz, qx, qz, cum, inwin, lags, sx, sz, nn):  # type: ignore[no-untyped-def]
-    """Per-row sums of products of random displacements at each lag (numba kernel body).
+def _lag_sums_py(rx, rz, qx, qz, cum, inwin, lags, blk, sx, sz, nn):  # type: ignore[no-untyped-def]
+    """Per-row, per-time-block sums of products of random displacements at each lag (numba body).
 
     ``rx``, ``rz`` and ``qx``, ``qz``: two cumulative random displacements
     (rows, T) of the same paths (about two mean flows; the same arrays for
     squares); ``cum``: cumulative count of seen steps; a segment (t, t + k)
-    counts when all its k steps are seen and it starts inside the window.
+    counts when all its k steps are seen and it starts inside the window; it
+    is summed into ``sx[r, blk[t], j]`` (``blk``: the time block of each
+    start frame), likewise ``sz`` and the count ``nn``.
     """
     n_r, n_t = rx.shape
     for r in range(n_r):
         for j in range(lags.size):
             k = lags[j]
-            ax = 0.0
-            az = 0.0
-            cnt = 0
             for t in range(n_t - k):
                 if not inwin[r, t] or cum[r, t + k] - cum[r, t] != k:
                     continue
-                ax += (rx[r, t + k] - rx[r, t]) * (qx[r, t + k] - qx[r, t])
-                az += (rz[r, t + k] - rz[r, t]) * (qz[r, t + k] - qz[r, t])
-                cnt += 1
-            sx[r, j] = ax
-            sz[r, j] = az
-            nn[r, j] = cnt
+                b = blk[t]
+                sx[r, b, j] += (rx[r, t + k] - rx[r, t]) * (qx[r, t + k] - qx[r, t])
+                sz[r, b, j] += (rz[r, t + k] - rz[r, t]) * (qz[r, t + k] - qz[r, t])
+                nn[r, b, j] += 1
 
 
 def _lag_kernel() -> Any:
@@ -256,6 +261,58 @@ def _by_group(a: np.ndarray, group: np.ndarray) -> np.ndarray:
     return np.add.reduceat(a, np.sort(first), axis=0)
 
 
+def _test_lag(lag_f: np.ndarray, n_time: int) -> int:
+    """Index of the lag of the stationarity test: the longest up to half a time block."""
+    ok = np.flatnonzero(lag_f <= max(1, (n_time - 1) // 6))
+    return int(ok[-1]) if ok.size else 0
+
+
+def _block_contrast(st: np.ndarray, w: np.ndarray, inflate: float) -> tuple[np.ndarray, ...]:
+    """Relative contrast ``((M_0 + M_2) / 2 - M_1) / M`` of the per-block MSDs, per axis.
+
+    ``st`` (units, (x, z, count), block) holds each bootstrap unit's sums at
+    the test lag, ``w`` (boot, units) the bootstrap weights. Returns the
+    contrast and its bootstrap standard error (scaled by ``inflate``), each
+    ``(2,)`` for x and z; NaN when a block has no segment.
+    """
+    def contrast(s: np.ndarray) -> np.ndarray:  # s (..., 3, 3) -> (..., 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = s[..., :2, :] / s[..., 2:3, :]
+            pooled = s[..., :2, :].sum(-1) / s[..., 2:3, :].sum(-1)
+            return (0.5 * (m[..., 0] + m[..., 2]) - m[..., 1]) / pooled
+
+    c = contrast(st.sum(0))
+    if not np.all(st[:, 2, :].sum(0) > 0):
+        return np.full(2, np.nan), np.full(2, np.nan)
+    boot = contrast((w @ st.reshape(st.shape[0], -1)).reshape(w.shape[0], 3, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        err = inflate * np.nanstd(boot, axis=0, ddof=1)
+    return c, err
+
+
+def _warn_not_stationary(contrast: np.ndarray, err: np.ndarray, lag: int,
+                         msd_block: np.ndarray) -> bool:
+    """Warn (and return False) when a block contrast exceeds :data:`STATIONARITY_Z` errors."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = np.abs(contrast) / err
+    bad = [ax for ax, zz in zip("xz", z) if zz > STATIONARITY_Z]
+    if not bad:
+        return True
+    parts = "; ".join(
+        f"<d{ax}^2> per third {', '.join(f'{v:.3g}' for v in msd_block[i])} m2: contrast "
+        f"{contrast[i]:+.3g} +- {err[i]:.2g}" for i, ax in enumerate("xz") if ax in bad)
+    warnings.warn(
+        f"diffusion(): the record is not stationary: at lag {lag} frames the MSD of the "
+        "segments starting in the middle third of the record is not the mean of those starting "
+        f"in the first and last thirds (beyond {STATIONARITY_Z:g} standard errors; {parts}). "
+        "A mean flow that changes during the record biases the MSD (high: the flow removed is "
+        "not the flow of the moment), whichever field removes it; analyse a steady part of the "
+        "record (tracks.isel(time=...)) or shorter records; attrs['granflow_stationary'] = 0",
+        GranflowWarning, stacklevel=4)
+    return False
+
+
 def random_displacements(
     tracks: xr.Dataset,
     frames: Frames,
@@ -313,6 +370,11 @@ def random_displacements(
     NV = np.zeros(n_units)
     rows = max(1, chunk_elements // (8 * t.size))
     lag_kernel = _lag_kernel()
+    blk = np.clip(np.searchsorted(block_edges(t.size - 1, 3), np.arange(t.size), side="right")
+                  - 1, 0, 2).astype(np.int64)
+    jt = _test_lag(lag_f, t.size)
+    SB = np.zeros((3, 3, K))  # (x, z, count) sums per (block, lag)
+    ST = np.zeros((n_units, 3, 3))  # per unit, (x, z, count) per block at the test lag
     for a in range(0, n_units, rows):
         xs = np.asarray(xs_all[a:a + rows], dtype=float)
         zs = np.asarray(zs_all[a:a + rows], dtype=float)
@@ -336,14 +398,17 @@ def random_displacements(
         stepwin = ok & inwin[:, :-1]
         SV[a:a + rows] = np.where(stepwin, -sz, 0.0).sum(axis=1) / dt
         NV[a:a + rows] = stepwin.sum(axis=1)
-        lag_kernel(Rx, Rz, Qx, Qz, C, inwin, lag_f, Sx[a:a + rows], Sz[a:a + rows],
-                   N[a:a + rows])
+        part = np.zeros((3, xs.shape[0], 3, K))
+        lag_kernel(Rx, Rz, Qx, Qz, C, inwin, lag_f, blk, part[0], part[1], part[2])
+        Sx[a:a + rows], Sz[a:a + rows], N[a:a + rows] = part.sum(axis=2)
+        SB += part.sum(axis=1)
+        ST[a:a + rows] = part[:, :, :, jt].transpose(1, 0, 2)
     used = N.sum(axis=1) > 0
     if not used.any():
         msg = f"no particle segment starts inside the window {win!r} (m); widen window or max_lag"
         raise SchemaError(msg)
     group = _groups(tracks, n_units, resample)
-    Sx, Sz, N, SV, NV = (_by_group(a[used], group[used]) for a in (Sx, Sz, N, SV, NV))
+    Sx, Sz, N, SV, NV, ST = (_by_group(a[used], group[used]) for a in (Sx, Sz, N, SV, NV, ST))
     n_used = N.shape[0]
     if resample == "run" and n_used < 3:
         msg = (f"resample='run' needs at least 3 runs with segments in the window, got {n_used}; "
@@ -361,6 +426,7 @@ def random_displacements(
         bx = (W @ Sx) / WN
         bz = (W @ Sz) / WN
         bV = (W @ SV) / (W @ NV)
+    contrast, contrast_err = _block_contrast(ST, W, inflate)
     if inflate != 1.0:  # spread the replicates about their mean, so every use sees the scale
         bx = bx.mean(0) + inflate * (bx - bx.mean(0))
         bz = bz.mean(0) + inflate * (bz - bz.mean(0))
@@ -373,6 +439,13 @@ def random_displacements(
                 f"(first at lag {int(lag_f[np.argmax(bad)])} frames): too few segments for the "
                 "cross-fitted estimate there; those lags are NaN", GranflowWarning, stacklevel=3)
             m[bad] = np.nan
+    with np.errstate(invalid="ignore", divide="ignore"):
+        msd_block = SB[:2] / SB[2]
+    if np.all(np.isfinite(contrast_err)) and np.all(contrast_err > 0):
+        stationary = int(_warn_not_stationary(contrast, contrast_err, int(lag_f[jt]),
+                                              msd_block[:, :, jt]))
+    else:
+        stationary = -1
     lag_s = lag_f * dt
     fallen = V * lag_s
     ax, az = local_exponent(lag_s, msd_x), local_exponent(lag_s, msd_z)
@@ -395,6 +468,7 @@ def random_displacements(
         "lag_frames": var("lag", lag_f, "1", "time lag in frames"),
         "fallen": var("lag", fallen, "m", "distance fallen V * lag"),
         "fallen_d": var("lag", fallen / d, "1", "distance fallen in grain diameters"),
+        "block": var("block", np.arange(3), "1", "third of the record where segments start"),
     }
     data = {
         "msd_x": var("lag", msd_x, "m2", "mean squared random displacement <dx^2>"),
@@ -414,7 +488,17 @@ def random_displacements(
         "msd_x_boot": var(("boot", "lag"), bx, "m2", "bootstrap replicates of msd_x"),
         "msd_z_boot": var(("boot", "lag"), bz, "m2", "bootstrap replicates of msd_z"),
         "V_boot": var(("boot",), bV, "m s-1", "bootstrap replicates of V"),
+        "msd_x_block": var(("block", "lag"), msd_block[0], "m2",
+                           "msd_x of the segments starting in each third of the record"),
+        "msd_z_block": var(("block", "lag"), msd_block[1], "m2",
+                           "msd_z of the segments starting in each third of the record"),
     }
+    for i, ax in enumerate("xz"):
+        data[f"block_contrast_{ax}"] = var(
+            (), contrast[i], "1", f"((M_0 + M_2) / 2 - M_1) / M of msd_{ax} per third at the "
+            "stationarity lag (0 in a stationary record)")
+        data[f"block_contrast_{ax}_err"] = var((), contrast_err[i], "1",
+                                               f"bootstrap error of block_contrast_{ax}")
     out = xr.Dataset(data, coords=coords)
     out.attrs.update({k: v for k, v in tracks.attrs.items() if k.startswith("scene_")})
     out.attrs.update({
@@ -423,5 +507,7 @@ def random_displacements(
         "granflow_window": np.asarray(win, dtype=float),
         "granflow_alpha_threshold": float(alpha_threshold),
         "granflow_frame_interval": dt,
+        "granflow_stationarity_lag_frames": int(lag_f[jt]),
+        "granflow_stationary": stationary,
     })
     return out

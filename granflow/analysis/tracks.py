@@ -298,9 +298,14 @@ def diffusion(
         ``crossover_z`` (distance fallen in d where the exponent first falls
         to ``alpha_threshold``; 0 if diffusive from the first lag, NaN if
         never) with ``*_err``; bootstrap replicates ``msd_x_boot``,
-        ``msd_z_boot`` (dims ``boot, lag``) and ``V_boot`` for :func:`peclet`.
-        ``attrs["granflow_result"] = "diffusion"``, ``granflow_mean_flow``
-        (how the mean flow was removed) and the scene attributes.
+        ``msd_z_boot`` (dims ``boot, lag``) and ``V_boot`` for :func:`peclet`;
+        the stationarity check (see Notes): ``msd_x_block``, ``msd_z_block``
+        (dims ``block, lag``: the MSD of the segments starting in each third
+        of the record) and ``block_contrast_x``, ``block_contrast_z`` with
+        ``*_err``. ``attrs["granflow_result"] = "diffusion"``,
+        ``granflow_mean_flow`` (how the mean flow was removed),
+        ``granflow_stationary`` (1 steady, 0 not: warned, -1 not testable),
+        ``granflow_stationarity_lag_frames`` and the scene attributes.
 
     Notes
     -----
@@ -340,6 +345,41 @@ def diffusion(
     a third of the record each, which adds scatter comparable to the MSD's
     own (at lag 100: 4.7 % against 3.5 % at ``m / N`` = 0.28, 0.8 % against
     1.0 % at 0.07); the bootstrap includes it.
+
+    *Stationarity.* Every way of removing a mean flow measured over the
+    record (the held-out time blocks, or a ``field`` of the whole record)
+    assumes the flow does not change during it; in a draining column whose
+    free surface crosses the window, or a discharge still speeding up, it
+    does, and the flow removed is not the flow of the moment: a drift grows
+    like the lag squared and biases the MSD high (12-17 % in
+    ``tests/analysis/test_end_to_end_lammps.py``; Pe_z 5 % low for a
+    synthetic plug slowing by 16 % over the record, 14 % for 32 %). The
+    check: at the longest lag up to half a third of the record
+    (``granflow_stationarity_lag_frames``), the MSDs ``M_0, M_1, M_2`` of
+    the segments starting in each third give the contrast
+    ``((M_0 + M_2) / 2 - M_1) / M``: 0 in expectation for a steady record,
+    positive when the flow drifts (the middle third is measured against
+    flows from both sides of it, whose drifts cancel in the product
+    ``R_1 R_2``; the outer thirds against flows from one side). Its error is
+    the bootstrap over the same units as the MSD. Beyond
+    :data:`~granflow.analysis.diffusion.STATIONARITY_Z` = 3 errors on
+    either axis a :class:`~granflow.exceptions.GranflowWarning` says so and
+    ``granflow_stationary = 0``. On steady synthetic records the contrast
+    over its error is a standard normal deviate
+    (``tests/analysis/test_peclet_truth.py``): a false alarm has
+    probability 0.27 % per axis. Grains moving together make the particle
+    bootstrap too optimistic for this check as for the MSD
+    (``resample="run"``). A drifting flow is not corrected: analyse a
+    steady part of the record (``tracks.isel(time=...)``).
+
+    *Sheared flows.* Measured on the synthetic records of
+    ``tests/analysis/test_peclet_truth.py`` (a Gaussian profile from 0.04 to
+    0.005 m/s, sigma = 6 d): Pe_x within +0.2 +- 0.4 % and Pe_z within
+    -1.0 +- 0.3 % (lattice packing) or -2.0 +- 0.6 % (grains at random
+    positions) of the truth. In slow regions grains stay in the same cells
+    for the whole record, so the two held-out flows are means over the same
+    few neighbours and share their sampling error; the bias of ``<dz^2>``
+    grows with the lag there.
 
     *Errors.* The bootstrap over particles treats them as independent;
     neighbouring grains in a dense flow are correlated, so with correlated

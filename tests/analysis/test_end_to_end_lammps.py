@@ -15,7 +15,10 @@ written here in plain numpy/scipy on the raw dump text:
   with a field binned from the *other* half of the grains (so it holds none
   of the grain's own steps), with a bootstrap error over grains;
 * (with trackpy) the same positions without ids, linked by ``trackpy.link``,
-  through :func:`granflow.tracks_from_dataframe`, against the id-based result.
+  through :func:`granflow.tracks_from_dataframe`, against the id-based result;
+* the stationarity check of :func:`granflow.tracks.diffusion` against the
+  mean speed per third of the record by hand: the column drains, and the
+  window up to the final free surface is flagged.
 
 Tolerances come from the data: the sampling errors each side states
 (bootstrap or least-squares), never tuned constants; identical statistics
@@ -312,15 +315,7 @@ def test_diffusion_with_a_given_field_is_the_hand_msd(tracks, field, raw):
         np.testing.assert_allclose(_at(diff, lag, "msd_x"), msd[k], rtol=1e-9)
 
 
-@pytest.mark.parametrize("window", [
-    pytest.param(WINDOW_LOW, id="orifice-region"),
-    pytest.param(WINDOW, id="body-to-free-surface", marks=pytest.mark.xfail(
-        reason="draining column: the default cross-fit in time blocks assumes a steady flow; "
-               "the last third of the record (free surface inside the window) comes out 2.5x "
-               "the others and <dx^2> is 12-17 % above the held-out hand MSD (3 sigma)",
-        strict=False)),
-])
-def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw, window):
+def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw):
     """(c) diffusion()'s default <dx^2> against a hand MSD whose mean flow excludes the atom.
 
     The hand field is binned from the other half of the atoms (even/odd ids),
@@ -328,8 +323,20 @@ def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw, w
     time blocks instead. Both are free of the self-bias (the own field is
     1-2 % lower here), so they must agree within their sampling errors:
     they resample the same atoms, so 2x the larger error bounds the gap.
+    The discharge is still speeding up during the record (the mean speed in
+    this window rises by about a quarter from the first third to the last,
+    measured by hand below), so diffusion() may flag the record as not
+    stationary; when it does, the hand speeds must show the change.
     """
-    diff = tracks.granflow.diffusion(window=window, lags=list(LAGS), cell=CELL)
+    window = WINDOW_LOW
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        diff = tracks.granflow.diffusion(window=window, lags=list(LAGS), cell=CELL)
+    warned = any("not stationary" in str(w.message) for w in caught)
+    assert diff.attrs["granflow_stationary"] == (0 if warned else 1)
+    if warned:
+        v, e = _hand_speed_per_third(raw, window)
+        assert abs(v[2] - v[0]) > 3 * math.hypot(e[2], e[0]), (v, e)
     msd, err = _hand_msd_x(raw, field.sizes["x"], field.sizes["z"], LAGS, window)
     for k, lag in enumerate(LAGS):
         g, ge = _at(diff, lag, "msd_x"), _at(diff, lag, "msd_x_err")
@@ -351,7 +358,9 @@ def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw, w
 
 def test_peclet_runs_on_the_dem_tracks_and_flags_its_regime(tracks):
     """peclet() gives Pe with an error and says whether the lags used are diffusive."""
-    diff = tracks.granflow.diffusion(window=WINDOW, max_lag=200, cell=CELL)
+    with warnings.catch_warnings():  # the window drains (see the test above)
+        warnings.filterwarnings("ignore", "diffusion.*not stationary", granflow.GranflowWarning)
+        diff = tracks.granflow.diffusion(window=WINDOW, max_lag=200, cell=CELL)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         pe = granflow.tracks.peclet(diff)
@@ -390,8 +399,11 @@ def test_trackpy_linking_agrees_with_the_atom_ids(tracks, raw, scene):
         linked, pixel_size=D, frame_rate=1 / (SILO.FRAME_TAU * TAU), orifice_px=(0.0, 0.0),
         scene=scene)
     np.testing.assert_allclose(linked_tracks["time"].values, raw["t"], rtol=1e-9)
-    a = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
-    b = linked_tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
+    with warnings.catch_warnings():  # the window drains: both are flagged, alike
+        warnings.filterwarnings("ignore", "diffusion.*not stationary", granflow.GranflowWarning)
+        a = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
+        b = linked_tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
+    assert a.attrs["granflow_stationary"] == b.attrs["granflow_stationary"]
     for lag in LAGS:
         ga = a.sel(lag=a["lag"][a["lag_frames"] == lag])
         gb = b.sel(lag=b["lag"][b["lag_frames"] == lag])
@@ -410,3 +422,61 @@ def test_trackpy_linking_agrees_with_the_atom_ids(tracks, raw, scene):
           f"{float(pb['Pe_x']):.4g} +- {float(pb['Pe_x_err']):.2g}")
     assert abs(float(pa["Pe_x"]) - float(pb["Pe_x"])) <= 2.0 * max(float(pa["Pe_x_err"]),
                                                                   float(pb["Pe_x_err"]))
+
+
+def _hand_speed_per_third(raw: dict[str, np.ndarray],
+                          window: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean -dz/dt of the steps starting in ``window`` in each third of the record, and errors.
+
+    The error is the standard error over atoms (each atom's steps summed).
+    """
+    _, dz, _, _, dt = _steps(raw)
+    x0, x1, z0, z1 = window
+    xx, zz = raw["x"][:, :-1], raw["z"][:, :-1]
+    inside = (xx >= x0) & (xx <= x1) & (zz >= z0) & (zz <= z1) & np.isfinite(dz)
+    n = dz.shape[1]
+    v, e = np.zeros(3), np.zeros(3)
+    for b in range(3):
+        sl = slice(-(-b * n // 3), -(-(b + 1) * n // 3))
+        use = inside[:, sl]
+        s = np.where(use, -dz[:, sl] / dt[sl], 0.0).sum(1)
+        c = use.sum(1)
+        keep = c > 0
+        v[b] = s[keep].sum() / c[keep].sum()
+        resid = s[keep] - v[b] * c[keep]  # ratio estimator's per-atom residuals
+        e[b] = math.sqrt(np.sum(resid**2)) / c[keep].sum()
+    return v, e
+
+
+def test_a_draining_window_is_flagged_as_not_stationary(tracks, field, raw):
+    """The body of the column up to the final free surface drains during the record.
+
+    The free surface crosses this window in the last third of the record:
+    the mean flow there is not the flow of the first two thirds, so any
+    stationary mean flow (the default's time blocks, or a field over the
+    whole record) biases <dx^2> (here 12-17 % above the held-out hand MSD,
+    3 sigma, before this check existed). diffusion() must say so: the
+    segments starting in the middle third do not have the mean MSD of the
+    outer thirds, by more than 3 bootstrap errors, so a GranflowWarning and
+    ``attrs["granflow_stationary"] = 0``.
+    """
+    with pytest.warns(granflow.GranflowWarning, match="not stationary"):
+        diff = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
+    assert diff.attrs["granflow_stationary"] == 0
+    lag = diff.attrs["granflow_stationarity_lag_frames"]
+    assert lag == max(LAGS)
+    c, e = diff["block_contrast_x"].item(), diff["block_contrast_x_err"].item()
+    cz, ez = diff["block_contrast_z"].item(), diff["block_contrast_z_err"].item()
+    blocks = diff["msd_x_block"].sel(lag=diff["lag"][diff["lag_frames"] == lag]).values.ravel()
+    print(f"window z 4-20 d, lag {lag}: <dx^2> per third {blocks / D**2} d^2, contrast x "
+          f"{c:+.3f} +- {e:.3f}, z {cz:+.3f} +- {ez:.3f}")
+    assert max(abs(c) / e, abs(cz) / ez) > 3.0
+    # the independent evidence: the mean speed of the window changes by over 3 of its errors
+    v, ev = _hand_speed_per_third(raw, WINDOW)
+    print(f"hand V per third {v * TAU / D} d/tau +- {ev * TAU / D}")
+    assert abs(v[2] - v[0]) > 3 * math.hypot(ev[2], ev[0])
+    msd, err = _hand_msd_x(raw, field.sizes["x"], field.sizes["z"], LAGS, WINDOW)
+    for k, lag in enumerate(LAGS):
+        print(f"lag {lag}: diffusion {_at(diff, lag, 'msd_x') / D**2:.5f} +- "
+              f"{_at(diff, lag, 'msd_x_err') / D**2:.5f} d^2, hand {msd[k] / D**2:.5f} +- "
+              f"{err[k] / D**2:.5f} d^2")
