@@ -24,6 +24,10 @@ from granflow.exceptions import FitError, GranflowWarning, ParameterError
 
 __all__ = ["b_from_variance", "beverloo_fit"]
 
+#: residual lag-1 correlations above ``RHO_MIN / sqrt(n)`` (one standard error of
+#: white residuals' correlation) inflate the error; 2 missed too many correlated sets
+RHO_MIN = 1.0
+
 
 def _variance_sigma(ds: xr.DataArray | xr.Dataset, x2: xr.DataArray) -> np.ndarray | None:
     """Standard error of ``<x^2>_v`` per row (m^2), shaped like ``x2`` with ``z`` last, or None.
@@ -51,16 +55,20 @@ def _variance_sigma(ds: xr.DataArray | xr.Dataset, x2: xr.DataArray) -> np.ndarr
 
 
 def _line(z: np.ndarray, y: np.ndarray, s: np.ndarray | None) -> tuple[float, ...]:
-    """Straight line ``y = a + m z``: ``(m, a, m_err, chi2_reduced, rho, scale)``.
+    """Straight line ``y = a + m z``: ``(m, a, m_err, chi2_reduced, rho, scale, dof)``.
 
     Weighted by ``1 / s^2`` when ``s`` is given: ``m_err`` the formal error
     times ``sqrt(chi2_reduced)`` where that exceeds 1; unweighted: from the
     residuals. Then, where the residuals' lag-1 correlation along ``z``
-    ``rho`` is significant (above ``2 / sqrt(n)``, four rows or more), the
+    ``rho`` exceeds ``RHO_MIN / sqrt(n)`` (one standard error; four rows or more), the
     variance is multiplied by ``(1 + r) / (1 - r)`` with
     ``r = rho + (1 + 3 rho) / n`` (the estimate's small-sample bias removed,
     ``r <= 0.9``), the effective-sample-size correction of AR(1) residuals. ``scale`` is
-    the total factor on the formal (or residual) error.
+    the total factor on the formal (or residual) error; ``dof`` the error's
+    effective degrees of freedom (``inf`` for stated errors not scaled up,
+    ``n - 2`` when scaled by the residuals, ``n (1 - r)/(1 + r) - 2`` (at
+    least 1) for correlated residuals), so that ``m +- t(dof) m_err`` is the
+    interval to quote.
     """
     n = z.size
     w = np.ones(n) if s is None else 1.0 / s**2
@@ -81,11 +89,17 @@ def _line(z: np.ndarray, y: np.ndarray, s: np.ndarray | None) -> tuple[float, ..
     if n >= 4 and float(np.sum(e * e)) > 0:
         rho = float(np.sum(e[1:] * e[:-1]) / np.sum(e * e))
     infl = 1.0
-    if rho > 2.0 / math.sqrt(n):
+    if rho > RHO_MIN / math.sqrt(n):
         rc = min(rho + (1.0 + 3.0 * rho) / n, 0.9)  # the estimate's small-sample bias removed
         infl = (1.0 + rc) / (1.0 - rc)
+    if infl > 1.0:  # AR(1) residuals: n (1 - r) / (1 + r) effective rows
+        dof = max(1.0, n / infl - 2.0)
+    elif s is not None and not chi2 > 1.0:  # the stated errors, not scaled: known
+        dof = math.inf
+    else:  # scaled by the residuals' chi2 of dof degrees of freedom
+        dof = float(max(dof, 1))
     return (m, a, math.sqrt(var * scale2 * infl), chi2 if s is not None else math.nan, rho,
-            math.sqrt(scale2 * infl))
+            math.sqrt(scale2 * infl), dof)
 
 
 def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> xr.Dataset:
@@ -105,7 +119,9 @@ def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> x
     line is unweighted and its error comes from the residuals. Either way,
     residuals correlated from row to row (a smooth misfit; rows that share
     grains) inflate the variance by ``(1 + rho) / (1 - rho)`` (``rho`` their
-    lag-1 correlation, where significant).
+    lag-1 correlation, where it exceeds its standard error ``1/sqrt(n)``)
+    and cut the error's degrees of freedom to the effective row count
+    (``stderr_dof``): quote ``b +- t(stderr_dof) b_stderr``.
 
     Parameters
     ----------
@@ -124,7 +140,9 @@ def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> x
         ``b`` (m), ``b_stderr`` (m; NaN for an unweighted line through two
         rows), ``intercept`` (m^2, ``<x^2>_v`` at ``z = 0``), ``n_rows``,
         ``chi2_reduced`` (weighted fits; NaN when unweighted), ``residual_rho``
-        and ``error_scale`` (the factor applied to the formal error);
+        ``error_scale`` (the factor applied to the formal error) and
+        ``stderr_dof`` (the error's effective degrees of freedom: quote
+        ``b +- t(stderr_dof) b_stderr``; few when the rows are correlated);
         attribute ``granflow_weights`` (how the rows were weighted).
     """
     _field(ds, "b_from_variance()")
@@ -146,7 +164,7 @@ def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> x
     Y = np.asarray(x2.transpose(*extra, "z").values, dtype=float)
     S = sig if sig is not None else np.full(Y.shape, np.nan)
     shape = Y.shape[:-1]
-    res = np.full(shape + (7,), np.nan)
+    res = np.full(shape + (8,), np.nan)
     how = set()
     for idx in np.ndindex(*shape):
         ok = inrange & np.isfinite(Y[idx])
@@ -164,8 +182,8 @@ def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> x
         else:
             how.add("unweighted" + ("" if sig is None or weights == "none"
                                     else " (some rows have no cell errors)"))
-        m, a, me, chi2, rho, scale = _line(zv[ok], Y[idx][ok], s if use_w else None)
-        res[idx] = (m, a, me, ok.sum(), chi2, rho, scale)
+        m, a, me, chi2, rho, scale, dof = _line(zv[ok], Y[idx][ok], s if use_w else None)
+        res[idx] = (m, a, me, ok.sum(), chi2, rho, scale, dof)
     coords = {dim: x2[dim] for dim in extra if dim in x2.coords}
 
     def var(col: int, units: str, long_name: str, dtype: type = float) -> xr.DataArray:
@@ -181,6 +199,8 @@ def b_from_variance(ds: xr.Dataset, z_max: float, *, weights: str = "auto") -> x
             "chi2_reduced": var(4, "1", "reduced chi-squared of the weighted line"),
             "residual_rho": var(5, "1", "lag-1 correlation of the residuals along z"),
             "error_scale": var(6, "1", "factor applied to the formal error"),
+            "stderr_dof": var(7, "1", "effective degrees of freedom of b_stderr (inf: a "
+                                      "known error); interval b +- t(stderr_dof) b_stderr"),
         }
     )
     for name in ("b", "b_stderr"):

@@ -429,16 +429,22 @@ def test_b_from_variance_errors_cover_b_at_the_nominal_rate(under, weights):
         assert np.isnan(chi2).all() and res.attrs["granflow_weights"] == "unweighted"
 
 
-def test_b_from_variance_inflates_the_error_of_correlated_rows():
-    # noise correlated from row to row (AR(1), 0.7): the lag-1 correction inflates the
-    # error; measured over 300 fits, coverage about 60 % (1 sigma) and 83 % (2 sigma) against
-    # 45 % and 75 % without it (the correlation of 20 residuals is itself uncertain); 150 here
+def test_b_from_variance_t_intervals_cover_b_with_correlated_rows():
+    """Noise correlated from row to row (AR(1), 0.7) over 20 rows, 200 fits.
+
+    The lag-1 correction inflates the error and cuts its degrees of freedom
+    to the effective row count; ``b +- t(stderr_dof) b_stderr`` must cover b
+    at the nominal 68.3 % and 95.4 % within 3 binomial standard deviations.
+    Before (correction only above 2/sqrt(n), z-intervals): about 60 % and 83 %.
+    """
+    from scipy import stats
+
     rng = np.random.default_rng(5)
     base = erf_field()
     v0 = base["v"].values
     s = 0.02 * v0.max()
-    dev, scale = [], []
-    for _ in range(150):
+    dev, dof, scale = [], [], []
+    for _ in range(200):
         e = rng.normal(0.0, s, v0.shape)
         for j in range(1, e.shape[0]):
             e[j] = 0.7 * e[j - 1] + math.sqrt(1 - 0.49) * e[j]
@@ -446,11 +452,14 @@ def test_b_from_variance_inflates_the_error_of_correlated_rows():
                                     scene=base.attrs, v_std=np.full(v0.shape, 10 * s),
                                     count=np.full(v0.shape, 100))
         res = metrics.b_from_variance(ds, 20 * D)
-        dev.append((float(res["b"]) - B) / float(res["b_stderr"]))
+        dev.append(abs(float(res["b"]) - B) / float(res["b_stderr"]))
+        dof.append(float(res["stderr_dof"]))
         scale.append(float(res["error_scale"]))
-    one, two = _coverage(dev)
+    dev, dof = np.array(dev), np.array(dof)
     assert np.mean(scale) > 1.5
-    assert one > 0.5 and two > 0.75
+    for p in (0.6827, 0.9545):
+        covered = float((dev < stats.t.ppf(0.5 + p / 2, dof)).mean())
+        assert abs(covered - p) < _binomial_tol(p, 200), (p, covered)
 
 
 @pytest.mark.parametrize(("under", "k"), [(1.0, None), (3.0, None), (1.0, 0.94), (None, None)],
