@@ -44,8 +44,11 @@ float32 inputs are promoted before scaling, so no precision is lost).
 from __future__ import annotations
 
 import json
+import locale
 import math
 import re
+import sys
+import threading
 from collections.abc import Mapping
 from typing import Any
 
@@ -152,7 +155,7 @@ def scale_to_si(
         has an offset, or needs calibration that is missing or not > 0.
     """
     try:
-        import cf_units  # type: ignore[import-untyped]
+        cf_units = _import_cf_units()
     except ImportError:
         msg = ("converting units needs the cf-units package (UDUNITS-2): "
                "pip install cf-units")
@@ -193,6 +196,33 @@ def scale_to_si(
     return factor
 
 
+_LOCALE_LOCK = threading.Lock()
+
+
+def _import_cf_units() -> Any:
+    """``import cf_units`` in the C numeric locale.
+
+    cf-units reads its unit database inside a context that saves the numeric
+    locale with ``locale.getlocale()`` and sets it back. Where a program has
+    called ``setlocale(LC_ALL, "")`` under ``LANG=C.UTF-8`` (Sphinx, IPython
+    do), ``getlocale()`` names ``en_US.UTF-8``, which may not be installed,
+    and the import fails with ``locale.Error``. In the C numeric locale the
+    round trip works; the caller's locale is restored by its raw name.
+    """
+    if "cf_units" in sys.modules:
+        return sys.modules["cf_units"]
+    with _LOCALE_LOCK:
+        saved = locale.setlocale(locale.LC_NUMERIC)  # the raw name: always settable back
+        if saved != "C":
+            locale.setlocale(locale.LC_NUMERIC, "C")
+        try:
+            import cf_units  # type: ignore[import-untyped]
+        finally:
+            if saved != "C":
+                locale.setlocale(locale.LC_NUMERIC, saved)
+    return cf_units
+
+
 def to_si(
     values: npt.ArrayLike,
     unit: str,
@@ -215,12 +245,21 @@ def to_si(
     values : array_like
         Numbers in ``unit`` (any numeric dtype; promoted to float64 first).
     unit, si, grain_diameter, frame_rate, pixel_size, g
-        As for :func:`scale_to_si`.
+        As for ``scale_to_si``.
 
     Returns
     -------
     numpy.ndarray
         float64, ``values * factor``.
+
+    Examples
+    --------
+    >>> to_si([1.0, 2.5], "mm")
+    array([0.001 , 0.0025])
+    >>> to_si([2.0], "d", grain_diameter=3e-3)
+    array([0.006])
+    >>> to_si([250.0], "frame", "s", frame_rate=125.0)
+    array([2.])
     """
     factor = scale_to_si(unit, si, grain_diameter=grain_diameter, frame_rate=frame_rate,
                          pixel_size=pixel_size, g=g)

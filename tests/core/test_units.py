@@ -145,3 +145,21 @@ def test_tracks_from_arrays_in_frames_and_pixels():
     np.testing.assert_allclose(tr["z"].values, z * 1e-4, rtol=EPS)
     np.testing.assert_allclose(tr["time"].values, np.arange(3) / 125, rtol=EPS)
     assert tr["time"].attrs["granflow_original_units"] == "frame"
+
+
+def test_units_convert_after_a_program_set_the_locale_from_the_environment():
+    # Sphinx and IPython call setlocale(LC_ALL, ""); under LANG=C.UTF-8 cf-units'
+    # import then failed with locale.Error (it saves the locale with getlocale())
+    import subprocess
+    import sys
+
+    code = ("import locale; locale.setlocale(locale.LC_ALL, '')\n"
+            "before = locale.setlocale(locale.LC_NUMERIC)\n"
+            "from granflow.core.units import to_si\n"
+            "print(to_si(1.0, 'mm'), locale.setlocale(locale.LC_NUMERIC) == before)\n")
+    env = {**__import__("os").environ, "LANG": "C.UTF-8", "LC_ALL": ""}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    factor, kept = proc.stdout.split()
+    assert float(factor) == pytest.approx(1e-3, rel=1e-12) and kept == "True"
