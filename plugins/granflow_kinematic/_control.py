@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from granflow.numerics.continuum import DIP_FRACTION, monotone_enough
 from granflow_kinematic._problem import KinematicSolution, KinematicToleranceError, _Problem
 
 _N0 = 16          # cells across the half channel at level s = 1 ...
@@ -126,16 +127,24 @@ def _plain_estimate(dP: list, tol: float) -> tuple[float, bool]:
     return math.inf, False
 
 
-def _best_estimate(estR: float, est_plain: float, dP: list) -> float:
-    """Error to report in a :class:`KinematicToleranceError`.
+def _unmet(p: _Problem, r, trusted: float, dP: list, why: str) -> str:
+    """What a :class:`KinematicToleranceError` says about the finest level ``r``.
 
-    The smaller finite estimate, else the last plain difference (not yet
-    asymptotic), else inf.
+    Only an estimate the control trusted (``trusted``: the Richardson estimate
+    of a level pair in its asymptotic regime) is quoted as the error reached;
+    a trusted estimate below tol/2 comes with the reason the level was still
+    refused (``why``); without one, the last difference between levels is
+    given as such.
     """
-    best = min(estR, est_plain)
-    if not math.isfinite(best) and dP:
-        best = dP[-1]
-    return best
+    at = f"with {r.n_cells} cells and {r.n_steps} steps"
+    if math.isfinite(trusted) and trusted > _SAFE * p.tol:
+        return f"the estimated relative error of v is {trusted:.3g} {at}"
+    if math.isfinite(trusted):
+        return (f"the estimated relative error of v is {trusted:.3g} {at}, but that level was "
+                f"not accepted: {why}")
+    last = f"{dP[-1]:.3g}" if dP else "none"
+    return (f"no error estimate could be trusted {at}: the differences between successive "
+            f"levels (last {last}, relative to max v) are not yet in an asymptotic regime")
 
 
 def _pde_plan(g, p: _Problem):
@@ -181,9 +190,10 @@ def _pde_plan(g, p: _Problem):
             else:
                 order = 2.0
             estR = dR[-1] / (2.0 ** order - 1.0) if dR else math.inf
-            # a level is acceptable only if its nodal psi is monotone (strong
-            # funnel advection can leave small wiggles on coarse grids)
-            mono = r.min_delta >= -1e-12 * p.Q
+            # a level is acceptable only if its nodal psi dips (strong funnel
+            # advection can leave small wiggles on coarse grids) change v by far
+            # less than tol: the shared criterion of the continuum backends
+            mono = monotone_enough(r.dip, p.tol)
             # the extrapolation removes the second-order term only if the
             # plain levels are in their second-order regime (asym2: the last
             # two plain ratios both match 2^2); it must also beat the plain
@@ -201,9 +211,18 @@ def _pde_plan(g, p: _Problem):
                 Ru = r.u + (r.u - c.u) / 3.0
                 return _Pick(Rp, Rv, Ru, estR, True, order), r, levels
             if mono and est_plain <= _SAFE * p.tol and len(runs) >= 3:
-                # nodal psi may dip by round-off (<= 1e-12 Q): remove it
+                # nodal psi may dip (by at most 0.1 tol in v): remove it
                 return (_Pick(_monotone_rows(r.psi, p.Q), r.v, r.u, est_plain, False,
                               _plain_order(dP)), r, levels)
+        # the estimate the control trusts at this level, and why it was refused
+        # (as in the acceptance above, whatever the dips)
+        trusted, why = math.inf, ""
+        if len(runs) >= 3:
+            valid_r = len(dR) >= 2 and asym2 and estR <= est_plain
+            trusted = min(estR if valid_r else math.inf, est_plain)
+            why = (f"its nodal psi dips change v by {r.dip:.3g} (relative), more than "
+                   f"{DIP_FRACTION:g} tol" if not mono else
+                   "its extrapolation undershoots v < 0 beyond round-off")
         if len(runs) >= 3:
             # predicted level needed from the current estimates (give up early
             # rather than run levels that cannot reach tol within the cap)
@@ -214,19 +233,14 @@ def _pde_plan(g, p: _Problem):
                 p_obs = min(2.0, max(0.5, _plain_order(dP)))
                 cand.append(s * (est_plain / (_SAFE * p.tol)) ** (1.0 / p_obs))
             if cand and min(cand) > 2 * smax:
-                best = _best_estimate(estR if dR else math.inf, est_plain, dP)
                 raise KinematicToleranceError(
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
-                    f"the half channel: the estimated relative error of v is {best:.3g} with "
-                    f"{r.n_cells} cells and {r.n_steps} steps, and the observed convergence "
-                    f"predicts about {n0 * min(cand):.3g} cells would be needed")
+                    f"the half channel: {_unmet(p, r, trusted, dP, why)}, and the observed "
+                    f"convergence predicts about {n0 * min(cand):.3g} cells would be needed")
         if 2 * s > smax:
-            best = _best_estimate(estR if len(dR) else math.inf,
-                                  est_plain if len(runs) > 1 else math.inf, dP)
             raise KinematicToleranceError(
                 f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
-                f"half channel: the estimated relative error of v reached {best:.3g} "
-                f"(with {r.n_cells} cells and {r.n_steps} steps)")
+                f"half channel: {_unmet(p, r, trusted, dP, why)}")
         s *= 2
 
 

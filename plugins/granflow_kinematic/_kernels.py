@@ -450,13 +450,13 @@ def level_run(zreq, level, r0, zs, kappa, n_be, eta, phi0, kind, b, L, W, cot, z
 
     :func:`step_plan` (Rannacher sub-steps at the start and above a hopper's
     kink), :func:`march_output` and the row widths in one call.
-    Returns ``(n_steps, max flux error, min psi increment, Lz, dLz)``.
+    Returns ``(n_steps, max flux error, min psi increment per row, Lz, dLz)``.
     """
     zsteps, be, out_at = step_plan(zreq, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
                                    n_be)
     Lz, dLz = row_widths(zreq, kind, L, W, cot, zt)
     flux, mind = march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt,
                               symmetric, eta_f, w, start, w2, Lz, dLz, Q, xq, psi, v, u)
-    return zsteps.shape[0] - 1, flux.max(), mind.min(), Lz, dLz
+    return zsteps.shape[0] - 1, flux.max(), mind, Lz, dLz
 
 

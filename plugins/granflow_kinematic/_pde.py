@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from granflow.numerics.continuum import initial_psi, mirror_rows, orifice_profile, psi_dip
 from granflow.numerics.grid import (  # noqa: F401  (re-exported)
     Geometry,
     default_params,
@@ -63,7 +64,12 @@ __all__ = ["Geometry", "PDEResult", "solve_level", "make_grid", "make_steps", "d
 
 @dataclass
 class PDEResult:
-    """Fields at requested heights/abscissae plus resolution data."""
+    """Fields at requested heights/abscissae plus resolution data.
+
+    ``min_delta`` is the most negative increment of the nodal psi between
+    neighbouring nodes over the rows (m^2/s); ``dip`` the same as a relative
+    error of v (:func:`granflow.numerics.continuum.psi_dip`, rows above z = 0).
+    """
 
     psi: np.ndarray
     v: np.ndarray
@@ -74,6 +80,7 @@ class PDEResult:
     n_steps: int
     flux_rel_error: float
     min_delta: float
+    dip: float = 0.0
     extra: dict = field(default_factory=dict)
 
 
@@ -116,10 +123,12 @@ def solve_level(g: Geometry, zreq: np.ndarray, x: np.ndarray, level: int, n0: in
         psi, v, u, flux, mind, n_steps = _level_general(
             g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi0, w, start, w2,
             Lz, dLz)
-        flux, mind = flux.max(), mind.min()
+        flux = flux.max()
+    pos = zreq > 0
+    dip = psi_dip(mind[pos], eta, Lz[pos], v[pos]) if pos.any() else 0.0
     return PDEResult(psi=psi, v=v, u=u, x_left=-0.5 * Lz, x_right=0.5 * Lz,
                      n_cells=eta.size - 1, n_steps=int(n_steps),
-                     flux_rel_error=float(flux), min_delta=float(mind),
+                     flux_rel_error=float(flux), min_delta=float(mind.min()), dip=dip,
                      extra={"zs": zs, "kappa": kappa, "r0": r0, "level": level})
 
 
@@ -142,13 +151,7 @@ def _level_general(g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi
     pos = np.searchsorted(zpos, zreq)
     for i in range(nz):
         nrow[i] = phi0 if zreq[i] == 0 else sol[pos[i]]
-    if g.symmetric:
-        m = eta.size
-        phi_f = np.empty((nz, 2 * m - 1))
-        phi_f[:, m - 1:] = nrow
-        phi_f[:, :m - 1] = -nrow[:, :0:-1]
-    else:
-        phi_f = nrow
+    phi_f = mirror_rows(nrow, g.symmetric)
     nx = x.size
     psi = np.empty((nz, nx))
     v = np.empty((nz, nx))
@@ -159,9 +162,7 @@ def _level_general(g, zreq, x, level, r0, zs, kappa, n_be, kind, eta, eta_f, phi
         z0 = zreq == 0
         u[z0] = np.where(np.isnan(u[z0]), np.nan, 0.0)
         if g.kind == 0:
-            from ._series import initial_data
-            p_, v_, u_ = initial_data(x, Q, g.W, g.xc)
-            psi[z0], v[z0], u[z0] = p_, v_, u_
+            psi[z0], v[z0], u[z0] = orifice_profile(x, Q, g.W, g.xc)
     return psi, v, u, flux, mind, n_steps
 
 
@@ -178,15 +179,8 @@ def _setup(g: Geometry, level: int, n0: int):
     if got is None:
         from . import _kernels as K
 
-        Q, L, W = g.Q, g.L, g.W
         eta = make_grid(g, level, n0)
-        if g.kind == 0:
-            y = eta * L - g.xc
-            phi0 = 0.5 * Q * np.sign(y) if W == 0 else np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
-        else:
-            phi0 = Q * eta
-        phi0[0] = 0.0 if g.symmetric else -0.5 * Q
-        phi0[-1] = 0.5 * Q
+        phi0 = initial_psi(eta, g)
         eta_f = np.concatenate([-eta[:0:-1], eta]) if g.symmetric else eta
         w, start = K.deriv_weights(eta_f)
         w2 = K.deriv2_weights(eta_f, start)

@@ -52,24 +52,15 @@ def _erf(a: np.ndarray) -> np.ndarray:
 
 def initial_data(x: np.ndarray, Q: float, W: float, xc: float = 0.0
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact data at z = 0: ``psi = clip(Q (x - xc)/W, -Q/2, Q/2)``.
+    """Exact data at z = 0 (:func:`granflow.numerics.continuum.orifice_profile`).
 
-    ``v`` is the orifice box ``Q/W`` (value ``Q/(2W)`` exactly on an orifice
-    edge, the mean of the one-sided limits); ``u = 0``.  For a point orifice
-    (``W = 0``) psi is the step ``(Q/2) sign(x - xc)`` and the delta in
-    ``v`` is not representable: ``v = 0`` is returned (the flux is carried by
-    psi).  Units: m, m^2/s, m/s.
+    ``psi = clip(Q (x - xc)/W, -Q/2, Q/2)``, ``v`` the orifice box (``Q/(2W)``
+    on an edge), ``u = 0``; a point orifice: the step in psi, ``v = 0``.
+    Units: m, m^2/s, m/s.
     """
-    x = np.asarray(x, dtype=float)
-    y = x - xc
-    if W > 0:
-        psi = np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
-        v = np.where(np.abs(y) < 0.5 * W, Q / W, 0.0)
-        v = np.where(np.abs(y) == 0.5 * W, 0.5 * Q / W, v)
-    else:
-        psi = 0.5 * Q * np.sign(y)
-        v = np.zeros_like(y)
-    return psi, v, np.zeros_like(y)
+    from granflow.numerics.continuum import orifice_profile
+
+    return orifice_profile(x, Q, W, xc)
 
 
 def erf_box(x: np.ndarray, z: float, Q: float, b: float, W: float, xc: float = 0.0

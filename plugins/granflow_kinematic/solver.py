@@ -65,12 +65,18 @@ second-order error expands cleanly in ``1/s``.  After each level:
   while the plain levels are second order (their last two ratios within
   2^(2 +- 1/2)) and when it is below the plain estimate;
 * the first level (>= 4) where either estimate is <= tol/2 is returned: the
-  extrapolation when available (needs levels >= 8, nodal psi monotone and no
-  undershoot of v beyond 1e-13 max v, the latter set to 0), else the plain
-  level-s solution.  ``error_estimate`` is the estimate of what is returned.
+  extrapolation when available (needs levels >= 8 and no undershoot of v
+  beyond 1e-13 max v, the latter set to 0), else the plain level-s
+  solution; either only if the level's nodal psi dips change v by at most
+  0.1 tol (:func:`granflow.numerics.continuum.monotone_enough`, the one
+  criterion of both continuum backends; the dips are removed from the
+  output).  ``error_estimate`` is the estimate of what is returned.
 * If the observed convergence predicts that the cap ``max_nx`` (cells across
   the half channel) cannot reach tol, or the cap is hit,
-  :class:`KinematicToleranceError` states the error reached.
+  :class:`KinematicToleranceError` states the last trusted estimate, or,
+  when no level pair was asymptotic yet, says so and gives the last
+  difference between levels (an estimate that was not trusted is never
+  quoted as the error reached).
 
 The factor-10 agreement of ``error_estimate`` with the true error is a
 property of the PDE path (tested); for "series" and "erf" it is a bound.
@@ -82,6 +88,7 @@ import time
 
 import numpy as np
 
+from granflow.numerics.continuum import monotone_enough, plug_channel
 from granflow_kinematic._control import (
     _SAFE,
     _base_cells,
@@ -177,13 +184,8 @@ def _solve_series(p: _Problem, free: bool, reason: str) -> KinematicSolution:
 
 
 def _solve_channel(p: _Problem) -> KinematicSolution:
-    nz, nx = p.z.size, p.x.size
-    xl = np.full(nz, -0.5 * p.W)
-    xr = np.full(nz, 0.5 * p.W)
-    psi = np.broadcast_to(p.Q * p.x / p.W, (nz, nx)).copy()
-    v = np.full((nz, nx), p.Q / p.W)
-    u = np.zeros((nz, nx))
-    _walls_nan(p, psi, v, u, -0.5 * p.W, 0.5 * p.W)
+    nz = p.z.size
+    psi, v, u, xl, xr = plug_channel(p.x, p.z, p.Q, p.W)
     reason = (f"angle = {p.angle:g} deg with W = {p.W:g} m: a vertical channel of width W, "
               "whose exact solution is plug flow v = Q/W")
     return KinematicSolution(psi, v, u, xl, xr, p.z, p.x, "series", reason, 0.0,
@@ -357,7 +359,7 @@ def estimate_kinematic(**kwargs) -> tuple[str, float, float]:
     w4 = rs[2].n_cells * rs[2].n_steps
     est_plain = _rel_diff(rs[2].v, rs[1].v) / 3.0
     est4, _ = _plain_estimate([_rel_diff(rs[1].v, rs[0].v), 3.0 * est_plain], p.tol)
-    mono = rs[2].min_delta >= -1e-12 * p.Q
+    mono = monotone_enough(rs[2].dip, p.tol)
     secs = sum(ts) + t_cmp * 2
     if mono and est4 <= _SAFE * p.tol:  # the solver stops at level 4
         return "pde", float(secs), float(p.tol)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from granflow.numerics.continuum import DIP_FRACTION, monotone_enough
 from granflow_nonlinear._march import _run
 from granflow_nonlinear._problem import _N0, NonlinearToleranceError, _Level, _Problem
 
@@ -79,6 +80,44 @@ def _thinnest_layer(p: _Problem, z0: float) -> tuple[float, float]:
     return math.sqrt(4.0 * p.b_star * max(phi_min, 0.0) * (z - z0)), z
 
 
+def _trusted(p: _Problem, r: _Level, runs: list, est: float, estR: float, settled: bool,
+             mono: bool, resolved) -> tuple[float, str]:
+    """``(estimate the control trusts at level r, why that level was refused)``.
+
+    The plain estimate counts with three levels in the asymptotic regime
+    (``settled``) and the thinnest layer resolved; the extrapolated one
+    (``estR``, computed only when valid) always.  Only these are quoted in
+    a :class:`NonlinearToleranceError`.
+    """
+    plain = est if len(runs) >= 3 and settled and resolved(r) else math.inf
+    trusted = min(plain, estR)
+    if not mono:
+        why = (f"its nodal psi dips change v by {r.dip:.3g} (relative), more than "
+               f"{DIP_FRACTION:g} tol")
+    else:
+        why = "its extrapolation undershoots v < 0 beyond the accepted round-off"
+    return trusted, why
+
+
+def _unmet(p: _Problem, r: _Level, trusted: float, dv: list, why: str) -> str:
+    """What a :class:`NonlinearToleranceError` says about the finest level ``r``.
+
+    Only a trusted estimate is quoted as the error reached (one below tol/2
+    with the reason its level was refused); without one, the last difference
+    between levels is given as such.
+    """
+    at = f"with {r.n_cells} cells and {r.n_steps} steps"
+    safe = p.settings.safe
+    if math.isfinite(trusted) and trusted > safe * p.tol:
+        return f"the estimated relative error of v reached {trusted:.3g} {at}"
+    if math.isfinite(trusted):
+        return (f"the estimated relative error of v is {trusted:.3g} {at}, but that level was "
+                f"not accepted: {why}")
+    last = f"{dv[-1]:.3g}" if dv else "none"
+    return (f"no error estimate could be trusted {at}: the differences between successive "
+            f"levels (last {last}, relative to max v) are not yet in an asymptotic regime")
+
+
 def _plan(p: _Problem, g, spec):
     """Levels 1, 2, 4, ... until an estimate is <= tol/2; see the module docstring."""
     z0 = p.start[0] if p.start is not None else 0.0
@@ -135,7 +174,7 @@ def _plan(p: _Problem, g, spec):
                 dR.append(_rel_diff(R[-1][1], R[-2][1], rows))
             # nodal psi may dip where Phi vanishes; accept dips whose effect on
             # v is far below the tolerance (they are removed from the output)
-            mono = r.min_delta <= 0.1 * p.tol
+            mono = monotone_enough(r.dip, p.tol)
             estR = math.inf
             # the extrapolation is valid while the plain levels are second order:
             # the last observed order >= 1.7 and the last two within 2 +- 1/2 (as
@@ -170,6 +209,9 @@ def _plan(p: _Problem, g, spec):
                        or (len(orders) >= 2 and abs(orders[-1] - orders[-2]) <= 0.3))
             if mono and len(runs) >= 3 and settled and est <= safe * p.tol and resolved(r):
                 return r, _monotone_rows(r.psi, p.Q), r.v, r.u, est, False, order, levels
+        trusted, why = _trusted(p, r, runs, est, estR if len(runs) >= 2 else math.inf,
+                                settled if len(runs) >= 2 else False,
+                                mono if len(runs) >= 2 else True, resolved)
         if len(runs) >= 3 and est > 0:
             # optimistic: the best order the method allows (coarse levels are
             # often pre-asymptotic, with a lower observed order); a smooth closure
@@ -179,11 +221,11 @@ def _plan(p: _Problem, g, spec):
             if need > 2 * smax:
                 raise NonlinearToleranceError(
                     f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across "
-                    f"the half channel: the estimated relative error of v is {est:.3g} with "
-                    f"{r.n_cells} cells and {r.n_steps} steps (observed order {order:.2f}); "
-                    f"even at order {pbest:g} about {_N0 * need:.3g} cells would be needed")
+                    f"the half channel: {_unmet(p, r, trusted, dv, why)} (observed order "
+                    f"{order:.2f}); even at order {pbest:g} about {_N0 * need:.3g} cells "
+                    "would be needed")
         if 2 * s > smax:
             raise NonlinearToleranceError(
                 f"tol = {p.tol:g} cannot be met within max_nx = {p.max_nx} cells across the "
-                f"half channel: the estimated relative error of v reached {est:.3g}")
+                f"half channel: {_unmet(p, r, trusted, dv, why)}")
         s *= 2

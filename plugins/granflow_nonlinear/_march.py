@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 import granflow as gx
+from granflow.numerics.continuum import initial_psi, mirror_rows, orifice_profile, psi_dip
 from granflow_nonlinear._problem import (
     _N0,
     _N_BE,
@@ -33,15 +34,11 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
     if p.start is not None:
         z0 = p.start[0]
         phi0 = np.clip(np.asarray(p.start[1](eta * L), dtype=float), -0.5 * Q, 0.5 * Q)
+        phi0[0] = 0.0 if g.symmetric else -0.5 * Q
+        phi0[-1] = 0.5 * Q
     else:
         z0 = 0.0
-        if g.kind == 0:
-            y = eta * L - g.xc
-            phi0 = 0.5 * Q * np.sign(y) if W == 0 else np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
-        else:
-            phi0 = Q * eta
-    phi0[0] = 0.0 if g.symmetric else -0.5 * Q
-    phi0[-1] = 0.5 * Q
+        phi0 = initial_psi(eta, g)
     zreq = p.z
     nz = zreq.size
     zpos = zreq[zreq > z0] - z0
@@ -78,13 +75,7 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
             nrow[i] = phi0 if zreq[i] <= z0 else sol[pos[i]]
     else:
         nrow[:] = phi0
-    if g.symmetric:
-        m = eta.size
-        phi_f = np.empty((nz, 2 * m - 1))
-        phi_f[:, m - 1:] = nrow
-        phi_f[:, :m - 1] = -nrow[:, :0:-1]
-    else:
-        phi_f = np.ascontiguousarray(nrow)
+    phi_f = mirror_rows(nrow, g.symmetric)
     Lz = g.width(zreq)
     dLz = g.dwidth(zreq)
     vn = np.maximum(np.einsum("jk,rjk->rj", w, phi_f[:, idx]), 0.0) / Lz[:, None]
@@ -99,22 +90,12 @@ def _run(p: _Problem, g, spec, level: int) -> _Level:
         z0m = zreq == 0.0
         u[z0m] = np.where(np.isnan(u[z0m]), np.nan, 0.0)
         if g.kind == 0:
-            y = x - p.xc
-            if W == 0:
-                psi[z0m] = 0.5 * Q * np.sign(y)
-                v[z0m] = 0.0
-            else:
-                psi[z0m] = np.clip(Q * y / W, -0.5 * Q, 0.5 * Q)
-                v[z0m] = np.where(np.abs(y) < 0.5 * W, Q / W,
-                                  np.where(np.abs(y) == 0.5 * W, 0.5 * Q / W, 0.0))
+            psi[z0m], v[z0m], _ = orifice_profile(x, Q, W, p.xc)
     # nodal dips of psi (where Phi vanishes the midpoint rule is not
-    # positivity-preserving) as an error of v: dip / cell width / max v
-    hmin = float(np.min(np.diff(eta)))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vmax = np.nanmax(v, axis=1)
-        dip = np.where(vmax > 0, np.maximum(-mind, 0.0) / (hmin * Lz) / vmax, 0.0)
-    return _Level(psi, v, u, -0.5 * Lz, 0.5 * Lz, int(eta.size - 1), int(n_steps),
-                  float(np.max(dip[zreq > z0])) if np.any(zreq > z0) else 0.0, stats)
+    # positivity-preserving) as an error of v (the compiled path computes the same)
+    up = zreq > z0
+    dip = psi_dip(mind[up], eta, Lz[up], v[up]) if up.any() else 0.0
+    return _Level(psi, v, u, -0.5 * Lz, 0.5 * Lz, int(eta.size - 1), int(n_steps), dip, stats)
 
 
 def _raise_status(p: _Problem, status: int, stats: np.ndarray, z0: float, level: int,

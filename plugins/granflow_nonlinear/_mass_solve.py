@@ -64,6 +64,7 @@ import time
 
 import numpy as np
 
+from granflow.numerics.continuum import orifice_profile
 from granflow_nonlinear._problem import (
     _LOOSE_TOL,
     _N0,
@@ -190,11 +191,7 @@ def _try_mass(p: _Problem, g, t0: float) -> NonlinearSolution | str | None:
     u = np.empty((nz, nx))
     psi[rows], v[rows], u[rows] = res["psi"], res["v"], res["u"]
     if not rows.all():  # z = 0: the orifice profile
-        y = p.x - p.xc
-        psi[~rows] = np.clip(p.Q * y / p.W, -0.5 * p.Q, 0.5 * p.Q)
-        v[~rows] = np.where(np.abs(y) < 0.5 * p.W, p.Q / p.W,
-                            np.where(np.abs(y) == 0.5 * p.W, 0.5 * p.Q / p.W, 0.0))
-        u[~rows] = 0.0
+        psi[~rows], v[~rows], u[~rows] = orifice_profile(p.x, p.Q, p.W, p.xc)
     xl = np.full(nz, -0.5 * p.L)
     xr = np.full(nz, 0.5 * p.L)
     psi[p.x[None, :] <= xl[:, None]] = -0.5 * p.Q

@@ -4,7 +4,8 @@ Shared by the paths of :func:`granflow_nonlinear.solver.solve_nonlinear`
 (the grid in x, :mod:`granflow_nonlinear._march` and
 :mod:`granflow_nonlinear._levels`; the mass coordinate,
 :mod:`granflow_nonlinear._mass_solve`): :func:`_check` validates the
-arguments into a :class:`_Problem`, which carries the
+arguments into a :class:`_Problem` (the model-independent part by
+:func:`granflow.numerics.continuum.check_channel`, as in the kinematic backend), which carries the
 :class:`SolverSettings` the paths read (the Newton iteration's limits, the
 acceptance factor, the choice of the mass coordinate); the discretisation's
 constants (``_N0``, ``_R0``, ...) are module constants here.  Units: lengths
@@ -22,6 +23,7 @@ import numpy as np
 import granflow as gx
 from granflow.closures import Closure, resolve
 from granflow.numerics.checks import finite
+from granflow.numerics.continuum import check_channel
 
 __all__ = [
     "DEFAULT_SETTINGS",
@@ -174,41 +176,14 @@ def _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start,
            settings: SolverSettings = DEFAULT_SETTINGS) -> _Problem:
     if not isinstance(settings, SolverSettings):
         raise NonlinearError(f"settings must be a SolverSettings, got {settings!r}")
-    L = _finite("L", L, 0.0, lo_open=True)
-    W = _finite("W", W, 0.0, L)
-    xc = _finite("xc", xc)
-    lim = 0.5 * (L - W)
-    if abs(xc) > lim * (1 + 1e-12):
-        raise NonlinearError(f"xc = {xc!r} puts the orifice across a wall: need |xc| <= {lim!r}")
-    xc = max(-lim, min(lim, xc))
-    angle = 0.0 if angle is None else _finite("angle", angle, 0.0, 90.0)
-    Q = _finite("Q", Q, 0.0, lo_open=True)
+    c = check_channel(L, W, xc, angle, Q, z, x, tol, max_nx, error=NonlinearError)
     b_star = _finite("b_star", b_star, 0.0, lo_open=True)
-    tol = _finite("tol", tol, 1e-12)
-    if tol >= 1.0:
-        raise NonlinearError(f"tol = {tol!r} is out of range: need 1e-12 <= tol < 1")
-    max_nx = int(max_nx)
-    if max_nx < 64:
-        raise NonlinearError(f"max_nx = {max_nx} is out of range: need max_nx >= 64")
     closure = resolve(phi)
-    z = np.ascontiguousarray(z, dtype=float)
-    x = np.ascontiguousarray(x, dtype=float)
-    for nm, a in (("z", z), ("x", x)):
-        if a.ndim != 1 or a.size == 0 or not np.isfinite(a).all():
-            raise NonlinearError(f"{nm} must be a non-empty 1-D array of finite values")
-        if a.size > 1 and (a[1:] < a[:-1]).any():
-            raise NonlinearError(f"{nm} must be sorted in increasing order")
-    if z[0] < 0:
-        raise NonlinearError(f"z must be >= 0 (heights above the orifice), got min {z[0]!r}")
-    if angle == 0.0:
-        kind = "silo"
-    else:
-        if xc != 0.0:
-            raise NonlinearError(f"xc = {xc!r}: a hopper (angle = {angle!r}) needs xc = 0")
-        if W == 0.0:
-            raise NonlinearError(f"W = 0 with angle = {angle!r}: a hopper needs W > 0")
-        kind = "channel" if (angle == 90.0 or W == L) else "hopper"
+    L, W, xc, angle, Q, z, x, tol, max_nx, kind = (c.L, c.W, c.xc, c.angle, c.Q, c.z, c.x,
+                                                   c.tol, c.max_nx, c.kind)
     if start is not None:
+        if not isinstance(start, tuple | list) or len(start) != 2:
+            raise NonlinearError(f"start must be a pair (z0, psi0), got {start!r}")
         z0 = _finite("start z0", start[0], 0.0, lo_open=True)
         if kind != "silo" or not callable(start[1]):
             raise NonlinearError("start = (z0, psi0) needs a silo and a callable psi0(x)")
@@ -267,7 +242,7 @@ class _Level:
     x_right: np.ndarray
     n_cells: int
     n_steps: int
-    min_delta: float  # largest nodal dip of psi, as a relative error of v
+    dip: float  # largest nodal dip of psi, as a relative error of v (continuum.psi_dip)
     stats: np.ndarray
 
 

@@ -132,12 +132,18 @@ class NonlinearModel(ModelBackend):
         """Predicted cost (s) and error for ``scene``.
 
         A pilot solve at ``tol = max(scene.tol, 1e-2)`` measures the cost per
-        level; the levels the requested tol needs are extrapolated at second
-        order (first for a degenerate closure on the grid in x) with the cost
-        growing 4x per level.  The error returned is ``tol`` (the solve meets it or raises).
+        level and the error estimate there; when the pilot is the solve
+        (``scene.tol >= 1e-2``) its estimate is the error returned.  Otherwise
+        the levels the requested tol needs are extrapolated at second order
+        (first for a degenerate closure on the grid in x), whole levels at a
+        time, with the cost growing 4x per level: the error returned is the
+        estimate predicted at the level the solve would stop at (at most
+        ``tol/2``), or, when that level is beyond the cells' cap, the error
+        predicted at the cap (above tol) with an infinite cost.
         """
         import time
 
+        from granflow_nonlinear._problem import _MAX_NX
         from granflow_nonlinear.solver import solve_nonlinear
 
         args = self._args(scene, b_star, phi, nx)
@@ -152,11 +158,20 @@ class NonlinearModel(ModelBackend):
                             reason="the pilot solve failed")
         secs = time.perf_counter() - t
         est = max(sol.error_estimate, 1e-16)
+        if pilot["tol"] == args["tol"]:
+            return Estimate(seconds=float(secs + 2e-4), error=float(sol.error_estimate),
+                            method="pde", reason="nonlinear pde (the pilot is the solve)")
         if sol.resolution.get("coordinate") == "mass":
             order = 2.0  # extrapolated fronts: about 4/n in v; 2 is a middle value
         else:
             order = 1.0 if args["phi"].degenerate else 2.0
-        extra = max(0.0, math.log2(max(est / (0.5 * args["tol"]), 1.0)) / order)
+        extra = math.ceil(max(0.0, math.log2(max(est / (0.5 * args["tol"]), 1.0)) / order))
+        cells = int(sol.resolution.get("n_cells", 16))
+        room = max(0, int(math.floor(math.log2(max(_MAX_NX / max(cells, 1), 1.0)))))
+        if extra > room:
+            return Estimate(seconds=math.inf, error=float(est / 2.0 ** (order * room)),
+                            method="pde", reason="nonlinear pde: tol beyond the cap")
+        error = est / 2.0 ** (order * extra)
         secs *= 4.0 ** extra
-        return Estimate(seconds=float(secs + 2e-4), error=float(args["tol"]), method="pde",
+        return Estimate(seconds=float(secs + 2e-4), error=float(error), method="pde",
                         reason="nonlinear pde")

@@ -61,7 +61,13 @@ level 4, where one plain ratio exists, only if it is within 2^(2 +- 0.3),
 with the lowest order ``q = 2`` (the extrapolations converge at order 3 on
 the paper's silo: the estimate is then 2x to 10x above the true error).  An
 undershoot of the extrapolated ``v`` below 0 up to ``1e-3 tol`` (stagnant
-corners) is set to 0.  :class:`NonlinearToleranceError` is raised when the
+corners) is set to 0.  A level is accepted only if its nodal psi dips change
+v by at most 0.1 tol (:func:`granflow.numerics.continuum.monotone_enough`,
+the one criterion of both continuum backends).  The input is validated by
+:func:`granflow.numerics.continuum.check_channel`, as in the kinematic
+backend (a sub-round-off orifice is the point orifice).
+:class:`NonlinearToleranceError` quotes only an estimate the control
+trusted (or says that none was).  It is raised when the
 observed convergence predicts that ``max_nx`` cannot reach ``tol`` (even
 at the best order the method allows: 3 for the extrapolated smooth case,
 ``min(1, 1/n)`` for fronts) or when the cap is reached.  Newton stops when
@@ -105,6 +111,7 @@ from typing import Any
 
 import numpy as np
 
+from granflow.numerics.continuum import plug_channel
 from granflow_nonlinear._levels import _plan
 from granflow_nonlinear._mass_solve import _try_mass
 from granflow_nonlinear._problem import (
@@ -183,13 +190,8 @@ def solve_nonlinear(*, L: float, W: float, xc: float = 0.0, angle: float | None 
     t0 = time.perf_counter()
     p = _check(L, W, xc, angle, Q, b_star, phi, z, x, tol, max_nx, start, settings)
     if p.kind == "channel":
-        nz, nx = p.z.size, p.x.size
-        xl, xr = np.full(nz, -0.5 * p.W), np.full(nz, 0.5 * p.W)
-        psi = np.broadcast_to(p.Q * p.x / p.W, (nz, nx)).copy()
-        v = np.full((nz, nx), p.Q / p.W)
-        u = np.zeros((nz, nx))
-        out = (p.x[None, :] < xl[:, None]) | (p.x[None, :] > xr[:, None])
-        psi[out] = v[out] = u[out] = np.nan
+        nz = p.z.size
+        psi, v, u, xl, xr = plug_channel(p.x, p.z, p.Q, p.W)
         p.closure(np.array([p.L / p.W]))
         return NonlinearSolution(psi, v, u, xl, xr, p.z, p.x, "series",
                                  "vertical channel: exact plug flow v = Q/W (psi_xx = 0)",

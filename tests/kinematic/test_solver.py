@@ -1,9 +1,9 @@
 """Entry point granflow_kinematic.solver: method choice, accuracy control,
 invariants on the hard cases, input validation, the a-priori estimate.
 
-References are the exact silo solution (series) and, for hoppers, a much finer
-PDE run (Richardson-extrapolated levels 128/256, far more accurate than any
-tolerance tested here).
+References are the exact silo solution (series) and, for hoppers, an
+independently written solver (``_independent_hopper``: uniform grid, fourth-order
+differences, scipy's BDF), far more accurate than any tolerance tested here.
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from _independent_hopper import hopper_v
 
 from granflow_kinematic import _pde as P
 from granflow_kinematic import _series as S
@@ -38,16 +39,27 @@ def rel_rows(a, r):
 _HREF: dict = {}
 
 
-def hopper_ref(angle, z, x, W=0.018):
-    key = (angle, tuple(z), tuple(x), W)
+def hopper_ref(angle, z, x, W=0.018, L_=L):
+    """v from the independent reference solver (tests/kinematic/_independent_hopper.py:
+    uniform grid, fourth-order differences, scipy BDF; no code shared with the backend).
+    Its own error, measured against N = 2048 and rtol = 1e-12: 1e-12 .. 2e-9 (30, 45,
+    60, 0.5, 10, 89.9 deg), far below the tolerances tested here (>= 1e-6)."""
+    key = (angle, tuple(z), tuple(x), W, L_)
     if key not in _HREF:
-        th = math.radians(angle)
-        cot = math.cos(th) / math.sin(th)
-        g = P.Geometry(1, L, W, 0.0, b, Q, cot, 0.5 * (L - W) / cot)
-        a = P.solve_level(g, np.asarray(z), np.asarray(x), 128).v
-        c = P.solve_level(g, np.asarray(z), np.asarray(x), 256).v
-        _HREF[key] = c + (c - a) / 3.0
+        _HREF[key] = hopper_v(L_, W, angle, b, Q, np.asarray(z), np.asarray(x), N=1024)
     return _HREF[key]
+
+
+def test_independent_reference_converges_at_fourth_order():
+    """The reference solver itself: fourth-order convergence in its grid, flux Q."""
+    z = np.array([9.1 * d])
+    x = np.linspace(-L / 2, L / 2, 2001)
+    v = [hopper_v(L, 0.018, 45.0, b, Q, z, x, N=n, rtol=1e-12) for n in (64, 128, 256)]
+    d1, d2 = rel_rows(v[0], v[2]), rel_rows(v[1], v[2])
+    assert math.log2(d1 / d2 - 1.0) >= 3.5, (d1, d2)  # (e64 - e256)/(e128 - e256) = 17
+    inside = np.isfinite(v[2][0])
+    flux = np.trapezoid(v[2][0, inside], x[inside])
+    assert flux == pytest.approx(Q, rel=1e-5)  # trapezoid on 2001 points across the edge
 
 
 # ------------------------------------------------------------ method choice
@@ -144,18 +156,15 @@ def test_kink_straddled_hopper_meets_tol():
 @pytest.mark.parametrize("tol", [1e-3, 1e-5])
 def test_narrow_hopper_above_the_kink_meets_tol(tol):
     """A 5d hopper whose heights lie far above its kink (z_t = 1.75d): plug
-    flow v = Q/L at 50d (the slowest transient has decayed by exp(-26)), a
-    much finer run at 5d.  Before the kink got its own Rannacher start,
+    flow v = Q/L at 50d (the slowest transient has decayed by exp(-26)), the
+    independent reference at 0.5d and 5d.  Before the kink got its own Rannacher start,
     Crank-Nicolson's large steps left the wall corner's high-frequency error
     undamped: first-order convergence, and tol 1e-4 was out of reach."""
     Ln, Wn = 5 * d, 1.5 * d
     z = np.array([0.5 * d, 5 * d, 50 * d])
     x = np.linspace(-Ln / 2, Ln / 2, 129)
     s = solve_kinematic(L=Ln, W=Wn, angle=45, Q=Q, b=b, z=z, x=x, tol=tol)
-    g = P.Geometry(1, Ln, Wn, 0.0, b, Q, 1.0, 0.5 * (Ln - Wn))
-    a = P.solve_level(g, z[:2], x, 64).v
-    c = P.solve_level(g, z[:2], x, 128).v
-    ref = np.vstack([c + (c - a) / 3.0, np.full((1, x.size), Q / Ln)])
+    ref = np.vstack([hopper_ref(45.0, z[:2], x, W=Wn, L_=Ln), np.full((1, x.size), Q / Ln)])
     err = rel_rows(s.v, ref)
     assert err <= tol
     assert 0.1 <= s.error_estimate / err <= 10.0, (err, s.error_estimate)
@@ -176,6 +185,38 @@ def test_tolerance_error_when_cap_too_small():
     with pytest.raises(KinematicToleranceError, match="max_nx") as e:
         solve_kinematic(L=L, W=0.016, Q=Q, b=b, z=ZP, x=XP, tol=1e-6, method="pde", max_nx=64)
     assert "reached" in str(e.value) or "estimated" in str(e.value)
+
+
+@pytest.mark.parametrize("tol", [1e-3, 1e-5])
+def test_flat_hopper_resolution_follows_tol(tol):
+    """A 10 deg hopper with a row at z = 3 d: the monotonicity test was absolute
+    (nodal psi dips >= -1e-12 Q), so dips of 1e-7 .. 5e-12 Q refused every coarse
+    level and every tol from 1e-3 to 1e-6 ran to 2048 cells.  The dips now count
+    relative to tol (their effect on v at most 0.1 tol): the resolution follows tol
+    and the error against the independent reference stays within it."""
+    z = np.array([3 * d])
+    s = solve_kinematic(L=L, W=0.018, angle=10, Q=Q, b=b, z=z, x=XP, tol=tol)
+    err = rel_rows(s.v, hopper_ref(10, z, XP))
+    assert err <= tol
+    assert 0.1 <= s.error_estimate / err <= 10.0, (err, s.error_estimate)
+    cells = {1e-3: 256, 1e-5: 1024}[tol]  # measured: 128 and 1024 cells
+    assert s.resolution["n_cells"] <= cells, s.resolution["levels"]
+
+
+def test_unmet_tol_quotes_only_a_trusted_estimate():
+    """Silo, method 'pde', z = 1e-4 d, tol = 1e-3: the levels never became asymptotic
+    before the cap, and the error said "cannot be met ... reached 1.11e-05" (an
+    extrapolated estimate the control itself did not trust, below tol).  The message
+    now says that no estimate could be trusted and gives the last level difference."""
+    import granflow
+
+    scene = granflow.scenes.choi2005("silo", tol=1e-3)
+    scene = scene.replace(heights=(1e-4 * scene.grain_diameter,))
+    with pytest.raises(KinematicToleranceError) as e:
+        granflow.solve(scene, "kinematic", method="pde")
+    msg = str(e.value)
+    assert "cannot be met" in msg and "no error estimate could be trusted" in msg, msg
+    assert "reached" not in msg
 
 
 # ------------------------------------------------------------ invariants
@@ -271,16 +312,22 @@ def test_hard_hoppers(angle, case):
     check_invariants(s, W, L)
 
 
-@pytest.mark.parametrize("angle", [0.5, 30, 60])
-def test_hard_hopper_tiny_b(angle):
+@pytest.mark.parametrize("angle, meets", [(0.5, False), (30, True), (60, False)])
+def test_hard_hopper_tiny_b(angle, meets):
+    """b = 1e-3 d (layers of 0.2 d at the paper's heights): the outcome is pinned
+    (measured): 30 deg meets tol 1e-3 with 8192 cells; at 0.5 and 60 deg the observed
+    convergence predicts far more cells than the cap, a clear ToleranceError."""
     z = np.array([9.1 * d, 29.1 * d])
     kw = dict(L=L, W=0.018, angle=angle, b=1e-3 * d)
-    try:
-        x = wall_x(kw, z)
-        s = solve_kinematic(Q=Q, z=z, x=x, tol=1e-3, **kw)
-    except KinematicToleranceError as e:
-        assert "tol" in str(e)
+    x = np.linspace(-L / 2, L / 2, 241)
+    if not meets:
+        with pytest.raises(KinematicToleranceError, match="cannot be met.*would be needed"):
+            solve_kinematic(Q=Q, z=z, x=x, tol=1e-3, **kw)
         return
+    th = math.radians(angle)
+    Lz = np.minimum(L, 0.018 + 2.0 * z * (math.cos(th) / math.sin(th)))  # as the solver
+    x = np.unique(np.concatenate([x, -0.5 * Lz, 0.5 * Lz]))
+    s = solve_kinematic(Q=Q, z=z, x=x, tol=1e-3, **kw)
     check_invariants(s, 0.018, L)
 
 

@@ -79,10 +79,23 @@ def test_channel_is_plug_flow() -> None:
 
 
 def test_estimate() -> None:
+    """The predicted error is the estimate at the level the solve stops at, not tol
+    returned whatever happens (it was ``error = tol`` unconditionally): at most tol/2,
+    within 10x of the solve's own estimate, and the pilot's estimate when the pilot
+    is the solve."""
     backend = granflow.models()["nonlinear"]
     scene = granflow.scenes.choi2005("silo", tol=1e-4)
     est = backend.estimate(scene, phi="rise_fall")
-    assert est.seconds > 0 and est.error == pytest.approx(1e-4) and est.method == "pde"
+    assert est.seconds > 0 and est.method == "pde"
+    got = granflow.solve(scene, model="nonlinear", phi="rise_fall").attrs[
+        "granflow_error_estimate"]
+    assert est.error <= 0.5 * scene.tol
+    assert 0.1 <= est.error / got <= 10.0, (est.error, got)
+    loose = scene.replace(tol=2e-2)
+    est2 = backend.estimate(loose, phi="rise_fall")
+    got2 = granflow.solve(loose, model="nonlinear", phi="rise_fall").attrs[
+        "granflow_error_estimate"]
+    assert est2.error == pytest.approx(got2, rel=1e-12)  # the pilot is the solve
 
 
 def test_bad_phi_parameter_is_a_parameter_error() -> None:

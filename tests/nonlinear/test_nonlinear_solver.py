@@ -342,17 +342,31 @@ def test_hard_cases_tight(case, phi, tol) -> None:
     _hard(case, phi, tol)
 
 
+#: the hard cases that cannot meet tol (measured; every other one must meet it):
+#: (case, closure, tol) -> what the clear error must say.  Phi = s (fronts, order 1 on
+#: the grid in x where the mass coordinate does not apply) at tol 1e-4: the observed
+#: convergence predicts more cells than the cap (measured: estimates 0.027, 0.021 and
+#: 9.5e-4 at 128, 256 and 2048 cells)
+_BEYOND = "cannot be met within max_nx"
+HARD_UNMET: dict = {("point orifice", "power1", 1e-4): _BEYOND,
+                    ("hopper kink", "power1", 1e-4): _BEYOND,
+                    ("narrow 5d", "power1", 1e-4): _BEYOND}
+
+
 def _hard(case, phi, tol) -> None:
+    """Each hard case either meets tol (invariants, estimate <= tol) or, where listed
+    in HARD_UNMET, raises the clear ToleranceError: the outcome is pinned, not free."""
     kw = dict(L=L, Q=Q, b_star=b, z=ZP, x=XP, tol=tol)
     kw.update(HARD[case])
     if kw["z"] is None:  # heights around the kink z_t of a 60 degree hopper
         zt = 0.5 * (L - kw["W"]) * math.tan(math.radians(kw["angle"]))
         kw["z"] = np.array([0.5 * zt, zt, 1.01 * zt, 2 * zt])
-    try:
-        s = solve_nonlinear(phi=CLOSURES[phi], **kw)
-    except (granflow.ToleranceError, granflow.ConvergenceError) as exc:
-        assert "tol" in str(exc) or "converge" in str(exc)
+    expect = HARD_UNMET.get((case, phi, tol))
+    if expect is not None:
+        with pytest.raises(NonlinearToleranceError, match=expect):
+            solve_nonlinear(phi=CLOSURES[phi], **kw)
         return
+    s = solve_nonlinear(phi=CLOSURES[phi], **kw)
     invariants(s)
     assert s.error_estimate <= tol
 

@@ -13,12 +13,14 @@ import granflow
 import granflow.numerics as gn
 
 MODULES = ["granflow.numerics", "granflow.numerics.grid", "granflow.numerics.checks",
-           "granflow.numerics.packing", "granflow.numerics.particles"]
+           "granflow.numerics.packing", "granflow.numerics.particles",
+           "granflow.numerics.continuum"]
 
 
 def test_importing_the_toolkit_does_not_import_numba() -> None:
     code = ("import sys, granflow.numerics, granflow.numerics.grid, granflow.numerics.checks, "
-            "granflow.numerics.particles; print('numba' in sys.modules)")
+            "granflow.numerics.particles, granflow.numerics.continuum; "
+            "print('numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["False"]

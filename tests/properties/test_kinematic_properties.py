@@ -7,8 +7,9 @@ nonlinear one, when registered) must either return a field in which
 
 * v is finite between the walls and ``v >= -1e-12 Q/W``;
 * ``integral v dx = Q`` at every height: psi spans ``[-Q/2, Q/2]`` between
-  the walls (walls are streamlines), the PDE's recorded flux check is small,
-  and the trapezoid of v on the output grid agrees to second order;
+  the walls (walls are streamlines) to round-off, the PDE's recorded flux
+  check is round-off (about ``n eps``, n the cells or terms), and the
+  trapezoid of v on the output grid agrees to second order;
 * psi is monotone in x;
 
 or raise a clear :class:`granflow.ToleranceError` / :class:`granflow.ParameterError`
@@ -75,10 +76,18 @@ def check_invariants(ds: xr.Dataset, scene: granflow.Scene) -> None:
     xl_all = ds["x_left"].values
     xr_all = ds["x_right"].values
     res = json.loads(ds.attrs.get("granflow_resolution", "{}"))
+    # conservation is exact by construction (psi = -+Q/2 on the walls, an interpolant
+    # that integrates to the nodal difference): what is left is round-off, a sum of
+    # about n terms of size <= Q each rounded to eps (n cells, series terms or points)
+    eps = float(np.finfo(float).eps)
+    n_terms = np.atleast_1d(res.get("n_terms", [0]))
+    n = max(int(res.get("n_cells", 0)), int(np.max(n_terms)) if n_terms.size else 0,
+            x.size, 1)
+    round_off = 4.0 * n * eps
     flux_check = res.get("flux_rel_error")
     if flux_check is not None:
         assert np.all(np.isfinite(np.atleast_1d(flux_check)))
-        assert np.max(np.abs(np.atleast_1d(flux_check))) <= max(10 * scene.tol, 1e-9), flux_check
+        assert np.max(np.abs(np.atleast_1d(flux_check))) <= round_off, (flux_check, round_off)
     error = float(ds.attrs["granflow_error_estimate"])
     assert math.isfinite(error) and error <= scene.tol * (1 + 1e-9), (error, scene.tol)
     for i, z in enumerate(ds["z"].values):
@@ -105,7 +114,7 @@ def check_invariants(ds: xr.Dataset, scene: granflow.Scene) -> None:
         gap_l, gap_r = xs[0] - left, right - xs[-1]
         # (off-grid walls: the flux in the gaps lies between 0 and gap * max v)
         deficit = Q - (psi[-1] - psi[0])
-        slack = 10 * scene.tol * Q + 1e-12 * Q
+        slack = round_off * Q
         assert -slack <= deficit <= (gap_l + gap_r) * v.max() + slack, (
             f"{where}: psi between the walls carries {Q - deficit!r}, not Q = {Q!r}")
         # and the trapezoid of v on the output grid, only to second order in dx/width
@@ -214,16 +223,36 @@ def _accuracy_case(case: tuple[granflow.Scene, float]) -> None:
     ds = _solve_or_clear_error(scene, "kinematic", b=b)
     if ds is None:
         return
-    try:
-        ref = granflow.solve(scene.replace(tol=scene.tol / 10), "kinematic", b=b, nx=129)
-    except granflow.ToleranceError:
-        return
-    for i, z in enumerate(ds["z"].values):
+    g = scene.geometry
+    x, zs = ds["x"].values, ds["z"].values
+    if g.kind == "hopper":
+        # the independent reference (uniform grid, fourth order, scipy BDF), used
+        # only where its two finest grids agree far below tol
+        from kinematic._independent_hopper import hopper_v
+
+        args = (g.width, g.orifice, g.angle, b, scene.flow_rate, zs, x)
+        coarse, fine = hopper_v(*args, N=512), hopper_v(*args, N=1024)
+        pos = zs > 0
+        own = np.nanmax(np.abs(fine[pos] - coarse[pos]), axis=1) / np.nanmax(fine[pos], axis=1)
+        if not np.all(own <= scene.tol / 20):
+            return
+        vref = fine
+        # the reference's own error is about its change from the coarser grid
+        slack = np.zeros(zs.size)
+        slack[pos] = own
+    else:
+        try:
+            ref = granflow.solve(scene.replace(tol=scene.tol / 10), "kinematic", b=b, nx=129)
+        except granflow.ToleranceError:
+            return
+        vref = ref["v"].values
+        slack = np.full(zs.size, 0.2 * scene.tol)  # the reference's tol/10, twice
+    for i, z in enumerate(zs):
         if z == 0:
             continue
-        v, vr = ds["v"].values[i], ref["v"].values[i]
+        v, vr = ds["v"].values[i], vref[i]
         err = np.nanmax(np.abs(v - vr)) / np.nanmax(vr)
-        assert err <= 1.2 * scene.tol, (f"z = {z / D:.4g} d", err, scene.tol)
+        assert err <= scene.tol + slack[i], (f"z = {z / D:.4g} d", err, scene.tol)
 
 
 _SMALL_HOPPER = (granflow.Scene(granflow.Hopper(math.exp(2) * D, D, 11.0, 2 * D), D, Q,
@@ -238,7 +267,8 @@ def test_small_flat_hopper_meets_tol() -> None:
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kinematic_cases().filter(lambda c: c[0].geometry.kind == "hopper"))
 @example(_SMALL_HOPPER)
-def test_hopper_meets_tol_against_a_finer_run(case: tuple[granflow.Scene, float]) -> None:
+def test_hopper_meets_tol_against_the_independent_solver(
+        case: tuple[granflow.Scene, float]) -> None:
     _accuracy_case(case)
 
 
