@@ -9,7 +9,8 @@ best of several repeats, since the machine may be shared):
 * compile (or cache-load) time of the kernels, separately;
 * spot moves per second and grain updates per second, without relaxation
   and with a relaxation sweep after every move (and with the default
-  relaxation: every 10th move, repeated until no overlap above 1 %), in the paper's 2-D silo
+  relaxation: every 10th move, repeated until no overlap above 1 %, side by side
+  with one sweep per relaxation: their ratio is issue #20's item 6), in the paper's 2-D silo
   (L = 67 d, W = 5.33 d, filled to 179 d: about 12,000 disks), against the
   published cost of the original 3-D C++ code (Rycroft et al.: 7.15 us per
   spot move, 115 us per relaxation) and the 2-D targets (0.7 us, 10 us);
@@ -73,23 +74,16 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
     rng = np.random.default_rng(seed)
     px, pz, rad = gp.random_packing(container, d, top, rng)
     n = px.size
-    alive = np.ones(n, dtype=np.bool_)
-    from granflow_spot.model import cell_lists
+    from granflow_spot._simulate import cell_lists
 
-    grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, container.array, d, top)
-    return {
-        "px": px, "pz": pz, "rad": rad, "alive": alive, "grid": grid,
-        "head": head, "nxt": nxt, "prv": prv,
-        "pcell": pcell, "geo": container.array, "d": d, "top": top, "rng": rng,
-        "exitq": np.zeros(n, np.int64), "buf_idx": np.zeros(n, np.int64),
-        "buf_dx": np.zeros(n), "buf_dz": np.zeros(n), "mark": np.zeros(n, np.bool_),
-        "stats": np.zeros(7),
-    }
+    g = K.Grains(px, pz, rad, np.ones(n, dtype=np.bool_))
+    return {"g": g, "c": cell_lists(K, g, container.array, d, top), "geo": container.array,
+            "d": d, "top": top, "rng": rng, "work": K.work_arrays(n)}
 
 
 def _run(K, s, n_spots: int, relax: int, repeat: int = 1,
-         relax_tol: float = 0.0) -> tuple[float, float, float]:
-    """Best of ``repeat`` timings (the machine may be shared): (seconds, moves, sweeps)."""
+         relax_tol: float = 0.0) -> tuple[float, float, float, float]:
+    """Best of ``repeat`` timings (the machine may be shared): (s, moves, sweeps, relaxations)."""
     best = None
     for _ in range(repeat):
         out = _run_once(K, s, n_spots, relax, relax_tol)
@@ -100,23 +94,24 @@ def _run(K, s, n_spots: int, relax: int, repeat: int = 1,
 
 
 def _run_once(K, s, n_spots: int, relax: int,
-              relax_tol: float = 0.0) -> tuple[float, float, float]:
+              relax_tol: float = 0.0) -> tuple[float, float, float, float]:
     d = s["d"]
-    s["stats"][:] = 0.0
+    st = s["work"].stats
+    st[:] = 0.0
+    p = K.SpotParams(d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8, relax_tol,
+                     s["top"] - 6.5 * d)
     t0 = time.perf_counter()
-    K.run_spots(s["px"], s["pz"], s["rad"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
-                s["pcell"], s["geo"], d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8,
-                relax_tol, s["top"], s["top"] - 6.5 * d, n_spots, np.inf, s["rng"], s["exitq"], 0,
-                s["stats"], s["buf_idx"], s["buf_dx"], s["buf_dz"], s["mark"])
+    K.run_spots(s["g"], s["c"], s["geo"], s["work"], p, s["top"], n_spots, np.inf, s["rng"], 0)
     dt = time.perf_counter() - t0
-    return dt, float(s["stats"][0]), float(s["stats"][1])
+    return dt, float(st[K.ST_MOVES]), float(st[K.ST_SWEEPS]), float(st[K.ST_RELAXATIONS])
 
 
 def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
     """Mean number of grains inside a spot (one move updates that many)."""
     d = s["d"]
     rs = 2.5 * d
-    inside = ((s["px"][:, None] - 0.0) ** 2 + (s["pz"][:, None] - 40 * d) ** 2 < rs * rs).sum()
+    g = s["g"]
+    inside = ((g.px[:, None] - 0.0) ** 2 + (g.pz[:, None] - 40 * d) ** 2 < rs * rs).sum()
     return float(inside)
 
 
@@ -213,27 +208,38 @@ def main(argv: list[str] | None = None) -> int:
     s = _setup(K, scene)
     _run(K, s, 1, 0)
     _run(K, s, 1, 1)
+    _run(K, s, 1, 10, relax_tol=0.01)
     compile_s = time.perf_counter() - t0
-    print(f"spot kernels: import + compile/cache-load {compile_s:.2f} s; {s['px'].size} disks, "
-          f"filled to {s['top'] / scene.grain_diameter:.0f} d")
+    print(f"spot kernels: import + compile/cache-load {compile_s:.2f} s; {s['g'].px.size} disks, "
+          f"filled to {s['top'] / scene.grain_diameter:.0f} d; load average "
+          f"{os.getloadavg()[0]:.2f} (2 cores)")
     n_spots = 20 if args.quick else 50
     repeat = 3 if args.quick else 7
     rows = []
-    dt0, moves0, _ = _run(K, s, n_spots, 0, repeat)
+    dt0, moves0, _, _ = _run(K, s, n_spots, 0, repeat)
     per_move = dt0 / moves0
-    dt1, moves1, relax1 = _run(K, s, n_spots, 1, repeat)
-    per_relax = (dt1 - moves1 * per_move) / relax1
-    dt10, moves10, relax10 = _run(K, s, n_spots, 10, repeat)
-    dtd, movesd, relaxd = _run(K, s, n_spots, 10, repeat, relax_tol=0.01)
+    dt1, moves1, sweeps1, _ = _run(K, s, n_spots, 1, repeat)
+    per_relax = (dt1 - moves1 * per_move) / sweeps1
+    # item 6 of issue #20, side by side: one sweep per relaxation against the 1 % guarantee
+    # (alternating, best of the repeats of each, so both see the same load)
+    best10 = bestd = None
+    for _ in range(repeat):
+        a10 = _run(K, s, n_spots, 10, 1)
+        ad = _run(K, s, n_spots, 10, 1, relax_tol=0.01)
+        best10 = a10 if best10 is None or a10[0] / a10[1] < best10[0] / best10[1] else best10
+        bestd = ad if bestd is None or ad[0] / ad[1] < bestd[0] / bestd[1] else bestd
+    assert best10 is not None and bestd is not None
+    dt10, moves10, sweeps10, _ = best10
+    dtd, movesd, sweepsd, relaxd = bestd
     g = _grain_updates(K, s, 1)
     rows.append(("spot move (no relaxation)", per_move * 1e6, PUBLISHED_MOVE_US, TARGET_MOVE_US,
                  1.0 / per_move, g / per_move))
     rows.append(("relaxation sweep (relax=1)", per_relax * 1e6, PUBLISHED_RELAX_US,
-                 TARGET_RELAX_US, relax1 / dt1, float("nan")))
-    rows.append(("move + sweep every 10th", dt10 / moves10 * 1e6, float("nan"), float("nan"),
+                 TARGET_RELAX_US, sweeps1 / dt1, float("nan")))
+    rows.append(("move + one sweep every 10th", dt10 / moves10 * 1e6, float("nan"), float("nan"),
                  moves10 / dt10, g * moves10 / dt10))
-    rows.append(("move + default relaxation", dtd / movesd * 1e6, float("nan"), float("nan"),
-                 movesd / dtd, g * movesd / dtd))
+    rows.append(("move + 1 % guarantee (default)", dtd / movesd * 1e6, float("nan"),
+                 float("nan"), movesd / dtd, g * movesd / dtd))
     print()
     print(f"{'operation':32s} {'us each':>9s} {'C++ 3-D':>9s} {'target':>8s} {'per s':>12s} "
           f"{'grain upd/s':>12s}")
@@ -243,9 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         ok = "" if not math.isfinite(tgt) else ("  ok" if us < tgt else "  MISSED")
         gu_s = f"{gu:12.3g}" if math.isfinite(gu) else f"{'-':>12s}"
         print(f"{name:32s} {us:9.3f} {pub_s} {tgt_s} {rate:12.3g} {gu_s}{ok}")
+    ratio = (dtd / movesd) / (dt10 / moves10)
     print(f"(a spot holds about {g:.0f} grains; grain updates/s = grains moved per second; "
-          f"the default relaxation, every 10th move until no overlap above 1 %, made "
-          f"{relaxd / (movesd / 10):.2f} sweeps per relaxation, each with one more check)")
+          f"the 1 % guarantee made {sweepsd / max(relaxd, 1):.2f} sweeps per relaxation, "
+          f"the later ones over only the grains that met an overlap and their neighbours)")
+    print(f"1 % guarantee / one sweep per relaxation, per move: {ratio:.2f}x (target <= 1.5x): "
+          f"{'met' if ratio <= 1.5 else 'NOT met'}")
 
     # void kernels
     print()

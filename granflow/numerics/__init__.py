@@ -19,17 +19,33 @@ Modules
     output (``monotone_rows``, ``wall_values``), ``rel_diff``.
 :mod:`granflow.numerics.checks`
     :func:`finite`: refuse a non-finite input or result with a clear error.
+:mod:`granflow.numerics.continuum`
+    What the continuum (stream-function) backends share: one input check
+    (:func:`~granflow.numerics.continuum.check_channel`), the z = 0 data
+    (``orifice_profile``, ``initial_psi``), the half-domain mirroring, the
+    plug-flow channel and the one acceptance test on nodal psi dips
+    (``psi_dip``, ``monotone_enough``, relative to tol) (NumPy).
 :mod:`granflow.numerics.packing`
     The container walls (:class:`Container`), random packings by deposition
     (:func:`random_packing`), one grain dropped onto the pile (:func:`deposit`),
     lattices.
+:mod:`granflow.numerics.walls`
+    The one wall geometry of the particle backends and the packing: the legal
+    centre nearest a point (:func:`~granflow.numerics.walls.clamp`), the legal
+    range at a height, the lowest legal height, and the exit test (grains
+    leave only through the orifice; its edges are corners); numpy functions
+    that :func:`~granflow.numerics.walls.jitted` compiles with numba for the
+    kernels.
 :mod:`granflow.numerics.particles`
     What the particle backends share: fill height, the flux conversion,
     per-run generators, frame recording, tracks assembly, threaded runs.
 
 Also re-exported here: the provenance helpers (:func:`to_json`,
 :func:`params_to_json`, :func:`history_line`, :func:`append_history`), the
-progress reporter (:class:`Progress`) and :func:`finite`.
+progress reporter (:class:`Progress`), :func:`finite`, and the cooperative
+Ctrl-C of threaded work (:func:`check_interrupt`, :class:`WorkerGroup`: call
+``check_interrupt()`` between chunks of a loop that does not report progress;
+``Progress.update`` calls it for you).
 
 Stability
 ---------
@@ -41,6 +57,7 @@ part of it.
 
 from __future__ import annotations
 
+from granflow.core.interrupt import WorkerGroup, check_interrupt
 from granflow.core.progress import Progress
 from granflow.core.provenance import append_history, history_line, params_to_json, to_json
 from granflow.numerics.checks import finite
@@ -50,7 +67,9 @@ from granflow.numerics.grid import default_params, make_grid, make_steps, output
 __all__ = [
     "ChannelGeometry",
     "Progress",
+    "WorkerGroup",
     "append_history",
+    "check_interrupt",
     "default_params",
     "finite",
     "history_line",

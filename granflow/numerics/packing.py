@@ -21,7 +21,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
+from granflow.core.interrupt import check_interrupt
 from granflow.exceptions import ParameterError
+from granflow.numerics import walls
 
 if TYPE_CHECKING:
     from granflow.core.scene import Scene
@@ -52,7 +54,9 @@ class Container:
         (m, m, m, 1, 1, 1, 0/1). A silo has a flat floor at ``z = 0`` except
         over the orifice ``|x - x_c| < W/2``; a hopper has funnel walls
         ``|x| = W/2 + z cot(theta)`` below the vertical walls ``|x| = L/2``
-        and no floor.
+        and no floor. The orifice edges are corners; the geometry (legal
+        centres, clamping, exits) is :mod:`granflow.numerics.walls`, which the
+        methods below and the particle kernels share.
     """
 
     array: np.ndarray
@@ -76,35 +80,41 @@ class Container:
         """Whether the walls are a hopper's."""
         return bool(self.array[GEO_HOPPER])
 
-    def x_bounds(self, z: np.ndarray | float, margin: float) -> tuple[np.ndarray, np.ndarray]:
-        """Allowed range of a centre at heights ``z``, ``margin`` from the side walls (m)."""
-        a = self.array
-        z = np.asarray(z, dtype=float)
-        if self.hopper:
-            half = np.minimum(a[GEO_L2] - margin, a[GEO_W2] + z * a[GEO_COT] - margin / a[GEO_SIN])
-            half = np.maximum(half, 0.0)
-            return -half, half
-        return np.full(z.shape, -a[GEO_L2] + margin), np.full(z.shape, a[GEO_L2] - margin)
+    def x_bounds(self, z: np.ndarray | float, margin: float | np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Legal range of a centre at heights ``z``, ``margin`` from every wall (m).
 
-    def floor(self, x: np.ndarray | float, margin: float) -> np.ndarray:
-        """Lowest centre height at ``x`` keeping ``margin`` from the floor or funnel (m)."""
-        a = self.array
-        x = np.asarray(x, dtype=float)
-        if self.hopper:
-            if a[GEO_COT] == 0.0:
-                return np.zeros(x.shape)
-            need = np.abs(x) + margin / a[GEO_SIN] - a[GEO_W2]
-            return np.maximum(need / a[GEO_COT], 0.0)
-        over = np.abs(x - a[GEO_XC]) < a[GEO_W2]
-        return np.where(over, 0.0, margin)
+        :func:`granflow.numerics.walls.x_range`: side walls, the bottom plate or
+        funnel, and the orifice edges as corners.
+        """
+        lo, hi = walls.x_range(np.asarray(z, dtype=float), self.array, margin)
+        return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+    def floor(self, x: np.ndarray | float, margin: float | np.ndarray) -> np.ndarray:
+        """Lowest centre height at ``x`` keeping ``margin`` from the floor, funnel or edges (m).
+
+        :func:`granflow.numerics.walls.floor` (side walls aside; 0 over the orifice).
+        """
+        return np.asarray(walls.floor(np.asarray(x, dtype=float), self.array, margin),
+                          dtype=float)
 
     def inside(
-        self, x: np.ndarray, z: np.ndarray, margin: float = 0.0, tol: float = 1e-12
+        self, x: np.ndarray, z: np.ndarray, margin: float | np.ndarray = 0.0,
+        tol: float = 1e-12,
     ) -> np.ndarray:
-        """True where a centre keeps ``margin`` (less ``tol``) from every wall and ``z >= 0``."""
-        lo, hi = self.x_bounds(z, margin)
-        ok = (x >= lo - tol) & (x <= hi + tol) & (z >= -tol)
-        return ok & (z >= self.floor(x, margin) - tol)
+        """True where a centre keeps ``margin`` (less ``tol``) from every wall and ``z >= 0``.
+
+        :func:`granflow.numerics.walls.inside`.
+        """
+        return np.asarray(walls.inside(np.asarray(x, dtype=float), np.asarray(z, dtype=float),
+                                       self.array, margin, tol), dtype=bool)
+
+    def clamp(self, x: np.ndarray | float, z: np.ndarray | float,
+              margin: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The legal centres nearest ``(x, z)`` (m): :func:`granflow.numerics.walls.clamp`."""
+        cx, cz = walls.clamp(np.asarray(x, dtype=float), np.asarray(z, dtype=float),
+                             self.array, margin)
+        return np.asarray(cx, dtype=float), np.asarray(cz, dtype=float)
 
     def area(self, top: float, n: int = 4001) -> float:
         """Area of the container between ``z = 0`` and ``top`` (m^2)."""
@@ -336,10 +346,9 @@ def deposit(
             continue
         # rolled to the equator of j: fall from there
         pz, j = drop(px, pz - 1e-12 * d)
-    for _ in range(3):  # inside the walls at the final height (funnel walls couple x, z)
-        lo_f, hi_f = container.x_bounds(np.array(pz), r0)
-        px = min(max(px, float(lo_f)), float(hi_f))
-        pz = max(pz, floor_at(px))
+    # inside the walls (the nearest legal centre; raising it keeps it legal)
+    cx, cz = container.clamp(px, pz, r0)
+    px, pz = float(cx), max(float(cz), z_min)
     # guard: never overlap a neighbour. A round-off overlap is lifted off its grain;
     # anything larger (a roll that did not settle within max_iter) falls back to a
     # vertical drop from above at px, onto the highest grain of that column, which
@@ -415,6 +424,8 @@ def random_packing(
     z = np.zeros(n)
     alive = np.zeros(n, dtype=bool)
     for i in range(n):
+        if i % 64 == 0:
+            check_interrupt()  # on a worker thread, a Ctrl-C stops the packing here
         for _ in range(16):
             x[i], z[i] = deposit(x, z, alive, container, d, rng, radii=rad, radius=float(rad[i]),
                                  closed=True)

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from granflow.core.interrupt import WorkerGroup
 from granflow.core.progress import Progress
 from granflow.exceptions import ParameterError
 from granflow.numerics.packing import (  # noqa: F401  (GEO_* re-exported for the kernels)
@@ -220,8 +221,10 @@ def run_parallel(func: Callable[[int], Any], n: int, workers: int) -> list[Any]:
     workers = max(1, min(int(workers), n))
     if workers == 1:
         return [func(i) for i in range(n)]
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="granflow-run") as pool:
-        futures = [pool.submit(func, i) for i in range(n)]
+    group = WorkerGroup()  # one Ctrl-C stops every run at its next progress update
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="granflow-run") as pool, \
+            group.waiting():
+        futures = [pool.submit(group.wrap(func), i) for i in range(n)]
         return [f.result() for f in futures]
 
 

@@ -1,63 +1,35 @@
-"""Plain-numpy reference of one spot move and one relaxation (for tests).
+"""Plain-numpy reference of one spot move and one relaxation sweep (for tests).
 
 Brute force over all grains, no cell list: slow, obviously correct, and the
 yardstick the numba kernels in :mod:`granflow_spot._kernels` are tested
-against. Same conventions as the kernels (walls from
-:class:`granflow.numerics.packing.Container`, hard walls at ``d/2``).
+against. The walls are :mod:`granflow.numerics.walls` called with numpy
+arrays -- the same functions the kernels compile -- so kernel and reference
+share one geometry (tested on its own against wall segments in
+``tests/numerics/test_walls.py``): a grain leaves only when its move crosses
+the orifice, any other move is clamped inside.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from granflow.numerics.packing import (
-    GEO_COS,
-    GEO_COT,
-    GEO_HOPPER,
-    GEO_L2,
-    GEO_SIN,
-    GEO_W2,
-    GEO_XC,
-)
+from granflow.numerics import walls
 
-__all__ = ["clamp_inside_np", "relax_np", "spot_move_np"]
+__all__ = ["move_np", "relax_np", "relax_set_np", "spot_move_np"]
 
 
-def clamp_inside_np(
-    x: np.ndarray, z: np.ndarray, geo: np.ndarray, m: float | np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised twin of ``_kernels.clamp_inside`` (``m`` a scalar or one per centre)."""
-    x = np.array(x, dtype=float, copy=True)
-    z = np.array(z, dtype=float, copy=True)
-    if geo[GEO_HOPPER] > 0.5:
-        s, c = geo[GEO_SIN], geo[GEO_COS]
-        up = z >= 0.0
-        sd = (geo[GEO_W2] + z * geo[GEO_COT] - x) * s
-        push = np.where(up & (sd < m), m - sd, 0.0)
-        x -= push * s
-        z += push * c
-        sd = (geo[GEO_W2] + z * geo[GEO_COT] + x) * s
-        push = np.where(up & (sd < m), m - sd, 0.0)
-        x += push * s
-        z += push * c
-        half = geo[GEO_L2] - m
-        x = np.clip(x, -half, half)
-        return x, z
-    half = geo[GEO_L2] - m
-    x = np.clip(x, -half, half)
-    xc, w2 = geo[GEO_XC], geo[GEO_W2]
-    low = (z < m) & (z >= 0.0)
-    floor = low & (np.abs(x - xc) >= w2)
-    z = np.where(floor, m, z)
-    edge = low & ~floor
-    ex = np.where(x > xc, xc + w2, xc - w2)
-    ddx = x - ex
-    r = np.hypot(ddx, z)
-    corner = edge & (r < m) & (r > 1e-300)
-    scale = np.where(corner, m / np.where(r > 0, r, 1.0), 1.0)
-    x = np.where(corner, ex + ddx * scale, x)
-    z = np.where(corner, z * scale, z)
-    return x, z
+def move_np(
+    x: np.ndarray, z: np.ndarray, x1: np.ndarray, z1: np.ndarray, rad: np.ndarray,
+    geo: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Moves of legal centres towards ``(x1, z1)``: ``(x, z, gone)``.
+
+    A move crossing the orifice leaves (the position is the target); any other
+    is clamped inside the walls.
+    """
+    gone = np.asarray(walls.exits(x, z, x1, z1, geo, rad), dtype=bool)
+    cx, cz = walls.clamp(x1, z1, geo, rad)
+    return np.where(gone, x1, cx), np.where(gone, z1, cz), gone
 
 
 def spot_move_np(
@@ -67,13 +39,13 @@ def spot_move_np(
     """One block move: grains within ``rs`` of ``(mx, mz)`` move by ``-w (dx, dz)``.
 
     Grain ``i`` has radius ``rad[i]`` (kept that far from the walls). Returns new
-    ``(x, z, alive)``; grains below ``z = 0`` have left.
+    ``(x, z, alive)``; grains whose move crossed the orifice have left.
     """
     inside = alive & ((x - mx) ** 2 + (z - mz) ** 2 < rs * rs)
-    nx, nz = clamp_inside_np(x - w * dx, z - w * dz, geo, rad)
+    nx, nz, gone = move_np(x, z, x - w * dx, z - w * dz, rad, geo)
     x_out = np.where(inside, nx, x)
     z_out = np.where(inside, nz, z)
-    alive_out = alive & ~(inside & (z_out < 0.0))
+    alive_out = alive & ~(inside & gone)
     return x_out, z_out, alive_out
 
 
@@ -86,6 +58,15 @@ def relax_np(
     A pair overlaps when its centres are closer than ``rad[i] + rad[j]``.
     """
     movable = alive & ((x - cx) ** 2 + (z - cz) ** 2 < radius * radius)
+    return relax_set_np(x, z, rad, alive, geo, alpha, movable)
+
+
+def relax_set_np(
+    x: np.ndarray, z: np.ndarray, rad: np.ndarray, alive: np.ndarray, geo: np.ndarray,
+    alpha: float, movable: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One relaxation sweep of the grains ``movable & alive`` (the rest stay fixed)."""
+    movable = movable & alive
     idx = np.flatnonzero(movable)
     others = np.flatnonzero(alive)
     ddx = x[idx, None] - x[None, others]
@@ -97,14 +78,14 @@ def relax_np(
     f = np.where(over, alpha * weight * (c - r) / np.where(r > 0, r, 1.0), 0.0)
     sx = np.sum(f * ddx, axis=1)
     sz = np.sum(f * ddz, axis=1)
-    wx, wz = clamp_inside_np(x[idx], z[idx], geo, rad[idx])
+    wx, wz = walls.clamp(x[idx], z[idx], geo, rad[idx])
     sx += alpha * (wx - x[idx])
     sz += alpha * (wz - z[idx])
-    nx, nz = clamp_inside_np(x[idx] + sx, z[idx] + sz, geo, rad[idx])
+    nx, nz, gone = move_np(x[idx], z[idx], x[idx] + sx, z[idx] + sz, rad[idx], geo)
     x_out = x.copy()
     z_out = z.copy()
     x_out[idx] = nx
     z_out[idx] = nz
     alive_out = alive.copy()
-    alive_out[idx] = nz >= 0.0
+    alive_out[idx] = ~gone
     return x_out, z_out, alive_out

@@ -81,6 +81,21 @@ exits counted while recording are reported as ``spot_flux_check`` (ideally
 1; lower while the packing still compacts from its initial state, so use a
 warm-up).
 
+Bookkeeping (issue #20): the packing fraction that sets ``J`` is the flowing
+bulk's, the 1.5 d wall layers left out (``spot_packing_fraction``; with the
+whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, now 0.986-0.989 at
+10 d and 20 d in a 30 d silo). ``spot_relaxation_giveback`` is the share of the
+block moves' downward displacement that relaxation gives back (0.14 with the
+defaults); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and
+``spot_reinserted`` count the grains that left during the recording and their
+re-insertions; ``spot_relaxations`` counts relaxations, ``spot_sweeps`` their
+sweeps and ``spot_checks`` the final checks; ``spot_seconds_per_spot`` is the
+simulated time per spot (s). ``spot_steady_state`` is 1 once the warm-up has let
+the plug fall ``15 d`` (``spot_warmup_fall``, in d; measured: a 20 d silo after
+1 s of warm-up, a 16.7 d fall, has a flux check of 0.993, after 0.05 s 0.95),
+else 0 with a :class:`granflow.GranflowWarning`: the default warm-up (0.02 s)
+is too short for that in the scenes of the tests.
+
 Defaults are the 2-D values of PHYSICS.md: ``b = 1.3 d``, ``w = 0.0024``,
 ``r_s = 2.5 d`` (spot diameter 5 d), ``dz_s = 0.1 d``; ``None`` means "that
 many grain diameters of the scene". The container is filled only up to
@@ -95,15 +110,16 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import xarray as xr
 
 import granflow
-from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
+from granflow import Estimate, GranflowWarning, ModelBackend, ParameterError, ParameterSpec
 from granflow.numerics import particles as gp
-from granflow.numerics.packing import GEO_L2
+from granflow_spot._simulate import STEADY_FALL_IN_D, simulate
 
 if TYPE_CHECKING:
     from granflow import Scene
@@ -115,7 +131,6 @@ _RS_IN_D = 2.5
 _DZS_IN_D = 0.1
 _BUFFER_IN_D = 1.0
 _MARGIN_IN_D = 10.0
-_CELL_IN_D = 1.25
 #: Measured cost on one core of the development machine (s), for :meth:`estimate`: whole
 #: runs of the paper's silo (cell rows near z = 29 d), everything included: 3.56 us per move
 #: with the default relaxation (every 10th move, until no overlap above 1 %; 1.4 sweeps and
@@ -125,6 +140,11 @@ _CELL_IN_D = 1.25
 _SECONDS_PER_MOVE = 1.0e-6
 _SECONDS_PER_RELAX = 26e-6
 _SECONDS_PER_SWEEP = 5e-6
+#: Share of the block moves' downward displacement that relaxation gives back
+#: (``spot_relaxation_giveback``), measured with relax=10 in a 30 d silo, 2 runs of 1.5 s:
+#: 0.145, 0.142 (seeds 2005, 1) with relax_tol=0.01, 0.142 with relax_tol=0.
+_GIVEBACK = 0.14
+_GIVEBACK_ONE_SWEEP = 0.14
 
 
 class SpotModel(ModelBackend):
@@ -298,7 +318,7 @@ class SpotModel(ModelBackend):
         t0 = time.perf_counter()
         window = scene.window_or_container
         results = gp.run_parallel(
-            lambda r: _simulate(K, scene, container, cfg, rngs[r], progress, r, window),
+            lambda r: simulate(K, scene, container, cfg, rngs[r], progress, r, window),
             cfg["runs"], cfg["workers"])
         progress.close()
         diags = [res[1] for res in results]
@@ -341,13 +361,28 @@ class SpotModel(ModelBackend):
             "spot_packing_fraction": float(np.mean([g["phi"] for g in diags])),
             "spot_initial_packing_fraction": float(np.mean([g["phi_initial"] for g in diags])),
             "spot_grain_rate": float(np.mean([g["J"] for g in diags])),
-            "spot_seconds_per_spot": float(np.mean([g["tau"] for g in diags])),
+            "spot_seconds_per_spot": float(np.mean([g["seconds_per_spot"] for g in diags])),
             "spot_moves": float(np.sum([g["moves"] for g in diags])),
             "spot_relaxations": float(np.sum([g["relaxations"] for g in diags])),
+            "spot_sweeps": float(np.sum([g["sweeps"] for g in diags])),
+            "spot_checks": float(np.sum([g["checks"] for g in diags])),
             "spot_relax_stalls": float(np.sum([g["stalls"] for g in diags])),
+            "spot_relaxation_giveback": float(np.mean([g["giveback"] for g in diags])),
+            "spot_exits": float(np.sum([g["exits"] for g in diags])),
+            "spot_reinserted": float(np.sum([g["reinserted"] for g in diags])),
             "spot_flux_check": float(np.mean([g["flux_check"] for g in diags])),
             "spot_max_overlap": float(np.max([g["max_overlap"] for g in diags])),
+            "spot_warmup_fall": float(diags[0]["warmup_fall"]),
+            "spot_steady_state": int(diags[0]["warmup_fall"] >= STEADY_FALL_IN_D),
         })
+        if not ds.attrs["spot_steady_state"]:
+            warnings.warn(
+                f"model 'spot': the warm-up ({cfg['warmup']!r} s) lets the plug fall "
+                f"{diags[0]['warmup_fall']:.3g} d, less than the {STEADY_FALL_IN_D:g} d after "
+                "which the packing has compacted from its random start and the flow is steady "
+                "(spot_steady_state = 0); use warmup >= "
+                f"{STEADY_FALL_IN_D * d * scene.geometry.width / scene.flow_rate:.3g} s",
+                GranflowWarning, stacklevel=2)
         return ds
 
     def estimate(self, scene: Scene, /, **params: Any) -> Estimate:
@@ -359,6 +394,9 @@ class SpotModel(ModelBackend):
         phi = gp.PACKING_FRACTION
         J = gp.particle_rate(scene.flow_rate, phi, d)
         per_spot = cfg["w"] * math.pi * cfg["r_s"] ** 2 * phi / (0.25 * math.pi * d * d)
+        # relaxation gives back part of the block moves, so more spots carry the flux
+        if cfg["relax"] > 0:
+            per_spot *= 1.0 - (_GIVEBACK if cfg["relax_tol"] > 0 else _GIVEBACK_ONE_SWEEP)
         spots = J / per_spot * (cfg["warmup"] + cfg["duration"]) * cfg["runs"]
         steps = spots * (cfg["top"] + cfg["r_s"]) / cfg["dz_s"]
         relax_per = 0.0 if cfg["relax"] == 0 else 1.0 / cfg["relax"]
@@ -372,227 +410,3 @@ class SpotModel(ModelBackend):
         error = 1.0 / math.sqrt(max(samples, 1e-300))
         return Estimate(seconds=seconds, error=error, method="spot",
                         reason=f"{steps:.3g} spot steps; 1/sqrt(samples per 1.6 d cell)")
-
-
-def _lowest_column(
-    px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
-    rng: np.random.Generator,
-) -> float:
-    """A drop point over the lowest column (``d`` wide) of the free surface (m)."""
-    zmax = float(np.max(pz[alive])) if np.any(alive) else 0.0
-    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
-    lo, hi = float(lo), float(hi)
-    if hi <= lo:
-        return 0.5 * (lo + hi)
-    n_col = max(int((hi - lo) / d), 1)
-    width = (hi - lo) / n_col
-    near = alive & (pz > zmax - 30.0 * d)
-    col = np.clip(((px[near] - lo) / width).astype(np.int64), 0, n_col - 1)
-    surface = np.full(n_col, -np.inf)
-    np.maximum.at(surface, col, pz[near])
-    low = np.flatnonzero(surface <= surface.min() + 1e-9 * d)
-    k = int(low[rng.integers(low.size)]) if low.size > 1 else int(low[0])
-    return lo + (k + rng.random()) * width
-
-
-def _reinsert(
-    px: np.ndarray, pz: np.ndarray, alive: np.ndarray, container: gp.Container, d: float,
-    rng: np.random.Generator, lid: float, rad: np.ndarray | None = None, r0: float = 0.0,
-) -> tuple[float, float]:
-    """Where a grain that left through the orifice is re-inserted: at rest under the lid.
-
-    A grain is dropped over the lowest column of the free surface (columns ``d``
-    wide; ties broken at random; the drop point uniform in the column) and comes
-    to rest there by steepest descent (:func:`granflow.numerics.particles.deposit`). Filling
-    the lowest column first keeps the surface level: the flow drains the centre
-    far faster than the sides, and grains dropped at random ``x`` would let a
-    crater grow down into the window (in the paper's silo filled to 44 d it
-    reached z = 29 d after about 1.7 s). One that would come to rest above the lid
-    ``H - d/2`` (outside the container) is dropped again elsewhere, up to 16 times,
-    the lowest kept. If all of those rest above the lid (a rough surface of a narrow
-    container, e.g. grains stacked against a wall up to the top), the whole surface
-    is scanned (drops every d/4, the lowest kept). A grain is never placed outside
-    the container: if no drop comes to rest under the lid, the container is full and
-    a :class:`granflow.ConvergenceError` is raised.
-
-    With ``rad`` (polydisperse grains) the grain, of radius ``r0``, is deposited with
-    each pair's own contact distance (:func:`granflow.numerics.particles.deposit` with ``radii``);
-    without, every grain is a disk of diameter ``d``.
-    """
-    if rad is None:
-        def drop(x0: float | None = None) -> tuple[float, float]:
-            return gp.deposit(px, pz, alive, container, d, rng, x0=x0)
-    else:
-        def drop(x0: float | None = None) -> tuple[float, float]:
-            return gp.deposit(px, pz, alive, container, d, rng, x0=x0, radii=rad, radius=r0)
-    x_new, z_new = drop(_lowest_column(px, pz, alive, container, d, rng))
-    for _ in range(16):  # under the lid: drop again elsewhere, keep the lowest
-        if z_new <= lid:
-            return x_new, z_new
-        x_try, z_try = drop()
-        if z_try < z_new:
-            x_new, z_new = x_try, z_try
-    if z_new <= lid:
-        return x_new, z_new
-    # every random drop came to rest above the lid: scan the surface (deterministic,
-    # so same seed, same result)
-    zmax = float(np.max(pz[alive])) if np.any(alive) else 0.0
-    lo, hi = container.x_bounds(np.array(zmax), 0.5 * d)
-    lo, hi = float(lo), float(hi)
-    n_drop = max(int(math.ceil((hi - lo) / (0.25 * d))), 1) + 1
-    for x0 in np.linspace(lo, hi, n_drop):
-        x_try, z_try = drop(float(x0))
-        if z_try < z_new:
-            x_new, z_new = x_try, z_try
-            if z_new <= lid:
-                break
-    if z_new > lid:
-        msg = (f"model 'spot': no room to re-insert a grain under the container top: the "
-               f"packing reached the lid H - d/2 = {lid!r} m everywhere (lowest rest "
-               f"{z_new!r} m); use a taller container or a lower window")
-        raise granflow.ConvergenceError(msg)
-    return x_new, z_new
-
-
-def cell_lists(K, px: np.ndarray, pz: np.ndarray, alive: np.ndarray, geo: np.ndarray,
-               d: float, top: float) -> tuple[np.ndarray, ...]:
-    """The cell lists of the grains: ``(grid, head, nxt, prv, pcell)``.
-
-    Square cells of side 1.25 d (>= the largest contact distance, 1.2 d at
-    polydispersity 0.2, so a 3x3 block holds every contact; a little above d is
-    also measurably faster for the spot queries), covering the container from
-    below the floor to 12 d above the fill height ``top`` (m).
-    """
-    h = _CELL_IN_D * d
-    L2 = geo[GEO_L2]
-    ncx = int(math.ceil((2 * L2 + 2 * d) / h)) + 1
-    ncz = int(math.ceil((top + 12 * d) / h)) + 1
-    grid = np.array([-L2 - d, -d, h, ncx, ncz], dtype=np.float64)
-    head = np.full(ncx * ncz, -1, dtype=np.int64)
-    n = px.size
-    nxt = np.full(n, -1, dtype=np.int64)
-    prv = np.full(n, -1, dtype=np.int64)
-    pcell = np.full(n, -1, dtype=np.int64)
-    K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
-    return grid, head, nxt, prv, pcell
-
-
-def _simulate(
-    K: Any, scene: Scene, container: gp.Container, cfg: dict[str, Any],
-    rng: np.random.Generator, progress: gp.Progress, part: int,
-    window: tuple[float, float, float, float],
-) -> tuple[gp.FrameRecorder, dict[str, float]]:
-    """One run: pack, warm up, record the window. Returns the recording and diagnostics."""
-    d = scene.grain_diameter
-    top = cfg["top"]
-    poly = cfg["polydispersity"]
-    # a disordered start, deposited grain by grain (granflow.numerics.particles.random_packing):
-    # a jittered lattice keeps its order (|psi_6| ~ 1) in the plug for seconds of flow
-    lid = scene.geometry.height - 0.5 * d * (1.0 + poly)  # the largest grain stays inside
-    px, pz, rad = gp.random_packing(container, d, top, rng, polydispersity=poly, lid=lid)
-    n = px.size
-    if n == 0:
-        msg = (f"model 'spot': no grain of diameter d = {d!r} m fits in the container "
-               f"(width L = {scene.geometry.width!r} m, filled to {top!r} m); the container "
-               "must be wider and taller than a few grain diameters")
-        raise ParameterError(msg)
-    alive = np.ones(n, dtype=np.bool_)
-    tid = np.arange(n, dtype=np.int64)
-    next_id = n
-    # diameter of every trajectory id (a re-inserted grain keeps its size, gets a new id)
-    diam_of_id = [2.0 * rad]
-    # polydisperse grains are re-inserted with each pair's own contact distance
-    # (granflow.numerics.particles.deposit with radii)
-    sized = rad if poly > 0.0 else None
-    geo = container.array
-    grid, head, nxt, prv, pcell = cell_lists(K, px, pz, alive, geo, d, top)
-    exitq = np.zeros(n, dtype=np.int64)
-    buf_idx = np.zeros(n, dtype=np.int64)
-    buf_dx = np.zeros(n)
-    buf_dz = np.zeros(n)
-    mark = np.zeros(n, dtype=np.bool_)
-    stats = np.zeros(7)
-    phi = float(np.sum(np.pi * rad * rad)) / container.area(top)
-    d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
-    J = gp.particle_rate(scene.flow_rate, phi, d_eff)
-    z_meas = max(top - cfg["r_s"] - 4.0 * d, 0.5 * top)
-    # The clock: t = (grain flux carried so far) / J, the grain flux measured as the
-    # summed downward displacement of grains below z_meas divided by z_meas. J is
-    # re-measured after the warm-up from the packing's area fraction then (below
-    # z_meas), so that the bulk flux integral v dx is Q for the packing recorded.
-    clock = {"t0": 0.0, "disp0": 0.0, "rate": J * z_meas}
-
-    # downward grain displacement (m) that one spot's block moves carry below z_meas
-    spot_disp = cfg["w"] * phi * cfg["r_s"] ** 2 / (0.25 * d * d) * z_meas
-    jam = {"spots": 0.0, "disp": 0.0, "stalls": 0.0}
-
-    def advance(t_target: float) -> None:
-        nonlocal next_id
-        target = clock["disp0"] + (t_target - clock["t0"]) * clock["rate"]
-        while stats[2] < target:
-            z_delete = float(np.max(pz[alive])) + cfg["r_s"]
-            n_exit = K.run_spots(px, pz, rad, alive, grid, head, nxt, prv, pcell, geo, d, cfg["b"],
-                                 cfg["w"], cfg["r_s"], cfg["dz_s"], cfg["buffer"], cfg["relax"],
-                                 cfg["alpha"], cfg["relax_tol"], z_delete, z_meas, 256, target,
-                                 rng, exitq, 0,
-                                 stats, buf_idx, buf_dx, buf_dz, mark)
-            if n_exit:
-                for i in exitq[:n_exit]:
-                    x_new, z_new = _reinsert(px, pz, alive, container, d, rng, lid,
-                                             sized, float(rad[i]))
-                    px[i] = x_new
-                    pz[i] = z_new
-                    alive[i] = True
-                    tid[i] = next_id
-                    next_id += 1
-                diam_of_id.append(2.0 * rad[exitq[:n_exit]])
-                K.build_cells(px, pz, alive, grid, head, nxt, prv, pcell)
-            if stats[4] > 64 and stats[2] <= 0.0:
-                msg = "model 'spot': no grain moved (is the orifice blocked?)"
-                raise granflow.ConvergenceError(msg)
-            # a jammed packing: relaxation gives back (nearly) all of the spots' block
-            # moves, so the clock stops; block moves alone carry spot_disp per spot
-            window_spots = stats[4] - jam["spots"]
-            if window_spots >= 2048:
-                if stats[2] - jam["disp"] < 0.02 * window_spots * spot_disp:
-                    share = (stats[2] - jam["disp"]) / (window_spots * spot_disp)
-                    msg = (f"model 'spot': the packing jams: over {window_spots:.0f} spots the "
-                           f"grains moved {share:.1%}"
-                           f" of what the block moves carry (relaxation gives it back: "
-                           f"{stats[6] - jam['stalls']:.0f} relaxations stalled, relax_tol = "
-                           f"{cfg['relax_tol']!r}); a container this narrow (L = "
-                           f"{scene.geometry.width / d:.3g} d) needs relax_tol=0 or relax=0")
-                    raise granflow.ConvergenceError(msg)
-                jam.update(spots=stats[4], disp=stats[2], stalls=stats[6])
-
-    t_warm = cfg["warmup"]
-    t = 0.0
-    while t < t_warm:
-        t = min(t + 0.02, t_warm)
-        advance(t)
-        progress.update_part(part, t)
-    phi_initial = phi
-    if t_warm > 0.0:
-        below = alive & (pz < z_meas)
-        phi = float(np.sum(np.pi * rad[below] ** 2)) / container.area(z_meas)
-        J = gp.particle_rate(scene.flow_rate, phi, d_eff)
-        clock.update(t0=t_warm, disp0=clock["disp0"] + t_warm * clock["rate"], rate=J * z_meas)
-    spots_warm = stats[4]
-    # recording: only the grains inside the window, in chunks
-    n_frames = cfg["n_frames"]
-    rec = gp.FrameRecorder(window)
-    exits_before = stats[3]
-    for k in range(n_frames):
-        advance(t_warm + k / cfg["frame_rate"])
-        rec.add(px, pz, tid, alive)
-        progress.update_part(part, t_warm + k / cfg["frame_rate"])
-    t_rec = (n_frames - 1) / cfg["frame_rate"]
-    spots_rec = stats[4] - spots_warm
-    tau = t_rec / spots_rec if spots_rec > 0 else float("nan")
-    exits = stats[3] - exits_before
-    flux_check = exits / (J * t_rec) if t_rec > 0 else float("nan")
-    over = float(K.max_overlap(px, pz, rad, alive, grid, head, nxt))
-    diag = {"phi": phi, "phi_initial": phi_initial, "J": J, "tau": tau, "moves": stats[0],
-            "relaxations": stats[1], "stalls": stats[6], "flux_check": flux_check,
-            "max_overlap": max(over, 0.0) / d, "diameter": np.concatenate(diam_of_id)}
-    return rec, diag

@@ -15,8 +15,12 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
+
+from granflow.numerics import walls as _walls
+
+#: The legal range of a centre at a height (granflow.numerics.walls.x_range, compiled).
+_x_range = _walls.jitted().x_range
 
 # statistics: sum dx^2, sum dz, sum dx, steps, voids
 ST_DX2, ST_DZ, ST_DX, ST_STEPS, ST_VOIDS = 0, 1, 2, 3, 4
@@ -71,16 +75,6 @@ def run_lattice_voids(occ, slot_of, sx, sz, up_left, up_right, orifice, n_voids,
 
 
 @njit(cache=True, nogil=True)
-def _x_bounds(z: float, geo: np.ndarray, m: float):  # type: ignore[no-untyped-def]
-    if geo[_HOP] > 0.5:
-        half = min(geo[_L2] - m, geo[_W2] + z * geo[_COT] - m / geo[_SIN])
-        if half < 0.0:
-            half = 0.0
-        return -half, half
-    return -geo[_L2] + m, geo[_L2] - m
-
-
-@njit(cache=True, nogil=True)
 def _nearest_above(tx, tz, zmin, sx, sz, occ, grid, start, items, reach):
     """Occupied slot nearest ``(tx, tz)``, higher than ``zmin``, within ``reach``; else -1."""
     h = grid[2]
@@ -114,7 +108,9 @@ def run_offlattice_voids(occ, slot_of, sx, sz, grid, start, items, geo, d, sig, 
     """Off-lattice directed random-walk voids; returns the next trajectory id.
 
     A void at ``(x_v, z_v)`` aims at ``(x_v + dx, z_v + dz_v)``,
-    ``dx ~ N(0, sig^2)`` (the aim kept ``d/2`` inside the side walls), and
+    ``dx ~ N(0, sig^2)`` (the aim kept to the legal range of a grain centre at its
+    height, :func:`granflow.numerics.walls.x_range`: side walls, funnel and orifice
+    corners), and
     exchanges with the grain whose slot is nearest the aim among the slots
     above it (within ``2 dz_v + 2 d``); when there is none it has left the top.
     A void is born at a uniform point of the orifice at ``z = 0``.
@@ -132,7 +128,7 @@ def run_offlattice_voids(occ, slot_of, sx, sz, grid, start, items, geo, d, sig, 
         while True:
             tz = vz + dzv
             tx = vx + sig * rng.normal()
-            lo, hi = _x_bounds(tz, geo, 0.5 * d)
+            lo, hi = _x_range(tz, geo, 0.5 * d)
             tx = min(max(tx, lo), hi)
             t = _nearest_above(tx, tz, vz, sx, sz, occ, grid, start, items, reach)
             if t < 0:

@@ -45,6 +45,7 @@ import xarray as xr
 
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
+from granflow.numerics import check_interrupt
 from granflow.numerics import particles as gp
 from granflow.numerics.packing import GEO_L2, GEO_W2, GEO_XC
 
@@ -218,6 +219,7 @@ class VoidModel(ModelBackend):
             "void_packing_fraction": float(np.mean([g["phi"] for g in diags])),
             "void_grain_rate": float(np.mean([g["J"] for g in diags])),
             "void_count": float(sum(g["voids"] for g in diags)),
+            "void_recorded": float(sum(g["recorded"] for g in diags)),
         })
         if cfg["variant"] == "lattice":
             ds.attrs["void_a"] = cfg["a"]
@@ -321,6 +323,7 @@ def _simulate(
     n_warm = int(round(cfg["warmup"] * J))
     done = 0
     while done < n_warm:
+        check_interrupt()  # Ctrl-C stops a run on any thread
         step = min(4096, n_warm - done)
         advance(step)
         done += step
@@ -328,6 +331,7 @@ def _simulate(
     n_frames = cfg["n_frames"]
     rec = gp.FrameRecorder(window)
     alive = np.ones(n, dtype=np.bool_)
+    voids_before = float(stats[4])
     done = 0
     for k in range(n_frames):
         target = int(round(k / cfg["frame_rate"] * J))
@@ -336,7 +340,7 @@ def _simulate(
         rec.add(sx[slot_of], sz[slot_of], tid, alive)
         progress.update_part(part, cfg["warmup"] + k / cfg["frame_rate"])
     diag = {"sig": sig, "phi": phi, "J": J, "dx2": stats[0], "dz": stats[1], "dx": stats[2],
-            "steps": stats[3], "voids": stats[4]}
+            "steps": stats[3], "voids": stats[4], "recorded": float(stats[4]) - voids_before}
     return rec, diag
 
 

@@ -28,31 +28,30 @@ def _hopper() -> granflow.Scene:
 
 
 # -- kernels against the numpy reference ------------------------------------------------
-def _state(scene: granflow.Scene, seed: int):
+def _state(scene: granflow.Scene, seed: int, top: float = 20 * D, squeeze: float = 0.985):
     from granflow_spot import _kernels as K
 
     c = gp.Container.from_scene(scene)
     rng = np.random.default_rng(seed)
-    px, pz = gp.jittered_lattice(c, D, 20 * D, rng)
+    px, pz = gp.jittered_lattice(c, D, top, rng)
     # squeeze the packing a little so that relaxation has overlaps to remove
-    px *= 0.985
-    pz *= 0.985
+    px *= squeeze
+    pz *= squeeze
     n = px.size
     h = 1.25 * D  # >= the largest contact distance, 1.2 d at polydispersity 0.2 (as the model)
     L2 = c.array[gp.GEO_L2]
     ncx = int(math.ceil((2 * L2 + 2 * D) / h)) + 1
-    ncz = int(math.ceil(32 * D / h)) + 1
-    s = {
-        "px": px, "pz": pz, "rad": np.full(n, 0.5 * D), "alive": np.ones(n, bool),
-        "grid": np.array([-L2 - D, -D, h, ncx, ncz]), "head": np.full(ncx * ncz, -1, np.int64),
-        "nxt": np.full(n, -1, np.int64), "prv": np.full(n, -1, np.int64),
-        "pcell": np.full(n, -1, np.int64), "geo": c.array, "exitq": np.zeros(n, np.int64),
-        "stats": np.zeros(7), "buf_idx": np.zeros(n, np.int64), "buf_dx": np.zeros(n),
-        "buf_dz": np.zeros(n), "mark": np.zeros(n, bool),
-    }
-    K.build_cells(s["px"], s["pz"], s["alive"], s["grid"], s["head"], s["nxt"], s["prv"],
-                  s["pcell"])
-    return K, s, rng
+    ncz = int(math.ceil((top + 12 * D) / h)) + 1
+    g = K.Grains(px, pz, np.full(n, 0.5 * D), np.ones(n, bool))
+    cells = K.Cells(np.array([-L2 - D, -D, h, ncx, ncz]), np.full(ncx * ncz, -1, np.int64),
+                    np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.full(n, -1, np.int64))
+    K.build_cells(g, cells)
+    return K, g, cells, c.array, K.work_arrays(n), rng
+
+
+def _params(K, w: float, rs: float = 2.5 * D, alpha: float = 0.8, z_meas: float = 1.0,
+            dzs: float = 0.1 * D, relax: int = 1, relax_tol: float = 0.0):
+    return K.SpotParams(D, 1.3 * D, w, rs, dzs, D, relax, alpha, relax_tol, z_meas)
 
 
 @pytest.mark.parametrize(("scene", "poly"), [(_silo(), 0.0), (_hopper(), 0.0), (_silo(), 0.2)],
@@ -60,53 +59,136 @@ def _state(scene: granflow.Scene, seed: int):
 def test_numba_spot_move_and_relaxation_agree_with_the_numpy_reference(scene, poly) -> None:
     from granflow_spot._reference import relax_np, spot_move_np
 
-    K, s, rng = _state(scene, 4)
-    if poly:  # diameters uniform in d (1 +- poly)
-        s["rad"][:] = 0.5 * D * (1 + poly * (2 * rng.random(s["rad"].size) - 1))
-    rad = s["rad"]
-    x, z, alive = s["px"].copy(), s["pz"].copy(), s["alive"].copy()
+    K, g, cells, geo, work, rng = _state(scene, 4)
+    if poly:  # diameters uniform in d (1 +- poly), each centre then kept inside
+        from granflow.numerics import walls
+
+        g.rad[:] = 0.5 * D * (1 + poly * (2 * rng.random(g.rad.size) - 1))
+        g.px[:], g.pz[:] = walls.clamp(g.px, g.pz, geo, g.rad)
+        K.build_cells(g, cells)
+    rad = g.rad
+    x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
     w, rs, alpha = 0.05, 2.5 * D, 0.8  # a large w makes every difference visible
     n_exit = 0
     # spots near the orifice (exits, floor and corners), at a wall, and in the bulk
-    # (w = 3: strong pushes at the orifice, so that grains leave)
+    # (w = 3: strong pushes at the orifice, so that grains leave); w = 1 with a step of
+    # d over the plate: no grain may tunnel through it
     centres = [(0.0, 0.5 * D, 3.0), (1.5 * D, 1.0 * D, 3.0), (-0.5 * D, 0.2 * D, 3.0),
-               (-13.5 * D, 8 * D, w), (2 * D, 10 * D, w)]
+               (8.0 * D, 1.0 * D, 1.0), (-13.5 * D, 8 * D, w), (2 * D, 10 * D, w)]
     centres += [(rng.uniform(-12, 12) * D, rng.uniform(0, 18) * D, w) for _ in range(20)]
     moved_any = False
     for mx, mz, w in centres:
-        dx, dz = rng.normal(0, 0.5) * D, 0.1 * D
-        n_exit = K.spot_move(s["px"], s["pz"], rad, s["alive"], s["grid"], s["head"], s["nxt"],
-                             s["prv"], s["pcell"], s["geo"], w, rs, mx, mz, dx, dz, 1.0,
-                             s["exitq"], n_exit, s["stats"], s["buf_idx"])
-        x, z, alive = spot_move_np(x, z, rad, alive, s["geo"], w, rs, mx, mz, dx, dz)
-        np.testing.assert_allclose(s["px"], x, rtol=0, atol=1e-12 * D)
-        np.testing.assert_allclose(s["pz"], z, rtol=0, atol=1e-12 * D)
-        assert np.array_equal(s["alive"], alive)
-        before = s["px"].copy()
-        n_exit = K.relax_step(s["px"], s["pz"], rad, s["alive"], s["grid"], s["head"],
-                              s["nxt"], s["prv"], s["pcell"], s["geo"], alpha, mx, mz, rs + D,
-                              1.0, s["exitq"], n_exit, s["stats"], s["buf_idx"], s["buf_dx"],
-                              s["buf_dz"], s["mark"])
-        x, z, alive = relax_np(x, z, rad, alive, s["geo"], alpha, mx, mz, rs + D)
-        moved_any |= bool(np.any(before != s["px"]))
-        np.testing.assert_allclose(s["px"], x, rtol=0, atol=1e-12 * D)
-        np.testing.assert_allclose(s["pz"], z, rtol=0, atol=1e-12 * D)
-        assert np.array_equal(s["alive"], alive)
+        dx, dz = rng.normal(0, 0.5) * D, (1.0 if w == 1.0 else 0.1) * D
+        p = _params(K, w, rs, alpha)
+        n_exit = K.spot_move(g, cells, geo, work, p, K.Move(mx, mz, dx, dz), n_exit)
+        x, z, alive = spot_move_np(x, z, rad, alive, geo, w, rs, mx, mz, dx, dz)
+        np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-12 * D)
+        np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-12 * D)
+        assert np.array_equal(g.alive, alive)
+        before = g.px.copy()
+        n_exit = K.relax_step(g, cells, geo, work, p, K.Region(mx, mz, rs + D), n_exit)
+        x, z, alive = relax_np(x, z, rad, alive, geo, alpha, mx, mz, rs + D)
+        moved_any |= bool(np.any(before != g.px))
+        np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-12 * D)
+        np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-12 * D)
+        assert np.array_equal(g.alive, alive)
     assert moved_any
     assert n_exit == np.count_nonzero(~alive)
+    assert work.stats[K.ST_EXITS] == n_exit
     if scene.geometry.kind == "silo":
         assert n_exit > 0  # the spots at the orifice drained some grains
+    _assert_legal(g.px[g.alive], g.pz[g.alive], rad[g.alive], geo)
+
+
+def _assert_legal(x, z, rad, geo, tol: float = 1e-9 * D) -> None:
+    """Every centre inside, its distance to every wall segment >= its radius - tol."""
+    from numerics.test_walls import _interior, _wall_distance
+
+    assert np.all(_interior(x, z, geo))
+    gap = _wall_distance(x, z, geo) - rad
+    assert gap.min() >= -tol, gap.min()
+
+
+@pytest.mark.parametrize("scene", [_silo(), _hopper()], ids=["silo", "hopper"])
+def test_no_grain_tunnels_through_the_plate_or_the_funnel_at_w_1(scene) -> None:
+    # The issue's reproducer: w = 1, dz_s = d (both the largest legal values), a spot
+    # centred over the plate (silo) or the funnel (hopper) at x = 8 d: before the fix,
+    # clamp_inside left any centre below z = 0 alone whatever its x, and every such grain
+    # counted as an exit (5 of 5 at |x| = 6.3-10.3 d against an orifice |x| < 2.67 d).
+    # Straight-down moves: an exit's position is where it crossed the orifice plane.
+    K, g, cells, geo, work, rng = _state(scene, 5, squeeze=1.0)
+    p = _params(K, 1.0, dzs=D)
+    n_exit = 0
+    W2 = 0.5 * scene.geometry.orifice
+    for mx in (8.0, -8.0, 4.0, 3.0, 1.0, 0.0):
+        for mz in (0.5, 1.0, 2.0, 3.0):
+            start = n_exit
+            x_before = g.px.copy()
+            n_exit = K.spot_move(g, cells, geo, work, p, K.Move(mx * D, mz * D, 0.0, D), n_exit)
+            left = work.exitq[start:n_exit]
+            assert np.all(np.abs(x_before[left]) <= W2 - g.rad[left] + 1e-12 * D)
+    assert n_exit > 0  # the spots over the orifice drained grains
+    assert np.all(np.abs(g.px[~g.alive]) < W2)
+    _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
+    # with sideways steps too: every exit crossed the orifice plane inside the orifice
+    for _ in range(300):
+        mx, mz = rng.uniform(-12, 12) * D, rng.uniform(0, 4) * D
+        start = n_exit
+        x0, z0 = g.px.copy(), g.pz.copy()
+        dx = rng.normal(0, 1.6) * D
+        n_exit = K.spot_move(g, cells, geo, work, p, K.Move(mx, mz, dx, D), n_exit)
+        left = work.exitq[start:n_exit]
+        cross = x0[left] - dx * z0[left] / D  # the straight path crosses z = 0 there
+        assert np.all(np.abs(cross) <= W2 - g.rad[left] + 1e-12 * D)
+    _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
 
 
 def test_cell_lists_stay_consistent_through_moves() -> None:
-    K, s, rng = _state(_silo(), 9)
+    K, g, cells, geo, work, rng = _state(_silo(), 9)
+    p = _params(K, 0.3)
     for _ in range(200):
-        K.spot_move(s["px"], s["pz"], s["rad"], s["alive"], s["grid"], s["head"], s["nxt"],
-                    s["prv"], s["pcell"], s["geo"], 0.3, 2.5 * D, rng.uniform(-10, 10) * D,
-                    rng.uniform(0, 15) * D, rng.normal() * D, 0.1 * D, 1.0, s["exitq"], 0,
-                    s["stats"], s["buf_idx"])
-    for i in np.flatnonzero(s["alive"]):
-        assert s["pcell"][i] == K.cell_of(s["px"][i], s["pz"][i], s["grid"])
+        K.spot_move(g, cells, geo, work, p, K.Move(rng.uniform(-10, 10) * D,
+                                                   rng.uniform(0, 15) * D, rng.normal() * D,
+                                                   0.1 * D), 0)
+    for i in np.flatnonzero(g.alive):
+        assert cells.pcell[i] == K.cell_of(g.px[i], g.pz[i], cells.grid)
+
+
+def test_a_swapped_kernel_argument_does_not_compile() -> None:
+    # the kernels take named records: the cells where the grains belong is a typing error
+    from numba.core.errors import TypingError
+
+    K, g, cells, geo, work, _ = _state(_silo(), 3)
+    with pytest.raises(TypingError):
+        K.spot_move(cells, g, geo, work, _params(K, 0.1), K.Move(0.0, D, 0.0, 0.1 * D), 0)
+
+
+def test_restricted_sweeps_relax_as_full_sweeps_do() -> None:
+    # relax_region sweeps, after the first, only the grains that met an overlap and the
+    # movable grains around them: the same displacements as sweeping every movable grain
+    # (relax_step), so the two end in the same state
+    scene = _silo()
+    K, g, cells, geo, work, _ = _state(scene, 6, squeeze=0.97)
+    x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
+    p = _params(K, 0.05, relax_tol=1e-4)
+    reg = K.Region(1.0 * D, 8.0 * D, 4.0 * D)
+    movable = alive & ((x - reg.cx) ** 2 + (z - reg.cz) ** 2 < reg.radius ** 2)
+    K.relax_region(g, cells, geo, work, p, reg, 0)
+    sweeps = int(work.stats[K.ST_SWEEPS])
+    assert sweeps > 3
+    # the same number of full sweeps of the movable set (fixed when the relaxation starts)
+    for _ in range(sweeps):
+        x, z, alive = _relax_with_fixed(x, z, g.rad, alive, geo, 0.8, movable)
+    np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-10 * D)
+    np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-10 * D)
+    assert work.stats[K.ST_WORST] <= 1e-4
+
+
+def _relax_with_fixed(x, z, rad, alive, geo, alpha, movable):
+    """One full numpy sweep (``_reference.relax_set_np``) of a given movable set."""
+    from granflow_spot._reference import relax_set_np
+
+    return relax_set_np(x, z, rad, alive, geo, alpha, movable)
 
 
 # -- model runs -----------------------------------------------------------------------------
@@ -148,15 +230,25 @@ def _worst_relative_overlap(x: np.ndarray, z: np.ndarray, diam: np.ndarray) -> f
 
 
 def _assert_conserved_inside_without_overlap(scene: granflow.Scene, ds) -> None:
-    """Every grain in every frame (window = container), inside the walls, no overlap > 1 %."""
+    """Window = container: exits and insertions balance, grains inside, no overlap > 1 %.
+
+    Every grain that left through the orifice during the recording was
+    re-inserted with a new trajectory identifier, so the trajectories are those
+    of the first frame plus the re-inserted ones; every centre keeps its own
+    radius (less 1e-9 d of round-off) from every wall segment.
+    """
     x = ds["x"].values
     z = ds["z"].values
+    a = ds.attrs
+    assert a["spot_exits"] > 0
+    assert a["spot_reinserted"] == a["spot_exits"]
+    assert ds.sizes["particle"] == np.isfinite(x[:, 0]).sum() + a["spot_exits"]
+    geo = gp.Container.from_scene(scene).array
+    rad = np.broadcast_to(0.5 * ds["diameter"].values[:, None], x.shape)
     seen = np.isfinite(x)
-    counts = seen.sum(axis=0)
-    assert np.all(counts == counts[0])
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
+    _assert_legal(x[seen], z[seen], rad[seen], geo)
     assert _worst_relative_overlap(x, z, ds["diameter"].values) < 0.01
-    assert ds.attrs["spot_max_overlap"] < 0.01
+    assert a["spot_max_overlap"] < 0.01
 
 
 def test_grain_number_conserved_inside_walls_no_overlap_after_relaxation(relaxed_run) -> None:
@@ -213,7 +305,41 @@ def test_a_jammed_packing_says_so_and_one_sweep_per_relaxation_runs() -> None:
     with pytest.raises(granflow.ConvergenceError, match="jams.*relax_tol=0"):
         granflow.solve(scene, model="spot", duration=0.05, warmup=0.01, seed=1)
     ds = granflow.solve(scene, model="spot", duration=0.05, warmup=0.01, seed=1, relax_tol=0.0)
-    assert ds.attrs["spot_flux_check"] > 0
+    _assert_drains_at_the_clock_rate(ds)
+
+
+def _assert_drains_at_the_clock_rate(ds) -> None:
+    """Exits during the recording: re-inserted one for one, as many as the clock's grain
+    rate J predicts within 3 Poisson standard deviations (at least one)."""
+    a = ds.attrs
+    t_rec = float(ds["time"].values[-1])
+    expected = a["spot_grain_rate"] * t_rec
+    assert a["spot_exits"] >= 1 and a["spot_reinserted"] == a["spot_exits"]
+    assert abs(a["spot_exits"] - expected) <= 3 * math.sqrt(expected)
+    assert a["spot_flux_check"] == pytest.approx(a["spot_exits"] / expected, rel=1e-12)
+
+
+def test_a_short_warmup_says_the_flow_is_not_steady() -> None:
+    # the default warm-up (0.02 s) lets the plug of this 10 d silo fall 0.7 d, far from
+    # the 15 d after which the random start has compacted: an attribute and a warning
+    scene = _silo(10 * D, 25 * D)
+    with pytest.warns(granflow.GranflowWarning, match="not steady|steady"):
+        ds = granflow.solve(scene, model="spot", duration=0.01, seed=2)
+    assert ds.attrs["spot_steady_state"] == 0
+    assert ds.attrs["spot_warmup_fall"] == pytest.approx(Q / (10 * D) * 0.02 / D)
+    backend = granflow.models()["spot"]
+    t_steady = 15 * D * 10 * D / Q  # 15 d of plug fall
+    est_relaxed = backend.estimate(scene, **backend.check_params({"warmup": t_steady}))
+    est_blocks = backend.estimate(scene, **backend.check_params({"warmup": t_steady,
+                                                                   "relax": 0}))
+    assert est_relaxed.seconds > est_blocks.seconds  # more spots, and relaxation
+
+
+def test_a_long_enough_warmup_is_steady() -> None:
+    scene = _silo(10 * D, 25 * D)
+    ds = granflow.solve(scene, model="spot", duration=0.01, warmup=15 * D * 10 * D / Q * 1.01,
+                        seed=2, relax_tol=0.0)
+    assert ds.attrs["spot_steady_state"] == 1
 
 
 def test_the_initial_packing_is_disordered() -> None:
@@ -234,8 +360,8 @@ def test_block_moves_alone_run_for_seconds_in_a_silo_filled_to_its_top() -> None
     ds = granflow.solve(scene, model="spot", duration=3.0, warmup=0.0, seed=3, relax=0,
                         frame_rate=5.0)
     assert ds.attrs["spot_fill_height"] <= 70 * D + 1e-12
-    counts = np.isfinite(ds["x"].values).sum(axis=0)
-    assert np.all(counts == counts[0])
+    _assert_drains_at_the_clock_rate(ds)
+    assert ds.sizes["particle"] == np.isfinite(ds["x"].values[:, 0]).sum() + ds.attrs["spot_exits"]
     assert np.nanmax(ds["z"].values) < 75 * D
 
 
@@ -307,10 +433,10 @@ def test_hopper_runs_with_grains_inside_the_funnel() -> None:
     x = ds["x"].values
     z = ds["z"].values
     seen = np.isfinite(x)
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
-    counts = seen.sum(axis=0)
-    assert np.all(counts == counts[0])
-    assert np.nanmax(z[:, 0] - z[:, -1]) > 0.0  # something drained
+    rad = np.broadcast_to(0.5 * ds["diameter"].values[:, None], x.shape)
+    _assert_legal(x[seen], z[seen], rad[seen], gp.Container.from_scene(scene).array)
+    _assert_drains_at_the_clock_rate(ds)
+    assert ds.sizes["particle"] == seen[:, 0].sum() + ds.attrs["spot_exits"]
 
 
 def test_window_selects_grains_and_the_fill_stops_above_it() -> None:
@@ -378,16 +504,15 @@ def _diffusion_ratio(runs: int, seed: int) -> np.ndarray:
     return np.array(out)
 
 
-def test_particle_diffusion_is_w_times_b_within_the_band() -> None:
-    # Four runs of the default model (about 40 s on two threads). The estimate's
-    # standard error: the larger of the runs' own and the calibrated 0.101 / 2.
-    # The issue's band [0.5, 2] must contain mean +- 2 SE; the expected 0.70 is
-    # 4 standard errors above 0.5, so another stream of 4 runs fails the lower
-    # check with a probability of about 2 %.
+def test_particle_diffusion_matches_its_calibration() -> None:
+    # Four runs of the default model on two threads: the mean b_p / (w b) against the
+    # calibrated 0.702 (12 runs, standard error 0.029) within 3 combined standard
+    # errors (the estimate's: the larger of the runs' own and the calibrated 0.101 / 2),
+    # about +-0.17: a tight version of the slow twelve-run check below, where the
+    # former band [0.5, 2] accepted a b_p off by a factor of 2.8.
     ratio = _diffusion_ratio(4, 4)
     se = max(float(ratio.std(ddof=1)), _DIFFUSION_SD_PER_RUN) / math.sqrt(ratio.size)
-    assert ratio.mean() - 2 * se >= 0.5
-    assert ratio.mean() + 2 * se <= 2.0
+    assert abs(ratio.mean() - 0.702) < 3 * math.hypot(se, 0.029)
 
 
 @pytest.mark.slow
@@ -430,32 +555,55 @@ def _binned_speed(ds, z0: float, half: float, edges: np.ndarray) -> np.ndarray:
     return np.array([v[ok][idx == i].mean() for i in range(edges.size - 1)])
 
 
-def _mean_flow_error(duration: float, runs: int, n_bins: int, seed: int = 2005,
-                     **model) -> float:
-    """Relative L2 of the spot model's mean speed at z = 20 d against the kinematic one.
+def _mean_flow_errors(duration: float, runs: int, n_bins: int, seed: int = 2005,
+                      heights: tuple[float, ...] = (20.0,), factors: tuple[float, ...] = (1.0,),
+                      **model) -> dict[tuple[float, float], float]:
+    """Relative L2 of the spot model's mean speed against the kinematic one, and its flux.
 
-    30 d silo, 0.1 s warm-up; ``model``: spot parameters (default: the default model).
+    30 d silo, 0.1 s warm-up; ``model``: spot parameters (default: the default
+    model). Keys ``(z in d, b factor)``: the error against the exact series with
+    ``factor * b`` at ``z``; keys ``(z, "flux")``: ``integral v dx / Q`` there.
     """
     L = 30 * D
     scene = _silo(L, 80 * D, window=(-L / 2, L / 2, 0.0, 25 * D))
     ds = granflow.solve(scene, model="spot", duration=duration, warmup=0.1, seed=seed,
                         runs=runs, **model)
     edges = np.linspace(-L / 2, L / 2, n_bins + 1)
-    v = _binned_speed(ds, 20 * D, 2 * D, edges)
-    vk = _kinematic_silo(0.5 * (edges[1:] + edges[:-1]), 20 * D, L, B)
-    return float(np.sqrt(np.sum((v - vk) ** 2) / np.sum(vk**2)))
+    xc = 0.5 * (edges[1:] + edges[:-1])
+    out: dict = {}
+    for zd in heights:
+        v = _binned_speed(ds, zd * D, 2 * D, edges)
+        out[zd, "flux"] = float(np.sum(v) * (edges[1] - edges[0]) / Q)
+        for fac in factors:
+            vk = _kinematic_silo(xc, zd * D, L, fac * B)
+            out[zd, fac] = float(np.sqrt(np.sum((v - vk) ** 2) / np.sum(vk**2)))
+    return out
 
 
-def test_mean_flow_matches_the_kinematic_model() -> None:
+def _mean_flow_error(duration: float, runs: int, n_bins: int, seed: int = 2005,
+                     **model) -> float:
+    """Relative L2 of the mean speed at z = 20 d against the kinematic one (see above)."""
+    return _mean_flow_errors(duration, runs, n_bins, seed, **model)[20.0, 1.0]
+
+
+def test_mean_flow_matches_the_kinematic_model_at_two_heights() -> None:
     # The default model (relax=10, relax_tol=0.01, diameters 0.8-1.2 d): the mean
-    # downward speed at z = 20 d (bins of 2 d, rows 18-22 d) against the exact silo
-    # cosine series with the same b. Two runs of 1.5 s on two threads (about 30 s).
-    # Measured: 0.066, 0.067, 0.062 (seeds 2005, 1, 2), three runs 0.066. The
-    # residual is mostly the model's: stronger relaxation flattens the profile
-    # (single runs, before the fill's orifice-edge fix: 0.066-0.071 with one sweep
-    # per relaxation, 0.072-0.086 with relax_tol=0.01, 0.090-0.103 with 0.005).
-    # Bound 0.10, the issue's.
-    assert _mean_flow_error(1.5, 2, 15, workers=2) < 0.10
+    # downward speed at z = 10 d and 20 d (bins of 2 d, rows +-2 d) against the exact
+    # silo cosine series with the same b, and with 0.8 b and 1.25 b. Two runs of 1.5 s
+    # on two threads. Measured after issue #20's fixes (seeds 2005, 1): relative L2
+    # 0.026, 0.016 at 10 d and 0.057, 0.061 at 20 d against b; against 0.8 b 0.10,
+    # 0.094 (10 d) and 0.13, 0.14 (20 d); against 1.25 b 0.084, 0.088 (10 d) and 0.095,
+    # 0.088 (20 d). The bounds 0.05 (10 d) and 0.08 (20 d) reject a b off by 20-25 % at
+    # both heights (the former single bound 0.10 at 20 d accepted 0.8-1.25 b).
+    # integral v dx / Q: 0.986-0.989 at both heights (0.97-0.98 before the packing
+    # fraction left the wall layers out).
+    err = _mean_flow_errors(1.5, 2, 15, heights=(10.0, 20.0), factors=(0.8, 1.0, 1.25),
+                            workers=2)
+    assert err[10.0, 1.0] < 0.05
+    assert err[20.0, 1.0] < 0.08
+    for zd in (10.0, 20.0):
+        assert err[zd, 1.0] < min(err[zd, 0.8], err[zd, 1.25])
+        assert 0.98 < err[zd, "flux"] < 1.02
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 import granflow
+import granflow.numerics.packing
 
 D = 3e-3
 Q = 3e-3
@@ -41,6 +42,15 @@ def _particle_b(ds, x_half: float) -> float:
     return float(np.var(dx) / (2.0 * np.mean(-dz)))
 
 
+def _assert_legal(scene: granflow.Scene, x: np.ndarray, z: np.ndarray) -> None:
+    """Every centre inside, at least d/2 (less 1e-9 d) from every wall segment."""
+    from numerics.test_walls import _interior, _wall_distance
+
+    geo = granflow.numerics.packing.Container.from_scene(scene).array
+    assert np.all(_interior(x, z, geo))
+    assert float(np.min(_wall_distance(x, z, geo))) >= 0.5 * D - 1e-9 * D
+
+
 @pytest.fixture(scope="module", params=["lattice", "offlattice"])
 def small_run(request):
     scene = _silo(30 * D, 50 * D)
@@ -59,7 +69,9 @@ def test_result_is_a_valid_tracks_dataset_with_provenance(small_run) -> None:
     assert ds.attrs["granflow_seed"] == 11
     assert np.isfinite(ds.attrs["granflow_error_estimate"])
     assert 0 < ds.attrs["granflow_error_estimate"] < 1
-    assert "lattice" in ds.attrs["granflow_method"]
+    variant = ds.attrs["void_variant"]
+    assert ds.attrs["granflow_method"] == {"lattice": "Caram-Hong triangular lattice",
+                                           "offlattice": "off-lattice directed void walk"}[variant]
     assert granflow.Scene.from_attrs(ds.attrs) == scene
 
 
@@ -68,10 +80,15 @@ def test_grain_number_is_conserved_and_grains_stay_inside(small_run) -> None:
     x = ds["x"].values
     z = ds["z"].values
     seen = np.isfinite(x)
-    # the window is the whole container: every grain is seen in every frame
-    counts = seen.sum(axis=0)
-    assert np.all(counts == counts[0])
-    assert np.all(scene.geometry.contains(x[seen], z[seen]))
+    # the window is the whole container: each void of the recording re-inserts the grain
+    # it drained with a new identifier, so the trajectories are the first frame's plus
+    # one per void; as many voids as the grain rate J predicts (rounded per frame)
+    a = ds.attrs
+    assert ds.sizes["particle"] == seen[:, 0].sum() + a["void_recorded"]
+    expected = a["void_grain_rate"] * float(ds["time"].values[-1])
+    assert abs(a["void_recorded"] - expected) <= 1.0
+    # every centre keeps d/2 from every wall segment (less round-off)
+    _assert_legal(scene, x[seen], z[seen])
     # grains never overlap (voids only permute them over fixed positions)
     for k in (0, x.shape[1] - 1):
         p = np.c_[x[seen[:, k], k], z[seen[:, k], k]]
@@ -120,7 +137,7 @@ def test_hopper_runs_and_respects_the_funnel() -> None:
         z = ds["z"].values
         seen = np.isfinite(x)
         assert seen.any()
-        assert np.all(scene.geometry.contains(x[seen], z[seen]))
+        _assert_legal(scene, x[seen], z[seen])
         assert ds.attrs["void_count"] > 10
 
 
@@ -190,3 +207,41 @@ def test_a_drawn_seed_is_recorded_and_reproduces_the_run() -> None:
     b = granflow.solve(scene, model="void", variant="offlattice", duration=0.05, warmup=0.0,
                        seed=seed)
     assert np.array_equal(a["x"].values, b["x"].values, equal_nan=True)
+
+
+def test_offlattice_mean_flow_and_u_follow_the_kinematic_model_at_two_heights() -> None:
+    # Off-lattice voids, b = 1.3 d, in a 30 d silo filled to 50 d: the binned mean
+    # downward speed v and horizontal velocity u at z = 10 d and 20 d (bins of 2 d, rows
+    # +-2 d; two runs of 1 s) against the exact silo series with the realised b
+    # (u = b dv/dx). Measured (seeds 1, 2, 3): relative L2 of v 0.124, 0.095, 0.124
+    # (10 d) and 0.158, 0.103, 0.110 (20 d); of u at 10 d 0.40, 0.55, 0.58 (at 20 d u
+    # is small and the error about 0.8-1.0, noise); integral v dx / Q 0.96-1.01.
+    # Bounds at about 5 standard deviations of those: v < 0.25, u(10 d) < 0.9, flux
+    # within 6 %.
+    L, W = 30 * D, 5.33 * D
+    scene = granflow.Scene(granflow.Silo(L, W, 60 * D), D, Q, window=(-L / 2, L / 2, 0.0, 45 * D),
+                           observables=("tracks",))
+    ds = granflow.solve(scene, model="void", variant="offlattice", duration=1.0, warmup=0.2,
+                        seed=7, runs=2, workers=2)
+    x, z = ds["x"].values, ds["z"].values
+    dt = float(np.diff(ds["time"].values[:2])[0])
+    xm, zm = 0.5 * (x[..., 1:] + x[..., :-1]), 0.5 * (z[..., 1:] + z[..., :-1])
+    v, u = -(z[..., 1:] - z[..., :-1]) / dt, (x[..., 1:] - x[..., :-1]) / dt
+    edges = np.linspace(-L / 2, L / 2, 16)
+    xc = 0.5 * (edges[1:] + edges[:-1])
+    b = ds.attrs["void_b_measured"]
+    m = np.arange(1, 400)[:, None]
+    a = (2 * Q / L) * np.sin(np.pi * m * W / L) / (np.pi * m * W / L)
+    k = 2 * np.pi * m / L
+    for zd in (10.0, 20.0):
+        ok = np.isfinite(v) & (np.abs(zm - zd * D) < 2 * D)
+        idx = np.digitize(xm[ok], edges) - 1
+        vb = np.array([v[ok][idx == i].mean() for i in range(15)])
+        ub = np.array([u[ok][idx == i].mean() for i in range(15)])
+        decay = np.exp(-b * k**2 * zd * D)
+        vk = Q / L + np.sum(a * np.cos(k * xc) * decay, axis=0)
+        uk = b * np.sum(-a * k * np.sin(k * xc) * decay, axis=0)
+        assert np.sqrt(np.sum((vb - vk) ** 2) / np.sum(vk**2)) < 0.25
+        assert abs(np.sum(vb) * (edges[1] - edges[0]) / Q - 1.0) < 0.06
+        if zd == 10.0:
+            assert np.sqrt(np.sum((ub - uk) ** 2) / np.sum(uk**2)) < 0.9
