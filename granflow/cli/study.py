@@ -75,7 +75,8 @@ def add_parser(sub: Any, common: argparse.ArgumentParser) -> None:
         "--explain", action="store_true", help="print which backends the study uses"
     )
     p_study.add_argument(
-        "-q", "--quiet", action="store_true", help="no progress lines and no summary"
+        "-q", "--quiet", action="store_true",
+        help="no progress lines (nor the backends' own) and no summary"
     )
     p_study.set_defaults(func=cmd_study)
 
@@ -97,7 +98,11 @@ def cmd_study(args: argparse.Namespace, out: TextIO) -> int:
     result = run_study(args.outdir, quick=args.quick, seed=args.seed, progress=not args.quiet,
                        dem=args.dem)
     if not args.quiet:
-        cols = ["quantity", "paper", "granflow", "status"]
+        cols = ["quantity", "paper", "granflow", "status", "verdict"]
         out.write(markdown_table(result.summary, cols) + "\n")
+        failed = result.failed_checks
+        out.write(f"checks: {len(result.checks) - len(failed)} of {len(result.checks)} pass, "
+                  f"{len(failed)} failed"
+                  + "".join(f"\n  FAIL {c.sentence()}" for c in failed) + "\n")
         out.write(f"report: {result.paths['report']}\n")
     return EXIT_OK

@@ -60,13 +60,42 @@ def _in_d(da: xr.DataArray, d: float) -> xr.DataArray:
     return da.assign_coords(coords)
 
 
+def _colour_scale(values: np.ndarray, levels: int | Sequence[float], var: str
+                  ) -> tuple[Any, str, str]:
+    """Contour levels, colour map and ``extend`` for a field map.
+
+    A variable that is mostly positive (``v``: the downward speed) gets a
+    sequential scale (viridis) from zero to its largest value; negative cells
+    (noise, a recirculation) take the colour below the scale (``extend``).
+    ``u`` and any variable with a substantial negative part (below -5 % of
+    the largest magnitude) get a diverging scale symmetric about zero.
+    """
+    finite = values[np.isfinite(values)]
+    if not isinstance(levels, int | np.integer):
+        lv = np.asarray(levels, dtype=float)
+        return lv, "viridis" if lv.min() >= 0 else "RdBu_r", "neither"
+    n = max(int(levels), 2)
+    top = float(np.max(np.abs(finite))) if finite.size else 1.0
+    top = top if top > 0 else 1.0
+    lo = float(finite.min()) if finite.size else 0.0
+    if var == "u" or lo < -0.05 * top:
+        return np.linspace(-top, top, n + 1), "RdBu_r", "neither"
+    return np.linspace(0.0, top, n + 1), "viridis", "min" if lo < 0 else "neither"
+
+
 def plot_field(ds: xr.Dataset, var: str = "v", *, ax: Axes | None = None,
-               levels: int | Sequence[float] = 20) -> Figure:
+               levels: int | Sequence[float] = 20, z_max: float | None = None) -> Figure:
     """Filled contours of ``var`` (default ``v``) in the ``x``-``z`` plane with the walls.
 
-    Lengths in grain diameters; runs and times are averaged. The walls are
-    drawn as black lines labelled ``"wall"`` (left, right and, for a silo,
-    the bottom plate either side of the orifice).
+    Lengths in grain diameters, equal aspect; runs and times are averaged.
+    ``v`` is drawn on a sequential colour scale starting at zero (negative
+    cells below it), ``u`` on a diverging one symmetric about zero
+    (:func:`_colour_scale`); the colour bar is labelled with the variable and
+    its units. ``z_max`` (m) draws only the rows ``z <= z_max`` (e.g. the
+    bottom 60 d of a tall silo, so the map is not a thin strip), and the
+    colour scale spans the rows drawn. The walls are black lines labelled
+    ``"wall"`` (left, right and, for a silo, the bottom plate either side of
+    the orifice).
     """
     require_kind(ds, "field", "plot_field()")
     scene = require_scene(ds, "plot_field()")
@@ -74,17 +103,26 @@ def plot_field(ds: xr.Dataset, var: str = "v", *, ax: Axes | None = None,
         msg = (f"plot_field() needs the variable {var!r} in the field dataset "
                f"(variables: {list(ds.data_vars)})")
         raise SchemaError(msg)
+    if z_max is not None:
+        if not (isinstance(z_max, int | float) and np.isfinite(z_max) and z_max > 0):
+            msg = f"plot_field(): z_max must be a height > 0 in m (or None), got {z_max!r}"
+            raise SchemaError(msg)
+        ds = ds.sel(z=slice(None, float(z_max)))
     nz, nx = int(ds.sizes.get("z", 0)), int(ds.sizes.get("x", 0))
     if nz < 2 or nx < 2:
         what = "an empty field: no rows" if nz == 0 or nx == 0 else "too few rows"
-        msg = (f"plot_field() got {what} (z has {nz} and x has {nx} points); filled contours "
-               "need at least 2 of each")
+        msg = (f"plot_field() got {what} (z has {nz} and x has {nx} points"
+               + (f" at z <= z_max = {z_max!r} m" if z_max is not None else "")
+               + "); filled contours need at least 2 of each")
         raise SchemaError(msg)
     d = scene.grain_diameter
     g = scene.geometry
     da = _in_d(_mean_runs(ds[var]), d)
     fig, ax = _axes(ax)
-    da.plot.contourf(ax=ax, x="x", y="z", levels=levels, cmap="viridis")
+    lv, cmap, extend = _colour_scale(np.asarray(da.values, dtype=float), levels, var)
+    units = ds[var].attrs.get("units", "")
+    da.plot.contourf(ax=ax, x="x", y="z", levels=lv, cmap=cmap, extend=extend,
+                     cbar_kwargs={"label": f"{var} [{units}]" if units else var})
     zmax = float(ds["z"].max())
     zz = np.linspace(0.0, max(zmax, 1e-12), 200)
     left, right = g.walls(zz)
@@ -96,7 +134,10 @@ def plot_field(ds: xr.Dataset, var: str = "v", *, ax: Axes | None = None,
         hi = (g.orifice_center + 0.5 * g.orifice) / d
         ax.plot([-half, lo], [0.0, 0.0], color="k", lw=3.0, label="wall")
         ax.plot([hi, half], [0.0, 0.0], color="k", lw=3.0, label="wall")
+    ax.set_ylim(0.0, zmax / d)
     ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [d]")
+    ax.set_ylabel("z [d]")
     ax.set_title(f"{var} ({g.kind}, W = {g.orifice / d:.2f} d)")
     return fig
 

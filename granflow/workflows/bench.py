@@ -10,6 +10,15 @@ with ``--out DIR`` when it writes figures. :func:`run_bench` writes
 ``bench.md``: one combined table (benchmark, status, wall time, command,
 figures) followed by each benchmark's own printed table, and collects the
 work-precision figures under ``figures/``.
+
+Then :func:`work_precision` sets every continuum backend side by side (the
+registered models with a ``velocity`` observable that are not stochastic:
+``kinematic`` by its PDE method, ``nonlinear`` with a constant closure,
+which is the same model; ``method="auto"`` picks one of these or the
+series): the paper's silo at a ladder of tolerances, the true error
+against the exact Fourier series (``kinematic``, ``method="series"`` at
+``tol = 1e-12``), and the best-of-three compute time, in one table of
+``bench.md`` and one figure, ``figures/work_precision.png``.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ from pathlib import Path
 from granflow.core.progress import Progress, format_seconds
 from granflow.exceptions import GranflowError
 
-__all__ = ["ORDER", "BenchResult", "benchmarks_dir", "run_bench"]
+__all__ = ["ORDER", "BenchResult", "benchmarks_dir", "run_bench", "work_precision"]
 
 #: Benchmarks run first, in this order; other ``benchmarks/*.py`` follow alphabetically.
 ORDER: tuple[str, ...] = ("kinematic", "nonlinear", "fitting", "tracks", "particles", "sweep",
@@ -187,7 +196,8 @@ def run_bench(
     env.setdefault("MPLBACKEND", "Agg")
     result = BenchResult()
     t_all = time.perf_counter()
-    scripts = _scripts(folder, only)
+    named = [n for n in only if n != "work_precision"] if only else None
+    scripts = _scripts(folder, named) if named or only is None else []
     bar = Progress("granflow bench", len(scripts), unit="benchmarks",
                    enabled=None if progress else False)
     bar.update(0)
@@ -209,6 +219,21 @@ def run_bench(
         "compilation where the benchmark does not warm up).\n",
         result.table + "\n",
     ]
+    if only is None or "work_precision" in only:
+        rows, fig = work_precision(figdir / "work_precision.png",
+                                   tols=(1e-2, 1e-3, 1e-4) if quick else
+                                   (1e-2, 1e-3, 1e-4, 1e-5, 1e-6))
+        if fig is not None:
+            result.figures.append(fig)
+        lines += ["## Work precision of the continuum backends\n",
+                  "The paper's silo (W = 16 mm, b = 1.3 d, rows at 9.1 d and 29.1 d) at each "
+                  "tolerance: the true error is max |v - v_exact| / max v_exact over both "
+                  "rows against the exact Fourier series (the kinematic backend's own "
+                  "series at tol = 1e-12, the reference: not plotted); time is the best of "
+                  "three calls "
+                  "after a warm-up, on this machine "
+                  f"(load average {os.getloadavg()[0]:.1f} at the end).\n",
+                  markdown_table(rows) + "\n"]
     for p in result.figures:
         lines.append(f"![{p.stem}]({p.relative_to(out)})\n")
     for name, text in result.outputs.items():
@@ -216,3 +241,98 @@ def run_bench(
     result.report = out / "bench.md"
     result.report.write_text("\n".join(lines), encoding="utf-8")
     return result
+
+
+def _continuum_cases() -> list[tuple[str, str, dict[str, object]]]:
+    """(label, model, parameters) of every continuum backend's ways of solving the silo."""
+    from granflow.plugin.catalog import models
+
+    cases: list[tuple[str, str, dict[str, object]]] = []
+    for name, backend in sorted(models().items()):
+        if backend.stochastic or "velocity" not in backend.observables:
+            continue
+        methods = ("auto",)
+        try:
+            spec = backend.parameter("method")
+            # "auto" repeats one of the explicit methods; the series is the reference
+            methods = tuple(m for m in (spec.choices or ()) if m not in ("auto", "erf",
+                                                                         "series")) or methods
+        except Exception:  # noqa: BLE001 - a backend without a method parameter
+            pass
+        for method in methods:
+            params: dict[str, object] = {"method": method} if method != "auto" else {}
+            cases.append((f"{name} ({method})", name, params))
+    return cases
+
+
+def work_precision(path: Path, *, tols: tuple[float, ...] = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6),
+                   repeats: int = 3) -> tuple[list[dict[str, str]], Path | None]:
+    """Time against true error of every continuum backend on the paper's silo.
+
+    Parameters
+    ----------
+    path : Path
+        The PNG to write (one line per backend and method, log-log).
+    tols : tuple of float
+        Scene tolerances (relative).
+    repeats : int
+        Calls timed per point (the best is kept), after one warm-up call.
+
+    Returns
+    -------
+    (rows, figure path)
+        One table row per case and tolerance (``backend``, ``tol``, ``true
+        error``, ``estimate``, ``time [ms]``, or the error raised); the path
+        is ``None`` when matplotlib is missing or nothing ran.
+    """
+    import numpy as np
+
+    from granflow.core.presets import choi2005
+    from granflow.plugin.solve import solve
+
+    base = choi2005()
+    ref = solve(base.replace(tol=1e-12), model="kinematic", method="series")
+    v_ref = np.asarray(ref["v"].values, dtype=float)
+    scale = float(np.nanmax(np.abs(v_ref)))
+    rows: list[dict[str, str]] = []
+    curves: dict[str, list[tuple[float, float]]] = {}
+    for label, model, params in _continuum_cases():
+        for tol in tols:
+            scene = base.replace(tol=tol)
+            try:
+                solve(scene, model=model, **params)  # warm-up (JIT, caches)
+                best = float("inf")
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    ds = solve(scene, model=model, **params)
+                    best = min(best, time.perf_counter() - t0)
+            except GranflowError as exc:
+                rows.append({"backend": label, "tol": f"{tol:.0e}", "true error": "-",
+                             "estimate": "-", "time [ms]": "-",
+                             "note": type(exc).__name__})
+                continue
+            v = np.asarray(ds["v"].interp(x=ref["x"]).values, dtype=float)
+            err = float(np.nanmax(np.abs(v - v_ref))) / scale
+            est = ds.attrs.get("granflow_error_estimate", float("nan"))
+            rows.append({"backend": label, "tol": f"{tol:.0e}", "true error": f"{err:.2e}",
+                         "estimate": f"{float(est):.2e}", "time [ms]": f"{best * 1e3:.3g}",
+                         "note": str(ds.attrs.get("granflow_method", ""))})
+            curves.setdefault(label, []).append((max(err, 1e-16), best))
+    if not curves:
+        return rows, None
+    try:
+        from matplotlib.figure import Figure
+    except ImportError:
+        return rows, None
+    fig = Figure(figsize=(6.5, 4.5), layout="constrained")
+    ax = fig.add_subplot()
+    for label, pts in curves.items():
+        e, t = zip(*pts, strict=True)
+        ax.loglog(e, np.asarray(t) * 1e3, "o-", label=label)
+    ax.set_xlabel("true error (max |v - v_exact| / max v_exact)")
+    ax.set_ylabel("time per solve [ms]")
+    ax.set_title("continuum backends on the paper's silo (W = 16 mm, b = 1.3 d)")
+    ax.legend(fontsize="small")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return rows, path

@@ -62,6 +62,43 @@ def test_plot_field_draws_contours_and_walls():
     assert draws(fig)
 
 
+def test_plot_field_v_is_on_a_sequential_scale_from_zero():
+    ds = silo_field()
+    ds["v"] = ds["v"].clip(min=0.0)  # the truncated series rings slightly below 0
+    cs = plots.plot_field(ds).axes[0].collections[0]
+    assert cs.levels[0] == 0.0
+    assert cs.levels[-1] == pytest.approx(float(ds["v"].max()))
+    assert cs.cmap.name == "viridis" and cs.extend == "neither"
+    # a few slightly negative (noisy) cells stay below the scale, which still starts at 0
+    noisy = ds.copy()
+    noisy["v"] = ds["v"].where(ds["v"] > 0.02 * float(ds["v"].max()), -1e-4)
+    cs = plots.plot_field(noisy).axes[0].collections[0]
+    assert cs.levels[0] == 0.0 and cs.extend == "min" and cs.cmap.name == "viridis"
+
+
+def test_plot_field_u_is_on_a_diverging_scale_about_zero():
+    cs = plots.plot_field(silo_field(), "u").axes[0].collections[0]
+    assert cs.levels[0] == pytest.approx(-cs.levels[-1])
+    assert cs.cmap.name == "RdBu_r"
+
+
+def test_plot_field_z_max_draws_the_bottom_rows_only():
+    ds = silo_field(z_d=np.arange(0.8, 170.0, 1.6))
+    fig = plots.plot_field(ds, z_max=60 * D)
+    ax = fig.axes[0]
+    top = ds["z"].values[ds["z"].values <= 60 * D].max() / D
+    assert ax.get_ylim() == pytest.approx((0.0, top))
+    cs = ax.collections[0]
+    bottom = ds.sel(z=slice(None, 60 * D))
+    assert cs.levels[-1] == pytest.approx(float(bottom["v"].max()))  # scale of the rows drawn
+    assert fig.axes[1].get_ylabel() == "v [m s-1]"  # the colour bar
+    assert draws(fig)
+    with pytest.raises(granflow.SchemaError, match="z_max"):
+        plots.plot_field(ds, z_max=-1.0)
+    with pytest.raises(granflow.SchemaError, match="z_max"):
+        plots.plot_field(ds, z_max=0.1 * D)  # no two rows below it
+
+
 def test_plot_field_hopper_walls_follow_the_funnel():
     scene = granflow.scenes.choi2005("hopper", angle=45, heights=None)
     ds = granflow.solve(scene.replace(window=(-0.1, 0.1, 0.0, 0.06)), model="kinematic")

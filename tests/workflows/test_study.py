@@ -122,12 +122,141 @@ def test_summary_has_paper_and_granflow_columns_and_statuses(
     assert csv.startswith("quantity,paper,granflow,status")
 
 
+def test_every_check_row_has_a_criterion_and_a_verdict(tiny: tuple[StudyResult, str]) -> None:
+    res = tiny[0]
+    checks = [r for r in res.summary if r["status"] == STATUS["check"]]
+    assert len(checks) >= 5
+    for r in checks:
+        assert r["criterion"], r["quantity"]
+        assert re.fullmatch(r"PASS|FAIL( \(\d+ of \d+\))?", r["verdict"]), r
+    for r in res.summary:
+        if r["status"] != STATUS["check"]:
+            assert r["verdict"] == "" and r["criterion"] == ""
+    assert res.checks and all(c.verdict in ("PASS", "FAIL") for c in res.checks)
+    text = res.paths["report"].read_text()
+    assert f"{len(res.checks) - len(res.failed_checks)} of {len(res.checks)} pipeline checks" \
+        in text
+    assert "| criterion | verdict |" in text.replace("| off by | allowed ", "")
+
+
+def test_errors_are_never_printed_as_zero(tiny: tuple[StudyResult, str]) -> None:
+    res = tiny[0]
+    text = res.paths["report"].read_text() + res.paths["summary.csv"].read_text()
+    assert not re.search(r"\+- 0\.0+(?![0-9])", text), re.search(r".{40}\+- 0\.0+.{10}", text)
+
+
+def test_paper_column_has_z1_and_z2_where_the_paper_puts_them(
+    tiny: tuple[StudyResult, str],
+) -> None:
+    by_q = {r["quantity"]: r for r in tiny[0].summary}
+    assert by_q["best-fit b, hopper 60 deg"]["paper"] == \
+        "2.6d (text: up to 2.8d) at z1, 3.2d (text: up to 4.5d) at z2"
+    text = tiny[0].paths["report"].read_text()
+    assert "| paper b(z1) |" in text and "| paper b(z2) |" in text
+    assert "flow_rate='rows'" in text  # the flux each fit used is stated
+
+
+def _with(res: StudyResult, **geometry_changes: dict) -> StudyResult:
+    """A shallow copy of ``res`` whose geometries have some numbers replaced."""
+    import copy
+
+    out = copy.copy(res)
+    out.geometries = {k: dict(v) for k, v in res.geometries.items()}
+    for key, changes in geometry_changes.items():
+        out.geometries[key].update(changes)
+    return out
+
+
+def test_findings_follow_the_numbers(tiny: tuple[StudyResult, str]) -> None:
+    from granflow.workflows.study.summary import _findings
+
+    res = tiny[0]
+    d = 3e-3
+    e = 0.01 * d
+    rising = _with(res, hopper30={"b_z1": 2.0 * d, "b_z1_err": e},
+                   hopper45={"b_z1": 2.4 * d, "b_z1_err": e},
+                   hopper60={"b_z1": 2.8 * d, "b_z1_err": e})
+    falling = _with(res, hopper30={"b_z1": 2.8 * d, "b_z1_err": e},
+                    hopper45={"b_z1": 2.4 * d, "b_z1_err": e},
+                    hopper60={"b_z1": 2.0 * d, "b_z1_err": e})
+    assert "at z1 it rises" in _findings(rising)["b_angle"]
+    assert "as in the paper" in _findings(rising)["b_angle"].split("at z2")[0]
+    assert "at z1 it falls" in _findings(falling)["b_angle"]
+    assert "unlike the paper (rises)" in _findings(falling)["b_angle"]
+    up = _with(res, silo_W16={"b_z1": 1.3 * d, "b_z1_err": e, "b_z2": 2.3 * d, "b_z2_err": e})
+    same = _with(res, silo_W16={"b_z1": 1.3 * d, "b_z1_err": e, "b_z2": 1.3 * d,
+                                "b_z2_err": e})
+    assert "silo_W16: b(z2) = 2.300d +- 0.010d is larger than b(z1)" in _findings(up)["b_height"]
+    assert "is agrees" not in _findings(same)["b_height"]
+    assert "agrees within errors with b(z1)" in _findings(same)["b_height"]
+
+
+def test_check_verdicts_flip_with_the_numbers(tiny: tuple[StudyResult, str]) -> None:
+    from granflow.workflows.study.summary import _summary
+
+    res = tiny[0]
+    d = 3e-3
+    bev_free = res.results.get("beverloo_fit_k_free")
+    bev_k1 = res.results["beverloo_fit_k1"]
+    q18 = float(res.results["flow_rate_vs_angle"]["Q"].values[0])
+
+    def row(r: StudyResult) -> dict[str, str]:
+        rows = _summary(r, r.config, bev_free, bev_k1, q18)
+        return next(x for x in rows if x["quantity"].startswith("b from the slope") and
+                    x["quantity"].endswith("silo"))
+
+    good = _with(res, silo_W16={"b_var": 1.31 * d, "b_var_err": 0.02 * d})
+    bad = _with(res, silo_W16={"b_var": 1.60 * d, "b_var_err": 0.05 * d})
+    assert row(good)["verdict"] == "PASS"
+    assert row(bad)["verdict"] == "FAIL"
+    assert "3 standard errors" in row(bad)["criterion"]
+    assert any(c.name == "silo b from <x^2>_v" and not c.passed for c in bad.checks)
+
+
 def test_progress_one_line_per_stage(tiny: tuple[StudyResult, str]) -> None:
     lines = tiny[1].strip().splitlines()
     assert len(lines) >= 10
     assert all(line.startswith("granflow study [") for line in lines)
     assert any("spot silo_W16" in line for line in lines)
     assert any("report:" in line for line in lines)
+
+
+def _fake_solve(task, max_elements):  # noqa: ANN001, ANN202 - a pool worker's stand-in
+    import time as _t
+
+    _t.sleep(0.6 * task.cost)
+    return {"key": task.key, "solve_s": 0.6 * task.cost, "solve_cpu_s": 0.0, "fit_s": 0.0,
+            "diffusion_s": 0.0, "total_s": 0.6 * task.cost, "total_cpu_s": 0.0,
+            "warnings": ["GranflowWarning: a warning from the worker"]}
+
+
+def test_simulation_progress_moves_while_tasks_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace as dc_replace
+
+    from granflow.core.progress import Progress
+    from granflow.workflows.study import running
+
+    monkeypatch.setattr(running, "_solve_task", _fake_solve)  # the forked workers see it
+    tasks = [running._Task(k, "silo", None, 0.0, "spot", {"runs": 1, "duration": 0.1,
+                                                          "warmup": 0.0}, False, c)
+             for k, c in (("a", 8.0), ("b", 4.0), ("c", 6.0))]
+    seen: list[tuple[float, str]] = []
+    bar = Progress("sims", sum(t.cost for t in tasks), enabled=False)
+    bar.callback = lambda done, total: seen.append((done, bar.label))
+    lines: list[str] = []
+    cfg = dc_replace(TINY, workers=2)
+    if "fork" not in __import__("multiprocessing").get_all_start_methods():
+        pytest.skip("the stand-in solver reaches the workers only by fork")
+    done = running._run_tasks(tasks, cfg, lines.append, bar)
+    assert set(done) == {"a", "b", "c"}
+    partial = [v for v, _ in seen if v not in (0.0, 4.0, 12.0, 18.0)]
+    assert partial, seen  # estimated progress of running tasks between completions
+    assert all(0 < v < 18 for v in partial)
+    assert any("a, b running" in lab for _, lab in seen)
+    assert any("a, c running" in lab for _, lab in seen)
+    assert bar.label == "sims"  # restored
+    assert sum("a warning from the worker" in m for m in lines) == 3
+    assert lines[-1].startswith("simulations: ") and "2 worker processes" in lines[-1]
 
 
 def test_progress_is_silent_when_disabled(capsys: pytest.CaptureFixture[str]) -> None:
@@ -159,6 +288,17 @@ def test_cli_quick_with_a_scene_is_an_error(
     code = cli.main(["run", str(scene), "--quick", "-o", str(tmp_path / "o")])
     assert code == 1
     assert "--quick applies to the study" in capsys.readouterr().err
+
+
+def test_bench_work_precision_sets_the_continuum_backends_side_by_side(tmp_path: Path) -> None:
+    from granflow.workflows.bench import work_precision
+
+    rows, fig = work_precision(tmp_path / "wp.png", tols=(1e-2,), repeats=1)
+    assert fig is not None and fig.is_file() and fig.stat().st_size > 1000
+    by = {r["backend"]: r for r in rows}
+    assert {"kinematic (pde)", "nonlinear (pde)"} <= set(by)
+    for r in by.values():  # each meets its tolerance against the exact series (slack 2)
+        assert float(r["true error"]) <= 2 * float(r["tol"]), r
 
 
 def test_bench_finds_the_benchmarks() -> None:

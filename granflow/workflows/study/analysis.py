@@ -45,8 +45,15 @@ def _f(ds: xr.Dataset, name: str) -> float:
     return float(np.asarray(ds[name].values).mean())
 
 
-def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float, z2: float,
-                      res: StudyResult) -> dict[str, Any]:
+def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float,
+                      z2: float) -> dict[str, Any]:
+    """Fits, ``b`` from the variance, local ``b`` and Q of one geometry's field.
+
+    Runs in the simulation's worker process (:func:`~granflow.workflows.study.running._solve_task`)
+    so that the fits of one geometry overlap the simulations of the others.
+    Returns the summary numbers with ``datasets`` and ``results`` (the
+    archives this geometry adds to :class:`StudyResult`).
+    """
     from granflow.analysis import metrics
     from granflow.analysis import tracks as gt
     from granflow.analysis.fitting import fit_b, predict
@@ -66,14 +73,11 @@ def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float, z2: float
     except GranflowError:
         table = None
     flow = metrics.flow_rate(ens)
-    res.datasets[f"{name}_field"] = fld
-    res.datasets[f"{name}_profiles"] = prof
-    res.datasets[f"{name}_prediction"] = pred
-    res.results[f"{name}_fit_b"] = fit
-    res.results[f"{name}_b_from_variance"] = var_fit.assign(x2_v=x2)
+    datasets = {f"{name}_field": fld, f"{name}_profiles": prof, f"{name}_prediction": pred}
+    results = {f"{name}_fit_b": fit, f"{name}_b_from_variance": var_fit.assign(x2_v=x2),
+               f"{name}_flow_rate": flow}
     if table is not None:
-        res.results[f"{name}_local_b"] = table
-    res.results[f"{name}_flow_rate"] = flow
+        results[f"{name}_local_b"] = table
     b = fit["b"].values
     return {
         "ens": ens, "profiles": prof, "fit": fit, "prediction": pred,
@@ -82,8 +86,18 @@ def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float, z2: float
         "b_pred_value": float(np.mean(pred.attrs["granflow_fit_value"])),
         "b_var": _f(var_fit, "b"), "b_var_err": _f(var_fit, "b_stderr"),
         "local_b": table, "Q": _f(flow, "Q"), "Q_err": _f(flow, "Q_err"),
-        "v_star": _f(flow, "v_star"),
+        "v_star": _f(flow, "v_star"), "datasets": datasets, "results": results,
     }
+
+
+def _analyse_flow(name: str, fld: xr.Dataset) -> dict[str, Any]:
+    """The flow rate of one flow-rate scene (the only thing the study reads from it)."""
+    from granflow.analysis import metrics
+    from granflow.analysis import tracks as gt
+
+    flow = metrics.flow_rate(gt.ensemble_mean(fld))  # the steady rows, found from the data
+    return {"Q": _f(flow, "Q"), "Q_err": _f(flow, "Q_err"),
+            "datasets": {f"{name}_field": fld}, "results": {f"{name}_flow_rate": flow}}
 
 
 def _local_b_cells(ens: xr.Dataset) -> np.ndarray:
@@ -95,16 +109,17 @@ def _local_b_cells(ens: xr.Dataset) -> np.ndarray:
 
 def _fit_geometries(res: StudyResult, cfg: StudyConfig, done: dict[str, dict[str, Any]],
                     say: Callable[[str], None], bar: Progress | None = None) -> None:
-    """Stage 2: :func:`_analyse_geometry` for the silo, the hoppers and the void silo."""
+    """Stage 2: the silo, the hoppers and the void silo, analysed in the workers, into ``res``."""
     from granflow.core.presets import CHOI2005
 
     d = CHOI2005["grain_diameter"]
-    z1, z2 = CHOI2005["z1"], CHOI2005["z2"]
     main_keys = ["silo_W16"] + [f"hopper{a:g}" for a in cfg.angles]
     for key in main_keys + ["void_silo_W16"]:
         kind = "silo" if key.startswith(("silo", "void")) else "hopper"
         angle = 0.0 if kind == "silo" else float(key.removeprefix("hopper"))
-        info = _analyse_geometry(key, done[key]["field"], d, z1, z2, res)
+        info = dict(done[key]["analysis"])
+        res.datasets.update(info.pop("datasets"))
+        res.results.update(info.pop("results"))
         info.update({"kind": kind, "angle": angle, "model": done[key]["attrs"]["granflow_model"],
                      "W": float(done[key]["attrs"]["scene_orifice"]),
                      "Q_input": float(done[key]["attrs"]["scene_flow_rate"]),
@@ -125,7 +140,6 @@ def _flow_rate_series(res: StudyResult, cfg: StudyConfig, done: dict[str, dict[s
     ``W = 18 mm`` from the fitted law.
     """
     from granflow.analysis import metrics
-    from granflow.analysis import tracks as gt
     from granflow.core.presets import CHOI2005, beverloo_flow_rate
 
     d = CHOI2005["grain_diameter"]
@@ -138,11 +152,10 @@ def _flow_rate_series(res: StudyResult, cfg: StudyConfig, done: dict[str, dict[s
         if key == "silo_W16":
             Q, Q_err = res.geometries[key]["Q"], res.geometries[key]["Q_err"]
         else:
-            ens = gt.ensemble_mean(done[key]["field"])
-            res.datasets[f"{key}_field"] = done[key]["field"]
-            flow = metrics.flow_rate(ens)  # the steady rows, found from the data
-            res.results[f"{key}_flow_rate"] = flow
-            Q, Q_err = _f(flow, "Q"), _f(flow, "Q_err")
+            info = done[key]["analysis"]
+            res.datasets.update(info["datasets"])
+            res.results.update(info["results"])
+            Q, Q_err = info["Q"], info["Q_err"]
         widths.append(W)
         rates.append(Q)
         errors.append(Q_err)
@@ -154,6 +167,8 @@ def _flow_rate_series(res: StudyResult, cfg: StudyConfig, done: dict[str, dict[s
     bev_k1 = metrics.beverloo_fit(Qa, Wa, d, k=1.0, **err)
     flow_table = xr.Dataset(
         {"Q": ("W", Qa, {"units": "m2 s-1", "long_name": "measured bulk flow rate v* L"}),
+         "Q_err": ("W", Qe, {"units": "m2 s-1",
+                             "long_name": "standard error of Q (granflow.metrics.flow_rate)"}),
          "Q_input": ("W", Qin, {"units": "m2 s-1",
                                 "long_name": "imposed flow rate "
                                              "(granflow.scenes.beverloo_flow_rate)"})},

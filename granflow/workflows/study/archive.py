@@ -17,24 +17,31 @@ import numpy as np
 import xarray as xr
 
 from granflow.core.io import to_netcdf
+from granflow.core.progress import Progress
 from granflow.workflows.study.config import StudyResult
 from granflow.workflows.study.summary import _write_summary_csv
 
 __all__: list[str] = []
 
 
-def _write_archives(res: StudyResult) -> None:
+def _write_archives(res: StudyResult, bar: Progress | None = None) -> None:
+    """Every dataset and result, then ``summary.csv``; ``bar`` advances by one per file."""
     out = res.outdir
     (out / "results").mkdir(exist_ok=True)
     for name, ds in res.datasets.items():
-        if ds is None:
-            continue
-        res.paths[name] = to_netcdf(ds, out / f"{name}.nc")
+        if ds is not None:
+            res.paths[name] = to_netcdf(ds, out / f"{name}.nc")
+        if bar is not None:
+            bar.advance()
     for name, ds in res.results.items():
         path = out / "results" / f"{name}.nc"
         _plain_netcdf(ds, path)
         res.paths[f"results/{name}"] = path
+        if bar is not None:
+            bar.advance()
     _write_summary_csv(res)
+    if bar is not None:
+        bar.advance()
 
 
 def _plain_netcdf(ds: xr.Dataset, path: Path) -> None:

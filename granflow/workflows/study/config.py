@@ -56,6 +56,13 @@ class StudyConfig:
     max_track_elements : int
         Largest ``run x particle x time`` stored per tracks archive; larger
         tracks are thinned to every k-th particle (recorded in the file).
+    short_windows : bool
+        Record the hoppers and the flow-rate silos only up to the rows the
+        study reads (``max(64 d, z_t + 32 d)``, ``z_t`` the funnel top), so
+        the spot backend packs and drains a column 12.5 d above that instead
+        of 179 d; the main silo keeps the paper's 50 cm window (its plug
+        region, 100-160 d, gives the particle diffusion). ``False``: every
+        scene records the 50 cm window.
     """
 
     name: str = "full"
@@ -71,6 +78,7 @@ class StudyConfig:
     workers: int = 2
     frame_rate: float = 125.0
     max_track_elements: int = 2_500_000
+    short_windows: bool = True
 
 
 #: The default study (about 7-8 minutes on 2 cores).
@@ -110,6 +118,8 @@ class StudyResult:
         Every file written, by name.
     timings : dict of str to float
         Wall time of each stage (s).
+    cpu : dict of str to float
+        CPU time of each stage (s; a simulation's own process), beside ``timings``.
     inputs : dict of str to float
         The synthetic experiment's imposed parameters.
     """
@@ -122,10 +132,21 @@ class StudyResult:
     summary: list[dict[str, str]] = field(default_factory=list)
     paths: dict[str, Path] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    cpu: dict[str, float] = field(default_factory=dict)
     inputs: dict[str, Any] = field(default_factory=dict)
     geometries: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: The DEM section (``granflow study --dem``): measured numbers, or ``{"skipped": why}``.
     dem: dict[str, Any] = field(default_factory=dict)
+    #: The pipeline checks (:class:`~granflow.workflows.study.verdicts.Check`) behind the
+    #: summary's check rows, each with its criterion and verdict.
+    checks: list[Any] = field(default_factory=list)
+    #: Warnings raised in each simulation task (recorded there, listed in the report).
+    warnings: dict[str, list[str]] = field(default_factory=dict)
+
+    @property
+    def failed_checks(self) -> list[Any]:
+        """The checks that failed."""
+        return [c for c in self.checks if not c.passed]
 
     def summary_frame(self) -> Any:
         """The summary table as a :class:`pandas.DataFrame`."""

@@ -49,15 +49,19 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def _fig_profiles(res: StudyResult, key: str, path: Path) -> Path:
+    from matplotlib.figure import Figure
+
     from granflow.viz import fields as plots
 
     g = res.geometries[key]
-    fig, (a, b) = _figure(12.0, 5.0, 2)
-    plots.plot_field(g["ens"], ax=a)
+    fig = Figure(figsize=(12.5, 5.2), layout="constrained")
+    a, b = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.25]})
     d = float(g["ens"].attrs["scene_grain_diameter"])
+    # the bottom 60 d on an equal aspect (67 d wide): the colour scale runs from 0 to
+    # the fastest cell drawn
+    plots.plot_field(g["ens"], ax=a, z_max=60.0 * d)
     for z in g["profiles"]["z"].values:
         a.axhline(z / d, color="0.6", ls=":", lw=1)
-    a.set_ylim(0, 60)
     a.set_title(f"v, {_LABELS.get(key, key)} (run mean)")
     plots.plot_profiles(g["profiles"], fit=g["fit"], predict=True, ax=b)
     b.set_title("v(x) at z1, z2: data, kinematic fits, z2 predicted from z1")

@@ -11,12 +11,15 @@ archives and the report (:mod:`~granflow.workflows.study.summary`,
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from granflow.exceptions import ModelNotFoundError
+from granflow.exceptions import GranflowWarning, ModelNotFoundError
 from granflow.workflows.study.analysis import _fit_geometries, _flow_rate_series, _peclet_numbers
 from granflow.workflows.study.archive import _write_archives
 from granflow.workflows.study.config import FULL, QUICK, StudyConfig, StudyResult
@@ -102,51 +105,75 @@ def run_study(
         f"{cfg.duration:g} s recorded; {cfg.workers} worker process(es)")
 
     # 1. simulations --------------------------------------------------------
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tasks = _tasks(cfg, seed)
-    with say.stage("simulations", sum(t.cost for t in tasks), done=f"{len(tasks)} tasks") as bar:
+    with say.stage("simulations and fits", sum(t.cost for t in tasks),
+                   done=f"{len(tasks)} tasks") as bar:
         done = _run_tasks(tasks, cfg, say, bar)
+    res.warnings = {k: v["warnings"] for k, v in done.items() if v["warnings"]}
     res.timings["simulations"] = time.perf_counter() - t0
-    res.timings.update({f"solve {k}": v["solve_s"] for k, v in done.items()})
+    res.cpu["simulations"] = (sum(v["total_cpu_s"] for v in done.values())
+                              + time.process_time() - c0)
+    for part in ("solve", "fit", "diffusion"):  # each task's parts, in its worker
+        res.timings.update({f"{part} {k}": v[f"{part}_s"] for k, v in done.items()
+                            if v[f"{part}_s"] > 0})
+        res.cpu.update({f"{part} {k}": v[f"{part}_cpu_s"] for k, v in done.items()
+                        if v[f"{part}_s"] > 0})
 
-    # 2. fields, fits, variance, local b, flow rate --------------------------
-    t0 = time.perf_counter()
-    n_fits = len(cfg.angles) + 2
-    with say.stage("fits", n_fits, "geometries", done=f"{n_fits} geometries") as bar:
-        _fit_geometries(res, cfg, done, say, bar)
-    res.timings["fits"] = time.perf_counter() - t0
-
-    # 3. flow rate against W and angle ----------------------------------------
-    t0 = time.perf_counter()
-    bev_free, bev_k1, Q18 = _flow_rate_series(res, cfg, done, say)
-    res.timings["flow rate"] = time.perf_counter() - t0
-
-    # 4. diffusion: spots and voids --------------------------------------------
-    t0 = time.perf_counter()
-    _peclet_numbers(res, done, say)
-    res.timings["diffusion"] = time.perf_counter() - t0
+    # 2.-4. are recorded like the workers' warnings: stage lines and the report
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", GranflowWarning)
+        # 2. fields, fits, variance, local b, flow rate (computed in the workers)
+        n_fits = len(cfg.angles) + 2
+        with _timed(res, "fits"), say.stage("fits", n_fits, "geometries",
+                                            done=f"{n_fits} geometries") as bar:
+            _fit_geometries(res, cfg, done, say, bar)
+        # 3. flow rate against W and angle
+        with _timed(res, "flow rate"):
+            bev_free, bev_k1, Q18 = _flow_rate_series(res, cfg, done, say)
+        # 4. diffusion: spots and voids
+        with _timed(res, "diffusion"):
+            _peclet_numbers(res, done, say)
+    analysis_warnings = list(dict.fromkeys(f"{w.category.__name__}: {w.message}"
+                                           for w in caught))
+    if analysis_warnings:
+        res.warnings["analysis"] = analysis_warnings
+        for w in analysis_warnings:
+            say(f"  analysis: {w}")
 
     # 4b. discrete-element ground truth (opt-in) ------------------------------
     if dem:
-        t0 = time.perf_counter()
-        run_dem(res, seed, say, stage=say.stage)
-        res.timings["dem"] = time.perf_counter() - t0
+        with _timed(res, "dem"):
+            run_dem(res, seed, say, stage=say.stage)
 
     # 5. summary, archives, report -------------------------------------------
     res.summary = _summary(res, cfg, bev_free, bev_k1, Q18)
     if dem:
         res.summary += _dem_rows(res)
-    t0 = time.perf_counter()
-    _write_archives(res)
-    res.timings["archives"] = time.perf_counter() - t0
+    n_files = len(res.datasets) + len(res.results) + 1
+    with _timed(res, "archives"), say.stage("archives", n_files, "files",
+                                            done=f"{n_files} files") as bar:
+        _write_archives(res, bar)
     say(f"wrote {len(res.paths)} archive files to {out}")
 
-    t0 = time.perf_counter()
+    with _timed(res, "report"):
+        res.timings["total"] = time.perf_counter() - t_start
+        write_report(res)
     res.timings["total"] = time.perf_counter() - t_start
-    write_report(res)
-    res.timings["report"] = time.perf_counter() - t0
-    res.timings["total"] = time.perf_counter() - t_start
+    res.cpu["total"] = sum(v for k, v in res.cpu.items() if " " not in k or k == "flow rate")
     write_report(res, figures=False)  # rewrite the text with the final timings
+    failed = len(res.failed_checks)
+    say(f"checks: {len(res.checks) - failed} of {len(res.checks)} pass, {failed} failed")
     say(f"report: {res.paths['report']} ({res.timings['total']:.1f} s in all)")
     return res
 
+
+@contextlib.contextmanager
+def _timed(res: StudyResult, name: str) -> Iterator[None]:
+    """Record the wall and CPU time of a stage in ``res.timings`` and ``res.cpu``."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        yield
+    finally:
+        res.timings[name] = time.perf_counter() - t0
+        res.cpu[name] = time.process_time() - c0

@@ -2,12 +2,16 @@
 
 :func:`write_report` renders a :class:`~granflow.workflows.study.StudyResult`
 as markdown with the figures of :mod:`granflow.workflows.study.figures`
-(``figures/*.png``): the summary table, the inputs and measurements, one
-section per measurement (velocity profiles, flow rate, local ``b``, the
-variance of the profile, particle diffusion), where the synthetic experiment
-differs from the paper, the DEM section with ``granflow study --dem``, the files
-written, and the configuration with the timings.
+(``figures/*.png``): the summary table (with each check's criterion and
+verdict), the checks, the inputs and measurements, one section per
+measurement (velocity profiles, flow rate, local ``b``, the variance of the
+profile, particle diffusion), the findings set against the paper, the DEM
+section with ``granflow study --dem``, the files written, and the
+configuration with the timings.
 
+No sentence that states a result is fixed text: each comes from
+:func:`~granflow.workflows.study.summary._findings` or a
+:class:`~granflow.workflows.study.verdicts.Check`, with its criterion.
 Lengths are in grain diameters ``d`` in every table.
 """
 
@@ -21,6 +25,8 @@ import numpy as np
 from granflow.workflows.study.config import STATUS, StudyResult, config_dict
 from granflow.workflows.study.dem import dem_b_trend
 from granflow.workflows.study.figures import _LABELS, _figures
+from granflow.workflows.study.summary import PAPER_B, _findings
+from granflow.workflows.study.verdicts import fmt_pm, fmt_sig
 
 __all__ = ["DEM_SECTION", "SECTIONS", "markdown_table", "write_report"]
 
@@ -33,7 +39,7 @@ SECTIONS: tuple[str, ...] = (
     "Local b",
     "Variance of the velocity profile",
     "Particle diffusion",
-    "Where the synthetic experiment differs from the paper",
+    "Findings against the paper",
     "Files",
     "Configuration and timings",
 )
@@ -58,6 +64,160 @@ def _size(path: Path) -> str:
     return f"{n / 1e6:.2f} MB" if n >= 1e5 else f"{n / 1e3:.1f} kB"
 
 
+def _flux_used(g: dict[str, Any]) -> str:
+    """Which flux the kinematic fit of a geometry used, with the flux ratios."""
+    fit = g["fit"]
+    how = fit.attrs.get("granflow_fit_flow_rate", "scene")
+    ratio = ", ".join(fmt_pm(float(r), float(e)) for r, e in
+                      zip(np.ravel(fit["flux_ratio"].values),
+                          np.ravel(fit["flux_ratio_stderr"].values), strict=True))
+    words = {"rows": "each row's own measured flux integral v dx",
+             "scene": "the scene's Q", "free": "a fitted amplitude per row"}
+    return f"{words.get(how, how)} (flow_rate='{how}'); data/model flux {ratio}"
+
+
+def _head(res: StudyResult, add: Any, F: dict[str, str]) -> None:
+    """Title, the summary table and the checks."""
+    cfg = res.config
+    add("# granflow study: Choi, Kudrolli & Bazant (2005) on a synthetic experiment\n")
+    add(f"Configuration `{cfg.name}`, seed {res.seed}. The \"experiment\" is simulated with "
+        "granflow's `spot` backend (the Spot Model, 2-D), measured with the same pipeline "
+        "a camera experiment would use (tracks -> 1.6d cells -> run mean -> fits). "
+        "Lengths in grain diameters d = 3 mm.\n")
+    add(f"## {SECTIONS[0]}\n")
+    add("`paper` is the published value, `granflow` what this run measured; `status` says "
+        "whether the quantity was imposed on the synthetic experiment, measured and compared "
+        "with an imposed value (a pipeline check, not a prediction: its `criterion` and "
+        "`verdict` say whether the value was recovered), or measured without being imposed. "
+        f"{F['checks']}\n")
+    add(markdown_table(res.summary) + "\n")
+    add("### Checks\n")
+    add("Every check behind the summary's check rows: the measured value with its standard "
+        "error, the value it should recover, the largest distance allowed and why.\n")
+    add(markdown_table([{"check": c.name, "measured": fmt_pm(c.value, c.error, c.unit),
+                         "target": f"{fmt_sig(c.target, 3)}{c.unit}",
+                         "off by": f"{fmt_sig(c.deviation)}{c.unit}",
+                         "allowed": f"{fmt_sig(c.allowed)}{c.unit}",
+                         "criterion": c.criterion, "verdict": c.verdict}
+                        for c in res.checks]) + "\n")
+
+
+def _inputs(res: StudyResult, add: Any) -> None:
+    i = res.inputs
+    add(f"## {SECTIONS[1]}\n")
+    add("Imposed (inputs of the synthetic experiment):\n")
+    add(f"* the flow rate and its dependence on W and angle: "
+        f"`granflow.scenes.beverloo_flow_rate`, Q = {i['beverloo_C']:g} sqrt(g) "
+        f"(W - {i['beverloo_k']:g} d)^{i['beverloo_n']:g} x (1 + {i['hopper_gain_60']:g} "
+        "min(theta, 60)/60). The spot backend's clock is calibrated so that the grain flux "
+        "matches this Q: measuring Q back checks the field and flow-rate pipeline;")
+    add(f"* the spot model: b = {i['spot_b_d']:g}d, w = {i['spot_w']:g} "
+        f"(1/{1 / i['spot_w']:.0f}), r_s = {i['spot_r_s_d']:g}d, dz_s = 0.1d, relaxation "
+        "every 10 steps; so Pe_x = d / (w b) = "
+        f"{1 / (i['spot_w'] * i['spot_b_d']):.0f} is implied by the inputs, "
+        "d / (0.70 w b) with the backend's calibrated particle diffusion;")
+    add(f"* the void model (off-lattice): b = {i['void_b_d']:g}d, grains displaced by the "
+        "void's own steps (w = 1);")
+    add(f"* the apparatus: the paper's cell (L = 20 cm, H = 90 cm), orifices, window, "
+        f"{i['frame_rate']:g} frames/s, 1.6d cells.\n")
+    add("Measured: every fitted b, b from <x^2>_v, local b, the flow rates, MSD curves, "
+        "Peclet numbers and w. Where an imposed value exists the row is labelled a check.\n")
+
+
+def _measurements(res: StudyResult, add: Any, F: dict[str, str]) -> None:
+    d = 3.0e-3
+    G = res.geometries
+    add(f"## {SECTIONS[2]}\n")
+    add("Counterparts of the paper's figures 2-5: (a) the run-averaged field v (bottom 60d), "
+        "(b) v(x) at z1 = 9.1d and z2 = 29.1d with the Kinematic Model fitted at each height "
+        "(solid) and the z2 profile predicted from the z1 fit (dashed). The paper's b are "
+        "from its figure captions.\n")
+    rows = []
+    for key, g in G.items():
+        if key.startswith("void"):
+            continue
+        add(f"![{_LABELS.get(key, key)}](figures/profiles_{key}.png)\n")
+        p1, p2 = PAPER_B.get(key, ("", ""))
+        r = g["b_z2"] / g["b_z1"]
+        r_err = r * float(np.hypot(g["b_z1_err"] / g["b_z1"], g["b_z2_err"] / g["b_z2"]))
+        rows.append({"geometry": _LABELS.get(key, key),
+                     "paper b(z1)": p1, "b(z1) [d]": fmt_pm(g["b_z1"] / d, g["b_z1_err"] / d),
+                     "paper b(z2)": p2, "b(z2) [d]": fmt_pm(g["b_z2"] / d, g["b_z2_err"] / d),
+                     "b(z2) / b(z1)": fmt_pm(r, r_err),
+                     "z2 predicted with b [d]": fmt_sig(g["b_pred_value"] / d, 3),
+                     "fit rmse z1, z2 [m/s]": ", ".join(fmt_sig(float(v))
+                                                        for v in g["fit"]["rmse"].values),
+                     "flux used by the fit": _flux_used(g)})
+    add(markdown_table(rows) + "\n")
+    add(F["b_height"] + "\n")
+    if "b_angle" in F:
+        add(F["b_angle"] + "\n")
+    add(f"## {SECTIONS[3]}\n")
+    add("Counterpart of figure 6: (a) Q = v* L from the steady rows of each field "
+        "(granflow.metrics.flow_rate) against W/d - 1 with the Beverloo fits (k fitted, and "
+        "k = 1 as in the paper); (b) the hoppers' Q against angle, relative to the flat silo "
+        "at W = 18 mm from the fitted law. Both dependences are imposed: the checks say "
+        "whether the measured flow rates recover them.\n")
+    add("![flow rate](figures/flow_rate.png)\n")
+    W = res.results["flow_rate_vs_width"]
+    add(markdown_table([{"W [mm]": f"{w * 1e3:g}", "W/d": f"{w / d:.2f}",
+                         "Q measured [m2/s]": fmt_pm(q, e), "Q imposed [m2/s]": f"{qi:.4g}",
+                         "ratio": fmt_pm(q / qi, e / qi)}
+                        for w, q, e, qi in zip(W["W"].values, W["Q"].values, W["Q_err"].values,
+                                               W["Q_input"].values, strict=True)]) + "\n")
+    add(F["Q_angle"] + "\n")
+    add(f"## {SECTIONS[4]}\n")
+    add("Counterpart of figure 8: local b = u / (dv/dx) in every cell where |dv/dx| > 0.05 "
+        "v*/d, against v/v*, with bin means (errors: the bins' standard errors). The spot "
+        "model's b is one constant (dotted).\n")
+    add("![local b](figures/local_b.png)\n")
+    add(F["local_b"] + "\n")
+    add(f"## {SECTIONS[5]}\n")
+    add("Counterpart of figure 9: <x^2>_v against z, and the b implied by the slope of its "
+        "linear regime (z <= 30d).\n")
+    add("![variance](figures/variance.png)\n")
+    if "b_var_angle" in F:
+        add(F["b_var_angle"] + "\n")
+    add(f"## {SECTIONS[6]}\n")
+    add("Counterpart of figure 7: mean squared random displacement (local mean flow removed) "
+        "against distance fallen, in the plug region x in [-15d, 15d], z in [100d, 160d] of "
+        "the silo, for the spot model (left) and the void model (right). Peclet numbers use "
+        "the long-lag part; w = b_p / b with b the mean of the b fitted at z1 and z2 for "
+        "that model's field.\n")
+    add("![msd](figures/msd.png)\n")
+    prow = []
+    for key, label in (("silo_W16", "spot"), ("void_silo_W16", "void")):
+        pe = G.get(key, {}).get("peclet")
+        if pe is None:
+            continue
+        prow.append({"model": label} | {
+            name: fmt_pm(float(pe[var]), float(pe[f"{var}_err"]) if f"{var}_err" in pe
+                         else float("nan"))
+            for name, var in (("Pe_x", "Pe_x"), ("Pe_z", "Pe_z"), ("b_p,x [d]", "b_p_x_d"),
+                              ("b_p,z [d]", "b_p_z_d"), ("w_x = b_p,x/b", "w_x"),
+                              ("w_z = b_p,z/b", "w_z"))})
+        for w in G[key].get("peclet_warnings", []):
+            add(f"* note ({label}): {w}")
+    add("\n" + markdown_table(prow) + "\n")
+    add(F["diffusion"] + "\n")
+
+
+def _paper(res: StudyResult, add: Any, F: dict[str, str]) -> None:
+    cfg = res.config
+    add(f"## {SECTIONS[7]}\n")
+    add("Each finding below is computed from this run with the criterion in brackets and "
+        "set against the paper's. The spot model has one constant b (an input), so a "
+        "dependence of b on height, angle or v/v* is not built in: where one is measured it "
+        "comes from the geometry, the spot size and the relaxation.\n")
+    for key in ("b_height", "b_angle", "b_var_angle", "local_b", "Q_angle", "flux",
+                "diffusion", "checks"):
+        if key in F:
+            add(f"* {F[key]}")
+    add(f"* Statistics: the paper averages 2048 frames x 3 runs per geometry; this run uses "
+        f"{int(round(cfg.duration * cfg.frame_rate))} frames x {cfg.runs} run(s) "
+        f"(warm-up {cfg.warmup:g} s).\n")
+
+
 def write_report(res: StudyResult, *, figures: bool = True) -> Path:
     """Write ``report.md`` (and, with ``figures``, the PNGs) into ``res.outdir``.
 
@@ -69,168 +229,15 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
     if figures:
         for name, p in _figures(res).items():
             res.paths[f"figures/{name}"] = p
-    d = 3.0e-3
     cfg = res.config
     G = res.geometries
     text: list[str] = []
     add = text.append
-    add("# granflow study: Choi, Kudrolli & Bazant (2005) on a synthetic experiment\n")
-    add(f"Configuration `{cfg.name}`, seed {res.seed}. The \"experiment\" is simulated with "
-        "granflow's `spot` backend (the Spot Model, 2-D), measured with the same pipeline "
-        "a camera experiment would use (tracks -> 1.6d cells -> run mean -> fits). "
-        "Lengths in grain diameters d = 3 mm.\n")
-    add(f"## {SECTIONS[0]}\n")
-    add("`paper` is the published value, `granflow` what this run measured; `status` says "
-        "whether the quantity was imposed on the synthetic experiment, measured and compared "
-        "with an imposed value (a check of the measurement pipeline, not a prediction), or "
-        "measured without being imposed.\n")
-    add(markdown_table(res.summary) + "\n")
-    add(f"## {SECTIONS[1]}\n")
-    i = res.inputs
-    add("Imposed (inputs of the synthetic experiment):\n")
-    add(f"* the flow rate and its dependence on W and angle: "
-        f"`granflow.scenes.beverloo_flow_rate`, Q = {i['beverloo_C']:g} sqrt(g) "
-        f"(W - {i['beverloo_k']:g} d)^{i['beverloo_n']:g} x (1 + {i['hopper_gain_60']:g} "
-        "min(theta, 60)/60). The spot backend's clock is calibrated so that the grain flux "
-        "matches this Q: measuring Q back checks the field and flow-rate pipeline;")
-    add(f"* the spot model: b = {i['spot_b_d']:g}d, w = {i['spot_w']:g} "
-        f"(1/{1 / i['spot_w']:.0f}), r_s = {i['spot_r_s_d']:g}d, dz_s = 0.1d, relaxation "
-        "every 10 steps; so Pe_x = d / (w b) = "
-        f"{1 / (i['spot_w'] * i['spot_b_d']):.0f} is implied by the inputs;")
-    add(f"* the void model (off-lattice): b = {i['void_b_d']:g}d, grains displaced by the "
-        "void's own steps (w = 1);")
-    add(f"* the apparatus: the paper's cell (L = 20 cm, H = 90 cm), orifices, window, "
-        f"{i['frame_rate']:g} frames/s, 1.6d cells.\n")
-    add("Measured: every fitted b, b from <x^2>_v, local b, the flow rates, MSD curves, "
-        "Peclet numbers and w. Where an imposed value exists the row is labelled a check.\n")
-    add(f"## {SECTIONS[2]}\n")
-    add("Counterparts of the paper's figures 2-5: (a) the run-averaged field v (contours, "
-        "bottom 60d), (b) v(x) at z1 = 9.1d and z2 = 29.1d with the Kinematic Model fitted "
-        "at each height (solid) and the z2 profile predicted from the z1 fit (dashed).\n")
-    rows = []
-    for key, g in G.items():
-        if key.startswith("void"):
-            continue
-        add(f"![{_LABELS.get(key, key)}](figures/profiles_{key}.png)\n")
-        rows.append({"geometry": _LABELS.get(key, key),
-                     "b(z1) [d]": f"{g['b_z1'] / d:.2f} +- {g['b_z1_err'] / d:.2f}",
-                     "b(z2) [d]": f"{g['b_z2'] / d:.2f} +- {g['b_z2_err'] / d:.2f}",
-                     "b(z2) / b(z1)": f"{g['b_z2'] / g['b_z1']:.2f}",
-                     "z2 predicted with b [d]": f"{g['b_pred_value'] / d:.2f}",
-                     "fit rmse z1, z2 [m/s]": ", ".join(f"{r:.2g}"
-                                                        for r in g["fit"]["rmse"].values),
-                     "Q measured / imposed": f"{g['Q'] / g['Q_input']:.3f}"})
-    add(markdown_table(rows) + "\n")
-    add(f"## {SECTIONS[3]}\n")
-    add("Counterpart of figure 6: (a) Q = v* L from the plug rows of each field against "
-        "W/d - 1 with the Beverloo fits (k fitted, and k = 1 as in the paper); (b) the "
-        "hoppers' Q against angle, relative to the flat silo at W = 18 mm from the fitted law. "
-        "Both dependences are imposed, so these plots check that the measured flow rates "
-        "recover them.\n")
-    add("![flow rate](figures/flow_rate.png)\n")
-    W = res.results["flow_rate_vs_width"]
-    add(markdown_table([{"W [mm]": f"{w * 1e3:g}", "W/d": f"{w / d:.2f}",
-                         "Q measured [m2/s]": f"{q:.4g}", "Q imposed [m2/s]": f"{qi:.4g}",
-                         "ratio": f"{q / qi:.3f}"}
-                        for w, q, qi in zip(W["W"].values, W["Q"].values, W["Q_input"].values,
-                                            strict=True)]) + "\n")
-    add(f"## {SECTIONS[4]}\n")
-    add("Counterpart of figure 8: local b = u / (dv/dx) in every cell where |dv/dx| > 0.05 "
-        "v*/d, against v/v*, with bin means. The spot model's b is one constant (dotted); "
-        "the paper's rise to ~3.4d with v/v* and fall near the orifice is a property of the "
-        "real material that this synthetic experiment does not contain.\n")
-    add("![local b](figures/local_b.png)\n")
-    add(f"## {SECTIONS[5]}\n")
-    add("Counterpart of figure 9: <x^2>_v against z, and the b implied by the slope of its "
-        "linear regime (z <= 30d).\n")
-    add("![variance](figures/variance.png)\n")
-    add(f"## {SECTIONS[6]}\n")
-    add("Counterpart of figure 7: mean squared random displacement (local mean flow removed) "
-        "against distance fallen, in the plug region x in [-15d, 15d], z in [100d, 160d] of "
-        "the silo, for the spot model (left) and the void model (right). Peclet numbers use "
-        "the long-lag (diffusive) part; w = b_p / b with b the mean of the b fitted at z1 and "
-        "z2 for that model's field.\n")
-    add("![msd](figures/msd.png)\n")
-    prow = []
-    for key, label in (("silo_W16", "spot"), ("void_silo_W16", "void")):
-        pe = G.get(key, {}).get("peclet")
-        if pe is None:
-            continue
-        prow.append({"model": label, "Pe_x": f"{float(pe['Pe_x']):.3g}",
-                     "Pe_z": f"{float(pe['Pe_z']):.3g}",
-                     "b_p,x [d]": f"{float(pe['b_p_x_d']):.3g}",
-                     "b_p,z [d]": f"{float(pe['b_p_z_d']):.3g}",
-                     "w_x = b_p,x/b": f"{float(pe['w_x']):.3g}",
-                     "w_z = b_p,z/b": f"{float(pe['w_z']):.3g}"})
-        for w in G[key].get("peclet_warnings", []):
-            add(f"* note ({label}): {w}")
-    add("\n" + markdown_table(prow) + "\n")
-    add("The contrast is the paper's argument against the Void Model: voids displace grains "
-        "by their own steps, so b_p / b is of order one, whereas spots move grains by a small "
-        "fraction w of their steps.\n")
-    add(f"## {SECTIONS[7]}\n")
-    silo = G["silo_W16"]
-    add(f"* **b does not rise with height.** The paper fits 1.3d at z1 and 2.3d at z2 in the "
-        f"silo; here b(z2)/b(z1) = {silo['b_z2'] / silo['b_z1']:.2f}. The spot model has one "
-        "constant b (an input), so a height dependence is not expected; it is not tuned away "
-        "or in.")
-    add(f"* **Fitted b against the imposed spot b = 1.3d.** Silo: {silo['b_z1'] / d:.2f}d at "
-        f"z1, {silo['b_z2'] / d:.2f}d at z2, {silo['b_var'] / d:.2f}d from <x^2>_v. The spot b "
-        "is the variance rate of the spots' random walk; the grains' mean velocity is the "
-        "spot density smoothed over a spot (5d wide), shaped by the wall buffer and the "
-        "relaxation, so the kinematic b of the grain field is close to, not equal to, the "
-        "spot b. The difference is reported, not calibrated away.")
-    hop = [k for k in G if k.startswith("hopper")]
-    if hop:
-        add("* **Hopper b.** Fitted b in the hoppers: " + ", ".join(
-            f"{G[k]['angle']:g} deg {G[k]['b_z1'] / d:.2f}d / {G[k]['b_z2'] / d:.2f}d"
-            for k in hop)
-            + " (z1 / z2), against the paper's 2.1-2.6d at z1 and 2.6-3.2d at z2, rising with "
-            "angle. The synthetic values come from one constant spot b and the spot model's "
-            "wall treatment (a spot keeps 1d from the wedge), not from the material.")
-    add("* **Local b** has no systematic dependence on v/v* here (constant-b model), unlike "
-        "the paper's rise and fall.")
-    spe = silo.get("peclet")
-    sdiff = silo.get("diffusion")
-    if spe is not None and sdiff is not None:
-        ax_ = sdiff["alpha_x"].values
-        w_in, b_in = res.inputs["spot_w"], res.inputs["spot_b_d"]
-        bpx = float(spe["b_p_x_d"])
-        regime = ("diffusive (exponent near 1) at the longest lags" if abs(ax_[-1] - 1) < 0.15
-                  else f"{'sub' if ax_[-1] < 1 else 'super'}-diffusive at the longest lags, "
-                  "so the long-lag diffusive regime is not reached within the record and Pe is "
-                  "not the diffusive Peclet number")
-        add(f"* **Diffusion.** Spot model, plug region: Pe_x = {float(spe['Pe_x']):.0f}, "
-            f"Pe_z = {float(spe['Pe_z']):.0f} (the paper: 320, 150); d/(w b) = "
-            f"{1 / (w_in * b_in):.0f} is implied by the inputs. So b_p,x = {bpx:.4f}d against "
-            f"w b = {w_in * b_in:.4f}d imposed (ratio {bpx / (w_in * b_in):.2f}); w_x = b_p,x/b "
-            f"is 1/{1 / (bpx / b_in):.0f} with the imposed spot b = {b_in:g}d and "
-            f"1/{1 / float(spe['w_x']):.0f} with the fitted b (the paper's procedure). The "
-            f"local exponent of <dx^2> goes from {ax_[0]:.2f} to {ax_[-1]:.2f} over distances "
-            f"fallen {float(sdiff['fallen_d'].values[0]):.2f}d .. "
-            f"{float(sdiff['fallen_d'].values[-1]):.2f}d: {regime}. The paper's beads are "
-            "super-diffusive at short times (exponents 1.5/1.6) with a crossover after about "
-            "d; the spot model has no such short-time regime at the frame rate used. Records "
-            f"are {cfg.duration:g} s long (the paper's 16.4 s).")
-    else:
-        add("* **Diffusion.** Not measured in this run (records too short).")
-    add("* **Statistics.** The paper averages 2048 frames x 3 runs per geometry; this run "
-        f"uses {int(round(cfg.duration * cfg.frame_rate))} frames x {cfg.runs} run(s), so "
-        "profiles and especially local b are noisier. The packing starts from a fresh random "
-        "fill and is warmed up only briefly (a fully steady packing needs about H/v* ~ 20 s "
-        "of flow).")
-    ens = silo["ens"]
-    from granflow.analysis import metrics as _m
-
-    fl = (_m.flux(ens) / silo["Q_input"]).sel(z=slice(10 * d, 160 * d)).values
-    add(f"* **Flow rate.** The bulk flux integral v dx of the silo field ranges over "
-        f"{np.nanmin(fl):.3f} .. {np.nanmax(fl):.3f} of the imposed Q between z = 10d and "
-        "160d: in steady flow it is the same at every height. The packing has not reached a "
-        "steady state within the short warm-up (one needs about H/v* ~ 20 s of flow), and "
-        "the spot backend's clock matches the grain flux averaged over heights, so Q measured "
-        "in the plug rows (as the paper does) is off the imposed value by the ratios in the "
-        "flow-rate table; the recovered Beverloo k and n inherit this. These rows are checks "
-        "of an imposed law, not predictions.\n")
+    F = _findings(res)
+    _head(res, add, F)
+    _inputs(res, add)
+    _measurements(res, add, F)
+    _paper(res, add, F)
     if res.dem:
         _dem_section(res, add)
     add(f"## {SECTIONS[8]}\n")
@@ -263,7 +270,8 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
     add(f"## {SECTIONS[9]}\n")
     cfgd = config_dict(cfg)
     add(markdown_table([{"setting": k, "value": str(v)} for k, v in cfgd.items()]) + "\n")
-    add(markdown_table([{"stage": k, "wall time [s]": f"{v:.1f}"}
+    add(markdown_table([{"stage": k, "wall time [s]": f"{v:.1f}",
+                         "CPU time [s]": f"{res.cpu[k]:.1f}" if k in res.cpu else ""}
                         for k, v in res.timings.items()]) + "\n")
     for key, g in G.items():
         a = g["solve_attrs"]
@@ -273,6 +281,12 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
                      f"{float(a['spot_max_overlap']):.3f}d")
         add(f"* {key}: model {a.get('granflow_model')}, seed {a.get('granflow_seed')}, "
             f"method '{a.get('granflow_method')}'{extra}")
+    if res.warnings:
+        add("\nWarnings raised by the simulations and their analysis (recorded in the worker "
+            "processes):\n")
+        for key, msgs in res.warnings.items():
+            for m in msgs:
+                add(f"* {key}: {m}")
     add("\nReproduce: `granflow study" + ("" if cfg.name == "full" else " --quick")
         + f" -o {res.outdir}` (status labels: {', '.join(STATUS.values())}).\n")
     path = res.outdir / "report.md"

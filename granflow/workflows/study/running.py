@@ -15,6 +15,7 @@ import contextlib
 import math
 import os
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -82,6 +83,14 @@ class _StageLog:
 # -------------------------------------------------------------------- tasks
 @dataclass(frozen=True)
 class _Task:
+    """One ``solve`` call and what the worker computes from it.
+
+    ``top`` is the height of the recorded window (m; ``None``: the paper's
+    50 cm camera window); ``analyse`` is ``"geometry"`` (fits, variance,
+    local b, Q: :func:`~granflow.workflows.study.analysis._analyse_geometry`)
+    or ``"flow"`` (Q only); ``cost`` the estimated CPU seconds (:func:`_cost`).
+    """
+
     key: str
     kind: str  # "silo" | "hopper"
     orifice: float | None
@@ -90,6 +99,8 @@ class _Task:
     params: dict[str, Any]
     keep_tracks: bool
     cost: float
+    top: float | None = None
+    analyse: str = "geometry"
 
 
 def _plug_window(d: float) -> tuple[float, float, float, float]:
@@ -97,10 +108,57 @@ def _plug_window(d: float) -> tuple[float, float, float, float]:
     return (-15.0 * d, 15.0 * d, 100.0 * d, 160.0 * d)
 
 
-def _scene(kind: str, orifice: float | None, angle: float) -> Any:
+def _scene(kind: str, orifice: float | None, angle: float, top: float | None = None) -> Any:
+    """The paper's apparatus; with ``top`` (m) a window of the rows ``z <= top`` only."""
     from granflow.core.presets import choi2005
 
-    return choi2005(kind, orifice=orifice, angle=angle, observables=("tracks",))
+    scene = choi2005(kind, orifice=orifice, angle=angle, observables=("tracks",))
+    if top is not None:
+        x0, x1, z0, _ = scene.window_or_container
+        scene = scene.replace(window=(x0, x1, z0, top))
+    return scene
+
+
+def _window_top(kind: str, angle: float, d: float) -> float:
+    """Top of the recorded rows of a hopper or flow-rate scene (m): what the study reads.
+
+    The fits read ``z <= 29.1 d``, the variance ``z <= 30 d``, the field map
+    the bottom 60 d and the flow rate the steady rows above the funnel
+    (:func:`granflow.metrics.flow_rate`): so ``max(64 d, z_t + 32 d)`` with
+    ``z_t`` the funnel's top (52.5 d at 60 degrees). The spot backend fills
+    the container to 12.5 d above the window, so a lower window means fewer
+    grains to pack and shorter spot paths.
+    """
+    from granflow.core.presets import CHOI2005
+
+    z_t = 0.0
+    if kind == "hopper":
+        z_t = 0.5 * (CHOI2005["width"] - CHOI2005["hopper_orifice"]) * math.tan(
+            math.radians(angle))
+    return max(64.0 * d, z_t + 32.0 * d)
+
+
+#: CPU seconds per unit of :func:`_cost`'s two terms on the development machine
+#: (spot; measured by benchmarks/study.py): packing per grain, and per spot step.
+_PACK_S_PER_GRAIN = 2.0e-4
+_SPOT_S_PER_STEP = 2.0e-6
+
+
+def _cost(kind: str, W: float, angle: float, top: float, runs: int, t_sim: float) -> float:
+    """Estimated CPU seconds of a spot task: packing plus spot steps (longest first)."""
+    from granflow.core.presets import CHOI2005, beverloo_flow_rate
+
+    d = CHOI2005["grain_diameter"]
+    fill = top + 12.5 * d
+    area = CHOI2005["width"] * fill
+    if kind == "hopper":
+        z_t = 0.5 * (CHOI2005["width"] - W) * math.tan(math.radians(angle))
+        area -= 0.5 * (CHOI2005["width"] - W) * min(z_t, fill)
+    grains = 0.8 * area / (0.25 * math.pi * d * d)
+    q = beverloo_flow_rate(W, d, angle)
+    spots = q * 0.8 / (0.25 * math.pi * d * d) / (0.0024 * 0.8 * (2.5 / 0.5) ** 2) * t_sim
+    steps = spots * (fill + 2.5 * d) / (0.1 * d)
+    return runs * (grains * _PACK_S_PER_GRAIN + steps * _SPOT_S_PER_STEP)
 
 
 def _thin(tracks: xr.Dataset, max_elements: int) -> xr.Dataset:
@@ -118,18 +176,44 @@ def _thin(tracks: xr.Dataset, max_elements: int) -> xr.Dataset:
 
 
 def _solve_task(task: _Task, max_elements: int) -> dict[str, Any]:
-    """Simulate one task, bin its field; keep (thinned) tracks and diffusion if asked."""
-    from granflow.analysis import tracks as gt
-    from granflow.plugin.solve import solve
+    """Simulate one task, bin and analyse its field; keep tracks and diffusion if asked.
 
-    scene = _scene(task.kind, task.orifice, task.angle)
-    t0 = time.perf_counter()
+    Warnings raised meanwhile are recorded (``out["warnings"]``, for the
+    report and the stage lines) rather than printed from the worker.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = _solve_task_quietly(task, max_elements)
+    out["warnings"] = list(dict.fromkeys(f"{w.category.__name__}: {w.message}"
+                                         for w in caught
+                                         if not issubclass(w.category, DeprecationWarning)))
+    return out
+
+
+def _solve_task_quietly(task: _Task, max_elements: int) -> dict[str, Any]:
+    from granflow.analysis import tracks as gt
+    from granflow.core.presets import CHOI2005
+    from granflow.plugin.solve import solve
+    from granflow.workflows.study.analysis import _analyse_flow, _analyse_geometry
+
+    scene = _scene(task.kind, task.orifice, task.angle, task.top)
+    t0, c0 = time.perf_counter(), time.process_time()
     tr = solve(scene, model=task.model, **task.params)
-    t_solve = time.perf_counter() - t0
-    fld = gt.to_field(tr)
+    t_solve, c_solve = time.perf_counter() - t0, time.process_time() - c0
+    t1, c1 = time.perf_counter(), time.process_time()
+    fld = gt.to_field(tr)  # the field and its analysis count as the task's "fit" part
     out: dict[str, Any] = {"key": task.key, "field": fld, "solve_s": t_solve,
-                           "attrs": dict(tr.attrs), "tracks": None, "diffusion": None}
+                           "solve_cpu_s": c_solve, "attrs": dict(tr.attrs), "tracks": None,
+                           "diffusion": None}
+    if task.analyse == "geometry":
+        out["analysis"] = _analyse_geometry(task.key, fld, scene.grain_diameter,
+                                            CHOI2005["z1"], CHOI2005["z2"])
+    else:
+        out["analysis"] = _analyse_flow(task.key, fld)
+    out["fit_s"], out["fit_cpu_s"] = time.perf_counter() - t1, time.process_time() - c1
+    out["diffusion_s"] = out["diffusion_cpu_s"] = 0.0
     if task.keep_tracks:
+        t2, c2 = time.perf_counter(), time.process_time()
         d = scene.grain_diameter
         runs = int(tr.sizes.get("run", 1))
         try:
@@ -143,59 +227,85 @@ def _solve_task(task: _Task, max_elements: int) -> dict[str, Any]:
         except GranflowError as exc:
             out["diffusion_error"] = str(exc)
         out["tracks"] = _thin(tr, max_elements)
+        out["diffusion_s"] = time.perf_counter() - t2
+        out["diffusion_cpu_s"] = time.process_time() - c2
     out["total_s"] = time.perf_counter() - t0
+    out["total_cpu_s"] = time.process_time() - c0
     return out
 
 
 def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
-    from granflow.core.presets import CHOI2005, beverloo_flow_rate
+    """The study's simulations, longest first (balances the workers)."""
+    from granflow.core.presets import CHOI2005
 
     d = CHOI2005["grain_diameter"]
+    H = CHOI2005["window_height"]
     common = {"frame_rate": cfg.frame_rate, "warmup": cfg.warmup}
-    q16 = beverloo_flow_rate(CHOI2005["silo_orifice"], d)
-    tasks = [
-        _Task("silo_W16", "silo", None, 0.0, "spot",
-              {**common, "duration": cfg.duration, "runs": cfg.runs}, True,
-              cfg.runs * (cfg.duration + cfg.warmup) * 36.0),
-    ]
+    main = {**common, "duration": cfg.duration, "runs": cfg.runs}
+    t_main = cfg.duration + cfg.warmup
+    tasks = [_Task("silo_W16", "silo", None, 0.0, "spot", main, True,
+                   _cost("silo", CHOI2005["silo_orifice"], 0.0, H, cfg.runs, t_main))]
     for angle in cfg.angles:
-        q = beverloo_flow_rate(CHOI2005["hopper_orifice"], d, angle)
-        tasks.append(_Task(f"hopper{angle:g}", "hopper", None, float(angle), "spot",
-                           {**common, "duration": cfg.duration, "runs": cfg.runs}, False,
-                           cfg.runs * (cfg.duration + cfg.warmup) * 36.0 * 1.6 * q / q16))
+        top = _window_top("hopper", angle, d) if cfg.short_windows else None
+        tasks.append(_Task(f"hopper{angle:g}", "hopper", None, float(angle), "spot", main,
+                           False, _cost("hopper", CHOI2005["hopper_orifice"], angle,
+                                        top or H, cfg.runs, t_main), top))
     for W in cfg.flow_orifices:
         if abs(W - CHOI2005["silo_orifice"]) < 1e-9:
             continue
-        q = beverloo_flow_rate(W, d)
+        top = _window_top("silo", 0.0, d) if cfg.short_windows else None
         tasks.append(_Task(f"silo_W{W * 1e3:g}", "silo", float(W), 0.0, "spot",
                            {**common, "duration": cfg.flow_duration, "runs": cfg.flow_runs},
-                           False,
-                           cfg.flow_runs * (cfg.flow_duration + cfg.warmup) * 36.0 * q / q16))
+                           False, _cost("silo", W, 0.0, top or H, cfg.flow_runs,
+                                        cfg.flow_duration + cfg.warmup), top, "flow"))
     tasks.append(_Task("void_silo_W16", "silo", None, 0.0, "void",
                        {"variant": "offlattice", "frame_rate": cfg.frame_rate,
                         "duration": cfg.void_duration, "warmup": cfg.void_warmup, "runs": 1},
-                       True, 2.0 * (cfg.void_duration + cfg.void_warmup)))
+                       True, _VOID_S_PER_SIM_S * (cfg.void_duration + cfg.void_warmup)))
     ss = np.random.SeedSequence(seed)
     seeds = [int(s.generate_state(1, dtype=np.uint32)[0]) for s in ss.spawn(len(tasks))]
     tasks = [replace(t, params={**t.params, "seed": s}) for t, s in zip(tasks, seeds, strict=True)]
     return sorted(tasks, key=lambda t: -t.cost)  # longest first: balances the workers
 
 
+#: CPU seconds per simulated second of the void silo (benchmarks/study.py).
+_VOID_S_PER_SIM_S = 10.0
+
+
 def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
                bar: Progress | None = None) -> dict[str, dict[str, Any]]:
-    """Run ``tasks`` (one stage line each); ``bar`` advances by each finished task's cost."""
+    """Run ``tasks`` (one stage line each) and keep ``bar`` live meanwhile.
+
+    ``bar`` counts the tasks' costs: a finished task adds its cost, a running
+    one the share its elapsed time suggests (from the wall time per unit of
+    cost of the tasks finished so far, at most 95 %), and its label names the
+    tasks running, so the line moves while a long simulation runs.
+    """
     def describe(res: dict[str, Any], task: _Task) -> str:
         p = task.params
         return (f"{task.model} {task.key}: {p['runs']} run(s) x {p['duration']:g} s recorded "
-                f"(+{p['warmup']:g} s warm-up) simulated in {res['solve_s']:.1f} s wall")
+                f"(+{p['warmup']:g} s warm-up) simulated in {res['solve_s']:.1f} s wall "
+                f"({res['solve_cpu_s']:.1f} s CPU), field and fits {res['fit_s']:.1f} s"
+                + (f", diffusion {res['diffusion_s']:.1f} s" if res["diffusion_s"] else ""))
 
     done: dict[str, dict[str, Any]] = {}
     by_key = {t.key: t for t in tasks}
+    label = bar.label if bar is not None else ""
     if cfg.workers <= 1:
         for task in tasks:
-            res = _solve_task(task, cfg.max_track_elements)
+            if bar is not None:
+                bar.label = f"{label} ({task.key} running)"
+                bar.update(bar.done)
+            real = sys.stderr
+            sys.stderr = _NoTerminal(real)  # type: ignore[assignment]
+            try:
+                res = _solve_task(task, cfg.max_track_elements)
+            finally:
+                sys.stderr = real
             done[task.key] = res
             say(describe(res, task))
+            for w in res["warnings"]:
+                say(f"  {task.key}: {w}")
             if bar is not None:
                 bar.advance(task.cost)
         return done
@@ -210,24 +320,99 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
     # a multiprocessing pool rather than concurrent.futures: on Ctrl-C (or any
     # error) terminate() stops the running simulations at once, where an
     # executor's shutdown would wait for every queued task to finish
-    pool = mp.get_context(method).Pool(processes=min(cfg.workers, len(tasks)))
+    n_proc = min(cfg.workers, len(tasks))
+    pool = mp.get_context(method).Pool(processes=n_proc, initializer=_quiet_worker)
+    # while the workers simulate, this process compiles (or loads) the kinematic model's
+    # kernels that every worker's fits need next, so that on a fresh install they find
+    # them in numba's cache instead of each compiling its own
+    warm = threading.Thread(target=_warm_fits, daemon=True)
+    warm.start()
+    started = {t.key: math.nan for t in tasks}
+    t_all = time.perf_counter()
+    finished_cost = 0.0
+    wall_per_cost = math.nan
     try:
-        jobs = [(t, cfg.max_track_elements) for t in tasks]
-        for res in pool.imap_unordered(_solve_job, jobs):
-            done[res["key"]] = res
-            say(describe(res, by_key[res["key"]]))
+        it = pool.imap_unordered(_solve_job, [(t, cfg.max_track_elements) for t in tasks])
+        while len(done) < len(tasks):
+            # tasks start in order as workers free up: the first n_proc not done run now
+            running = [t for t in tasks if t.key not in done][:n_proc]
+            now = time.perf_counter()
+            for t in running:
+                if math.isnan(started[t.key]):
+                    started[t.key] = now
+            try:
+                res = it.next(timeout=1.0)
+            except mp.TimeoutError:
+                if bar is not None:
+                    partial = sum(min((now - started[t.key]) / (wall_per_cost * t.cost), 0.95)
+                                  * t.cost for t in running) if wall_per_cost > 0 else 0.0
+                    bar.label = f"{label} ({', '.join(t.key for t in running)} running)"
+                    bar.update(finished_cost + partial)
+                continue
+            task = by_key[res["key"]]
+            done[task.key] = res
+            finished_cost += task.cost
+            spent = sum(v["total_s"] for v in done.values())
+            wall_per_cost = spent / sum(by_key[k].cost for k in done)
+            say(describe(res, task))
+            for w in res["warnings"]:
+                say(f"  {task.key}: {w}")
             if bar is not None:
-                bar.advance(by_key[res["key"]].cost)
+                bar.update(finished_cost)
         pool.close()
     except BaseException:
         pool.terminate()
         raise
     finally:
         pool.join()
+        if bar is not None:
+            bar.label = label
+    say(f"simulations: {sum(v['total_cpu_s'] for v in done.values()):.0f} s of CPU in "
+        f"{time.perf_counter() - t_all:.0f} s wall on {n_proc} worker processes")
     return done
+
+
+def _warm_fits() -> None:
+    """Compile the kernels of the study's kinematic fits (a hopper PDE and a silo series)."""
+    from granflow.core.presets import choi2005
+    from granflow.plugin.solve import solve
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with contextlib.suppress(Exception):  # only a head start: the fits compile anyway
+            solve(choi2005("hopper", angle=45.0), model="kinematic")
+            solve(choi2005("silo"), model="kinematic")
+
+
+class _NoTerminal:
+    """A worker's stderr: the parent's, but never a terminal.
+
+    A backend's own live progress line (on when stderr is a terminal) would
+    overwrite the study's live line from another process; warnings and
+    errors still reach the parent's stderr.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def isatty(self) -> bool:
+        return False
+
+    def write(self, text: str) -> int:
+        return int(self._stream.write(text) or 0)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _quiet_worker() -> None:
+    """Pool initializer: stderr is not a terminal in the workers (see :class:`_NoTerminal`)."""
+    sys.stderr = _NoTerminal(sys.stderr)  # type: ignore[assignment]
 
 
 def _solve_job(job: tuple[_Task, int]) -> dict[str, Any]:
     """:func:`_solve_task` on one ``(task, max_elements)`` pair (a pool worker's call)."""
     return _solve_task(*job)
-
