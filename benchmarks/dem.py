@@ -50,8 +50,13 @@ def scene() -> granflow.Scene:
                           window=(-20 * D, 20 * D, 0.0, 90 * D), observables=("tracks",))
 
 
-def raw_engine(steps: int, repeat: int) -> tuple[int, float]:
-    """Grains and best seconds per particle-step of bare LAMMPS runs of ``steps``."""
+def raw_engine(steps: int, repeat: int) -> tuple[int, float, float]:
+    """Grains and best seconds per particle-step of bare LAMMPS runs of ``steps``.
+
+    Twice: as one LAMMPS ``run`` call, and as the backend runs it, in calls of
+    at most ``PARTICLE_STEPS_PER_CALL`` particle-steps (so that Ctrl-C is seen
+    between calls); the second number is the cost of that interruptibility.
+    """
     from granflow_dem._fill import _reduced_container, initial_fill
     from granflow_dem._lammps import PythonEngine
     from granflow_dem.model import DemModel
@@ -66,13 +71,17 @@ def raw_engine(steps: int, repeat: int) -> tuple[int, float]:
     try:
         engine.run(20000)  # 2 tau: the lattice has collapsed into a contact network
         best = math.inf
+        best_calls = math.inf
         for _ in range(repeat):
             t0 = time.perf_counter()
-            engine.run(steps)
+            engine._run_call(steps)
             best = min(best, (time.perf_counter() - t0) / (steps * x.size))
+            t0 = time.perf_counter()
+            engine.run(steps)
+            best_calls = min(best_calls, (time.perf_counter() - t0) / (steps * x.size))
     finally:
         engine.close()
-    return x.size, best
+    return x.size, best, best_calls
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"machine: {os.cpu_count()} cores, load average {load:.2f} at start")
 
-    n, per_step = raw_engine(steps, args.repeat)
+    n, per_step, per_step_calls = raw_engine(steps, args.repeat)
     t0 = time.perf_counter()
     ds = granflow.solve(sc, model="dem", seed=1, settle=0.1, warmup=0.0,
                         duration=duration)
@@ -119,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [
         ("LAMMPS raw run (collapsing fill, 2-3 tau)", f"{per_step * 1e9:8.1f} ns",
          f"{1 / per_step:10.3g}"),
+        ("  the same in interruptible calls (Ctrl-C)", f"{per_step_calls * 1e9:8.1f} ns",
+         f"{1 / per_step_calls:10.3g}"),
         ("LAMMPS runs inside the backend (settle + flow)", f"{1e9 / lammps_rate:8.1f} ns",
          f"{lammps_rate:10.3g}"),
         ("dem backend in all (with Python re-insertion, frames)", f"{1e9 / dem_rate:8.1f} ns",

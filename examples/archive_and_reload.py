@@ -1,4 +1,5 @@
 """Archive tracks and fields as CF netCDF and read them back exactly.
+==================================================================
 
 Simulates a short spot-model record of the paper's silo, bins it on 1.6 d
 cells, writes both with :func:`granflow.to_netcdf`, reopens them with
@@ -22,7 +23,7 @@ from granflow.core.presets import CHOI2005, choi2005
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="a very short record")
     parser.add_argument("-o", "--outdir", default=None, help="folder (default: a temporary one)")
     args = parser.parse_args()

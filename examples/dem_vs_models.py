@@ -1,4 +1,5 @@
 """DEM as ground truth: what the kinematic, nonlinear and Beverloo models get right and wrong.
+===========================================================================================
 
 Runs the ``dem`` backend (LAMMPS; ``pip install granflow[dem]``) in 2-D silos
 and hoppers of 3 mm disks and measures, from the DEM's own tracks and
@@ -23,6 +24,15 @@ minutes.
 Usage::
 
     python examples/dem_vs_models.py [--quick] [--outdir DIR]
+
+Not executed when the documentation is built (it takes minutes of LAMMPS).
+Measured in a full run on the 2-core development machine (2026-12-14): in
+the 30 d silo with a 6 d orifice (1,264 disks) Q = 45 +- 1.5 cm^2/s; the
+kinematic b(z) between 4 and 23 d lies between 2.7 and 3.3 d and does not
+rise with height as the paper's does; b from the slope of ``<x^2>_v`` is
+2.25 d; Beverloo with k = 1 gives the exponent n = 1.78 +- 0.10 (k free:
+1.9 +- 1.1, unconstrained by four orifices); a 60 degree hopper drains
+1.54 +- 0.07 times faster than the flat silo (the paper: about 1.33).
 """
 
 from __future__ import annotations
@@ -63,6 +73,11 @@ def silo_study(quick: bool) -> dict:
                            window=(-15 * D, 15 * D, 0.0, 30 * D), observables=("tracks",))
     tracks = dem(scene, 1, 0.1 if quick else 0.5, 0.05 if quick else 0.1)
     Q = tracks.attrs["dem_flow_rate"]
+    a = tracks.attrs
+    print(f"    discharge drift over the recording {100 * a['dem_flux_drift']:+.0f} +- "
+          f"{100 * a['dem_flux_drift_err']:.0f} % ("
+          + ("steady" if a["dem_steady"] else "NOT steady") + " within 3 standard errors; "
+          "flux against time in dem_flux_time / dem_flux_history)")
     field = tracks.granflow.to_field(cell=1.6 * D)
     field.attrs.update(scene.replace(flow_rate=Q).to_attrs())
     z = field["z"].values
@@ -198,7 +213,7 @@ def figure(one: dict, two: dict, three: dict, out: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="shorter records (about 3 min)")
     parser.add_argument("--outdir", default="granflow-out")
     args = parser.parse_args()

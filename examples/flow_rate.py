@@ -1,4 +1,5 @@
 """Flow rate against orifice width from spot-model tracks, with the Beverloo fit.
+==============================================================================
 
 Simulates the paper's silo at several orifice widths with the ``spot``
 backend, bins each record on 1.6 d cells, measures the plug speed ``v*`` and
@@ -12,6 +13,22 @@ recovering it checks the measurement pipeline; it predicts nothing.
 Usage::
 
     python examples/flow_rate.py [--quick]
+
+Not executed when the documentation is built: even ``--quick`` simulates
+four silos of about 11,000 grains (about 80 CPU seconds, most of it the
+random packings). Output of ``--quick`` on the 2-core development machine
+(2026-12-21)::
+
+     W [mm]  Q measured  Q imposed  ratio
+         12    0.002873   0.002755  1.043
+         16    0.004817   0.004739  1.016
+         20     0.00716   0.007053  1.015
+         24    0.009831   0.009654  1.018
+    Beverloo, k fitted: k = 0.35 +- 0.07, n = 1.66 +- 0.02 (imposed 0.94, 1.5)
+    Beverloo, k = 1:    n = 1.45 (the paper: 1.48)
+
+(``--quick`` records 0.03 s without a warm-up, so the fitted ``k`` and
+``n`` are biased; the full run records 0.3 s after 0.05 s.)
 """
 
 from __future__ import annotations
@@ -29,7 +46,7 @@ D = 3.0e-3
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="very short records")
     args = parser.parse_args()
     duration, warmup = (0.03, 0.0) if args.quick else (0.3, 0.05)

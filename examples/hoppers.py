@@ -1,4 +1,5 @@
 """Kinematic profiles in the paper's hoppers and what the fitted b does with the angle.
+====================================================================================
 
 For the silo (W = 16 mm) and the hoppers (W = 18 mm, 30/45/60 degrees) this
 solves the Kinematic Model with ``b = 1.3 d``, bins it on the paper's
@@ -44,7 +45,7 @@ def measured(scene: granflow.Scene, b: float, rng: np.random.Generator) -> granf
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="two geometries only")
     parser.add_argument("-o", "--outdir", default=".", help="folder for hoppers.png")
     args = parser.parse_args()

@@ -1,4 +1,5 @@
 """The nonlinear closure b = b* Phi(v/v*): a height-dependent kinematic b from one b*.
+===================================================================================
 
 Makes "data" with the ``nonlinear`` backend and the paper-like closure
 :func:`granflow.closures.rise_fall` (local b rising to about 3.4 b* with
@@ -28,7 +29,7 @@ D = CHOI2005["grain_diameter"]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="two heights only")
     args = parser.parse_args()
     rng = np.random.default_rng(3)

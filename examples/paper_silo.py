@@ -1,4 +1,5 @@
 """The paper's study on a synthetic experiment, from Python (what ``granflow study`` does).
+========================================================================================
 
 Runs :func:`granflow.workflows.study.run_study`: spot-model tracks of the paper's silo
 and hoppers, fields on 1.6 d cells, kinematic fits of ``b`` at
@@ -9,7 +10,20 @@ Usage::
 
     python examples/paper_silo.py [--quick] [-o OUTDIR]
 
-``--quick`` takes under a minute on 2 cores; the full run about 8 minutes.
+Not executed when the documentation is built (it runs the whole study).
+``--quick`` took 15 minutes of wall time on the 2-core development machine
+under a load average of 6-16 (2026-12-21; the docstring of
+:func:`~granflow.workflows.study.run_study` quotes under a minute on a free
+machine). From that run (paper, then granflow):
+
+* best-fit b, silo W = 16 mm: 1.3 d at z1, 2.3 d at z2; granflow
+  1.14 +- 0.05 d at z1, 1.24 +- 0.06 d at z2 (the spot model's b = 1.3 d is an
+  input, so this checks the pipeline);
+* Peclet numbers (spots): Pe_x -> 320, Pe_z -> 150; granflow
+  Pe_x = 754 +- 73, Pe_z = 571 +- 107 (quick records are short).
+
+The study's report and summary are explained in the user guide
+(:doc:`/user-guide/study`).
 """
 
 from __future__ import annotations
@@ -20,7 +34,7 @@ from granflow.workflows.study import markdown_table, run_study
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="lower statistics, < 1 minute")
     parser.add_argument("-o", "--outdir", default="granflow-out", help="output folder")
     args = parser.parse_args()

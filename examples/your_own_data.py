@@ -1,4 +1,5 @@
 """Bring your own data: a LAMMPS dump in d and tau, a PIV grid in mm, read into SI.
+================================================================================
 
 Writes two small files as other software would (a LAMMPS ``dump custom``
 text file of grains falling freely in reduced units, lengths in grain
@@ -60,7 +61,7 @@ def write_piv(path: Path, rng: np.random.Generator) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").strip().split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames")
     parser.add_argument("-o", "--outdir", default=None, help="folder (default: a temporary one)")
     args = parser.parse_args()

@@ -1,6 +1,6 @@
 """``python -m granflow``: the command line (:func:`granflow.cli.main`)."""
 
-from granflow.cli import main
+from granflow.cli import entry
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -84,7 +84,30 @@ class _AliasFinder(importlib.abc.MetaPathFinder):
 _FINDER = _AliasFinder()
 
 
+class _Package(ModuleType):
+    """The type of the ``granflow`` package object.
+
+    Importing an old module path such as ``granflow.compare`` makes Python set
+    the module as an attribute of the package, which would replace the public
+    function ``granflow.compare`` of the same name (in any later caller). An
+    alias module never replaces an attribute that is not a module.
+    """
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if (isinstance(value, ModuleType) and f"{self.__name__}.{name}" in ALIASES
+                and not isinstance(self.__dict__.get(name, value), ModuleType)):
+            return
+        super().__setattr__(name, value)
+
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        # pickled by reference, as a plain module is (dask ships functions that name it)
+        return importlib.import_module, (self.__name__,)
+
+
 def install() -> None:
     """Put the alias finder on :data:`sys.meta_path` (once)."""
     if _FINDER not in sys.meta_path:
         sys.meta_path.append(_FINDER)
+    root = sys.modules.get(__name__.rpartition(".")[0])
+    if root is not None and type(root) is ModuleType:
+        root.__class__ = _Package

@@ -36,7 +36,7 @@ class GranflowAccessor:
         return Scene.from_attrs(self._ds.attrs)
 
     def to_netcdf(self, path: str | os.PathLike[str]) -> Path:
-        """Write a CF netCDF archive atomically (:func:`granflow.io.to_netcdf`)."""
+        """Write a CF netCDF archive atomically (:func:`granflow.to_netcdf`)."""
         from granflow.core.io import to_netcdf
 
         return to_netcdf(self._ds, path)

@@ -55,3 +55,18 @@ def test_functions_keep_their_names() -> None:
     assert "granflow.solve" not in ALIASES and "granflow.sweep" not in ALIASES
     assert callable(granflow.solve) and callable(granflow.sweep)
     assert granflow.solve.__module__ == "granflow.plugin.solve"
+
+
+def test_importing_an_old_module_path_keeps_the_public_function_of_that_name():
+    # `import granflow.compare` (the deprecated module path) set the module on the
+    # package and replaced the function granflow.compare for every later caller
+    import subprocess
+    import sys
+
+    code = ("import warnings, granflow\n"
+            "warnings.simplefilter('ignore', DeprecationWarning)\n"
+            "import granflow.compare, granflow.fitting\n"
+            "print(callable(granflow.compare), type(granflow.compare).__name__)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    assert out == ["True", "function"]

@@ -4,7 +4,7 @@
 ``x``; :func:`start_value` is the start from the data's variance (the
 no-wall Kinematic Model). :func:`samples` arranges a variable as
 ``(sample, run, time, z, x)``; :func:`weights` turns ``v_std``/``count``
-into safe cell standard errors (:mod:`granflow.analysis._uncertainty`), or
+into safe cell standard errors (``granflow.analysis._uncertainty``), or
 says why the fit is unweighted;
 :func:`average` builds the mean rows, their errors and the frames for
 ``average=``; :func:`assemble` builds the result dataset and :func:`report`

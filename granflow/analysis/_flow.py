@@ -2,7 +2,7 @@
 
 :func:`flow_rate` finds the *steady region* of a field from the data: the
 longest run of neighbouring rows above the funnel whose flux
-``integral v dx`` is flat within its noise (:func:`steady_rows`), which
+``integral v dx`` is flat within its noise (``steady_rows``), which
 leaves out a free surface at the top and the dilated or accelerating rows
 near the orifice.
 """
@@ -154,7 +154,7 @@ def flow_rate(ds: xr.Dataset, rows: int | None = None, *, rtol: float = FLOW_RTO
     """Flow rate ``Q`` and plug speed ``v* = Q / L`` measured from a field's steady region.
 
     Each row above the funnel (``z >= z_t`` in a hopper) gets its flux
-    ``integral v dx`` (:func:`row_flux`: over the container width when the
+    ``integral v dx`` (``row_flux``: over the container width when the
     field reaches the walls, empty cells counting as no flow; else the mean
     over the observed span times ``L``) with a noise level: the largest of
     the propagated cell errors (``v_sem``, or ``v_std / sqrt(count)``), the
@@ -162,7 +162,7 @@ def flow_rate(ds: xr.Dataset, rows: int | None = None, *, rtol: float = FLOW_RTO
     scatter of the flux (``1.4826 MAD / sqrt 6`` of its second differences,
     blind to a steady trend) and ``rtol`` times the median flux. The steady
     region is the longest run of neighbouring rows flat within that noise
-    (:func:`steady_rows`): a free surface (partly filled or faster rows at
+    (``steady_rows``): a free surface (partly filled or faster rows at
     the top) and the rows near the orifice where the bulk flux changes are
     left out. ``Q`` is the mean flux
     of the rows used. Where no two neighbouring rows agree, a

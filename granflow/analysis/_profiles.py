@@ -37,6 +37,15 @@ def flux(ds: xr.Dataset) -> xr.DataArray:
     ------
     SchemaError
         Fewer than two ``x`` points.
+
+    Examples
+    --------
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> field = granflow.solve(scene, model="kinematic")
+    >>> q = granflow.metrics.flux(field)
+    >>> q.attrs["units"], bool((abs(q / scene.flow_rate - 1) < 1e-6).all())
+    ('m2 s-1', True)
     """
     _field(ds, "flux()")
     require_columns(ds, "flux()")
@@ -57,6 +66,18 @@ def variance(ds: xr.Dataset) -> xr.DataArray:
     SchemaError
         An empty or all-NaN field, or fewer than two ``x`` points (a single
         point has no spread: the integrals would be 0 / 0).
+
+    Examples
+    --------
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> d = scene.grain_diameter
+    >>> field = granflow.solve(scene, model="kinematic", b=1.3 * d)
+    >>> var = granflow.metrics.variance(field)
+    >>> var.dims, var.attrs["units"]
+    (('z',), 'm2')
+    >>> bool(var.isel(z=1) > var.isel(z=0))       # the flow spreads with height
+    True
     """
     scene = _field(ds, "variance()")
     _require_rows(ds, "variance()")

@@ -171,6 +171,17 @@ def compare(a: xr.Dataset, b: xr.Dataset, *, var: str = "v",
     -----
     GranflowWarning
         When the two fields' geometries differ (both are named).
+
+    Examples
+    --------
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> d = scene.grain_diameter
+    >>> narrow = granflow.solve(scene, model="kinematic", b=1.3 * d)
+    >>> wide = granflow.solve(scene, model="kinematic", b=2.0 * d)
+    >>> c = granflow.compare(narrow, wide)
+    >>> c["relative"].dims, bool((c["relative"] > 0).all())
+    (('z',), True)
     """
     scenes = []
     for name, ds in (("a", a), ("b", b)):

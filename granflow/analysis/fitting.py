@@ -199,7 +199,7 @@ def fit_b(
     comes from the frames' correlated scatter instead, and the chi-squared
     scales it only beyond its own noise. Cells with zero or missing spread
     get their row's median standard error, no cell less than 0.2 of it
-    (:mod:`granflow.analysis._uncertainty`). The flux check's error comes
+    (``granflow.analysis._uncertainty``). The flux check's error comes
     from the data alone (second differences), never from the fit it checks.
     A ``count`` of correlated samples (particle steps in consecutive frames)
     understates errors; the chi-squared scaling absorbs it when the field
@@ -214,6 +214,16 @@ def fit_b(
         A requested row has no flow, or the model declares no fit parameter.
     ModelNotFoundError, ParameterError
         Unknown model, or bad fixed parameters, bounds, ``flow_rate`` or ``average``.
+
+    Examples
+    --------
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> d = scene.grain_diameter
+    >>> field = granflow.solve(scene, model="kinematic", b=1.3 * d)
+    >>> fit = granflow.fit_b(field)
+    >>> [round(float(b / d), 2) for b in fit["b"]]
+    [1.3, 1.3]
     """
     t0 = time.perf_counter()
     what = "fit_b()"

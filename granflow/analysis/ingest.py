@@ -397,7 +397,7 @@ def tracks_from_arrays(
         the orifice centre, ``z`` up). Converted to SI before any check;
         the original units are kept as ``granflow_original_units`` and the
         calibration as ``granflow_unit_calibration``
-        (:mod:`granflow.core.units`).
+        (:func:`granflow.to_si`).
 
     Returns
     -------

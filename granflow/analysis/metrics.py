@@ -3,7 +3,7 @@
 Each metric takes a field dataset and returns a DataArray or Dataset with
 units; the accessor methods are thin wrappers. The built-in metrics are
 registered through the ``granflow_register_metrics`` hook like a plugin's
-(:mod:`granflow.analysis._builtin_metrics`).
+(``granflow.analysis._builtin_metrics``).
 
 Every dataset metric checks at entry that it was given a granflow field
 dataset (:func:`require_kind`) carrying its scene (:func:`require_scene`),
@@ -15,10 +15,10 @@ Profile metrics
 :func:`flux`, :func:`variance`, :func:`b_from_variance`, :func:`local_b`,
 :func:`phi_estimate`, :func:`flow_rate`, :func:`shocks`; and, on plain
 arrays, :func:`beverloo_fit`. :func:`flux` and :func:`variance` live in
-:mod:`granflow.analysis._profiles`, :func:`flow_rate` (the steady region)
-in :mod:`granflow.analysis._flow`, the fits with honest errors
+``granflow.analysis._profiles``, :func:`flow_rate` (the steady region)
+in ``granflow.analysis._flow``, the fits with honest errors
 (:func:`b_from_variance`, :func:`beverloo_fit`) in
-:mod:`granflow.analysis._fits`; all are public here.
+``granflow.analysis._fits``; all are public here.
 """
 
 from __future__ import annotations

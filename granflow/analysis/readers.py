@@ -6,7 +6,7 @@ file id type x y ...``, any column order, unscaled ``x``/``xu`` or scaled
 PIV vector grid given as plain columns ``x, z, u, v[, v_std, count]`` (a
 CSV or whitespace text file, or a :class:`pandas.DataFrame`) into a field
 dataset. Both convert to SI with a ``units=`` mapping
-(:mod:`granflow.core.units`: ``mm``, grain diameters ``d``, ``tau``,
+(:func:`granflow.to_si`: ``mm``, grain diameters ``d``, ``tau``,
 frames, pixels) and record the original units in the attributes.
 
 Files are read only if they are regular files (never a FIFO or a device
@@ -89,7 +89,7 @@ def read_lammps_dump(
     tolerance: float | None = None,
     max_bytes: int = MAX_BYTES,
 ) -> xr.Dataset:
-    """Read a LAMMPS text dump (``dump ... custom ... id type x y ...``) into tracks.
+    """Read a LAMMPS text dump (``dump custom`` with ``id``, ``x``, ``y``) into tracks.
 
     Parameters
     ----------
@@ -112,7 +112,7 @@ def read_lammps_dump(
         time unit (default ``m`` and ``s``), e.g. ``{"length": "d", "time":
         "tau"}`` for ``units lj`` with the grain diameter as length and
         gravity as the force scale (as granflow's ``dem`` backend runs), or
-        ``{"length": "mm", "time": "ms"}``; see :mod:`granflow.core.units`.
+        ``{"length": "mm", "time": "ms"}``; see :func:`granflow.to_si`.
     axes : (str, str)
         The dump axes that are granflow's ``x`` (horizontal) and ``z``
         (height): ``("x", "y")`` for a 2-D simulation (default), ``("x", "z")``
@@ -295,13 +295,13 @@ def read_piv(
         optionally ``u``, ``v_std``, ``u_std``, ``count``. A header line
         names the columns (``"x [mm]"`` reads as ``x``; other columns are
         ignored); without one the columns are taken in the order
-        :data:`PIV_COLUMNS` (``x, z, u, v, v_std, count``).
+        ``PIV_COLUMNS`` (``x, z, u, v, v_std, count``).
     scene : Scene or mapping
         The scene the field belongs to.
     units : mapping, optional
         Units of the columns, e.g. ``{"length": "mm", "velocity": "mm s-1"}``
         or ``{"length": "px", "velocity": "px frame-1", "pixel_size": 1e-4,
-        "frame_rate": 500}`` (:mod:`granflow.core.units`); default SI.
+        "frame_rate": 500}`` (:func:`granflow.to_si`); default SI.
     columns : mapping or sequence of str, optional
         A mapping from granflow names to the source's column names
         (``{"z": "y"}``), or, for a file without a header, the granflow names
@@ -328,6 +328,17 @@ def read_piv(
         Naming the line (or row) and column of a value that is not a
         number, a row with the wrong number of values, a missing column,
         NaN coordinates, a node given twice, or nodes not on a regular grid.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> df = pd.DataFrame({"x": [-10.0, 0.0, 10.0], "z": [30.0] * 3, "u": [0.0] * 3,
+    ...                    "v": [1.0, 5.0, 1.0]})
+    >>> piv = read_piv(df, scene=scene, units={"length": "mm", "velocity": "mm s-1"})
+    >>> dict(piv.sizes), float(piv["v"].max())
+    ({'z': 1, 'x': 3}, 0.005)
     """
     if v_positive not in ("down", "up"):
         msg = f"v_positive must be 'down' or 'up', got {v_positive!r}"

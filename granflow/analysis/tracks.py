@@ -12,9 +12,9 @@
 
 This module is the public namespace ``granflow.tracks``; the binning kernel,
 the interpolation and the held-out mean flows of :func:`diffusion` are in
-:mod:`granflow.analysis._meanflow`, the lag sums, bootstrap and crossovers
-in :mod:`granflow.analysis.diffusion`, the Peclet numbers and the check of
-the diffusive regime in :mod:`granflow.analysis._peclet`. Heavy imports
+``granflow.analysis._meanflow``, the lag sums, bootstrap and crossovers
+in ``granflow.analysis.diffusion``, the Peclet numbers and the check of
+the diffusive regime in ``granflow.analysis._peclet``. Heavy imports
 (numba) happen on first use, so ``import granflow`` stays light.
 """
 
@@ -123,7 +123,7 @@ def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:
     Notes
     -----
     One compiled pass over the positions, in chunks of time of at most
-    :data:`CHUNK_ELEMENTS` positions, so memory stays bounded for lazily
+    ``CHUNK_ELEMENTS`` positions, so memory stays bounded for lazily
     loaded archives. Sums are taken about a reference velocity to keep the
     standard deviations accurate when the spread is small.
     """
@@ -362,7 +362,7 @@ def diffusion(
     flows from both sides of it, whose drifts cancel in the product
     ``R_1 R_2``; the outer thirds against flows from one side). Its error is
     the bootstrap over the same units as the MSD. Beyond
-    :data:`~granflow.analysis.diffusion.STATIONARITY_Z` = 3 errors on
+    ``STATIONARITY_Z`` = 3 errors on
     either axis a :class:`~granflow.exceptions.GranflowWarning` says so and
     ``granflow_stationary = 0``. On steady synthetic records the contrast
     over its error is a standard normal deviate
@@ -448,7 +448,7 @@ def peclet(
     of ``<dx^2>`` against lag over the lags used must lie within
     ``1 +- alpha_band``; outside, the motion is not diffusive there, the
     result is flagged as a bound and a :class:`~granflow.exceptions.GranflowWarning`
-    says so (see :func:`granflow.analysis._peclet.peclet_numbers`).
+    says so (see ``granflow.analysis._peclet.peclet_numbers``).
 
     Parameters
     ----------

@@ -34,6 +34,8 @@ and ``python -m granflow`` do the same.
 from __future__ import annotations
 
 import argparse
+import atexit
+import os
 import sys
 import warnings
 from collections.abc import Callable, Sequence
@@ -76,6 +78,7 @@ __all__ = [
     "cmd_sweep",
     "cmd_validate",
     "convert_params",
+    "entry",
     "main",
     "parse_value",
 ]
@@ -156,3 +159,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "traceback and report it"
             )
             return EXIT_BUG
+
+
+def entry() -> None:
+    """The ``granflow`` console script and ``python -m granflow``: :func:`main`, then exit.
+
+    After a Ctrl-C (status 130) the process ends at once: the exit handlers
+    run and the streams are flushed, but the interpreter's teardown, which
+    takes 1-2 s with numba, xarray and LAMMPS loaded, is skipped. Every file
+    granflow writes is written atomically, so nothing is lost by it.
+    """
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        atexit._run_exitfuncs()  # noqa: SLF001 - what a normal exit would run first
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe
+                pass
+        os._exit(status)
+    sys.exit(status)

@@ -16,10 +16,10 @@ closure is asked for (:func:`resolve`):
   reproducible from the archive);
 * a dictionary made by :meth:`Closure.to_dict` (or its JSON text).
 
-Every closure is evaluated with :meth:`Closure.__call__` and checked: a value
+Every closure is evaluated with calling it (``closure(s)``) and checked: a value
 that is NaN, infinite or negative raises :class:`granflow.ParameterError`
 naming the ``s`` where it occurred.  Closures are JSON-serialisable through
-:meth:`Closure.to_dict` / :func:`from_dict`, which is how a result's
+:meth:`Closure.to_dict` / :func:`granflow.closures.from_dict`, which is how a result's
 ``granflow_params`` attribute stores them.
 
 SciPy is imported only when a table is interpolated.
@@ -99,7 +99,7 @@ KernelSpec = tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 class Closure(abc.ABC):
     """A closure ``Phi(s)`` (dimensionless), ``s = v/v* >= 0``.
 
-    Subclasses implement :meth:`_eval`, :meth:`derivative`, :meth:`to_dict` and
+    Subclasses implement ``_eval``, :meth:`derivative`, :meth:`to_dict` and
     :meth:`kernel_spec`.
     """
 
@@ -122,7 +122,7 @@ class Closure(abc.ABC):
 
     @abc.abstractmethod
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able description, inverted by :func:`from_dict`."""
+        """JSON-able description, inverted by :func:`granflow.closures.from_dict`."""
 
     def kernel_spec(self, s_top: float, rtol: float = 1e-9) -> KernelSpec:
         """``(code, params, breaks, coefs, integrals)`` for a compiled evaluator.
@@ -135,7 +135,7 @@ class Closure(abc.ABC):
         expected; points crowded towards 0) and interpolates it with PCHIP,
         doubling the points (up to 65537) until the interpolant agrees with
         the closure at the midpoints within ``rtol`` relative to its maximum
-        (the agreement reached is :attr:`sample_error`).
+        (the agreement reached is ``sample_error``).
         """
         from granflow.core.ppoly import ppoly_eval
 

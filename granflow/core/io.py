@@ -34,7 +34,7 @@ orthogonal multidimensional representation (CF 1.10 section 9.3.1): shared
 "trajectory_id"``, positions ``x(particle, time)`` and ``z(particle, time)``.
 
 Writing goes through xarray's netCDF4 store in chunk-aligned blocks of at
-most :data:`BLOCK_ELEMENTS` values with SIGINT held back: one Ctrl-C is
+most ``BLOCK_ELEMENTS`` values with SIGINT held back: one Ctrl-C is
 raised between two blocks, outside the library's lock (``Dataset.to_netcdf``
 writes a variable in one call, and a Ctrl-C during it deadlocked in the
 store's close), so a large write stops within a fraction of a second, the
@@ -201,7 +201,7 @@ def _encode_attrs(where: str, attrs: Mapping[Any, Any], tags: dict[str, Any]) ->
 def _chunks(var: xr.Variable, kind: str) -> tuple[int, ...]:
     """Chunk shape: one (run, time) plane of a field; time/particle blocks of tracks.
 
-    A chunk holds at most :data:`BLOCK_ELEMENTS` values (a larger plane is
+    A chunk holds at most ``BLOCK_ELEMENTS`` values (a larger plane is
     split along its leading axes).
     """
     sizes = dict(zip(var.dims, var.shape, strict=True))
@@ -308,7 +308,7 @@ def to_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     Notes
     -----
     One Ctrl-C stops the write within about a second (the data go out in
-    blocks of at most :data:`BLOCK_ELEMENTS` values, and the interrupt is
+    blocks of at most ``BLOCK_ELEMENTS`` values, and the interrupt is
     raised between two blocks, never inside the netCDF library's lock); the
     old file stays and the temporary file is removed.
     """

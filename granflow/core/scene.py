@@ -71,10 +71,10 @@ class Scene:
         The container.
     grain_diameter : float
         Mean grain diameter ``d`` (m); ``d <= W``, and within a factor 1e12 of
-        the container's lengths (see :mod:`granflow.core.geometry`).
+        the container's lengths (see :class:`granflow.Silo` and :class:`granflow.Hopper`).
     flow_rate : float
         Bulk flow rate per unit depth ``Q`` (m^2 s-1), in
-        :data:`FLOW_RATE_RANGE` (1e-30 to 1e30).
+        ``FLOW_RATE_RANGE`` (1e-30 to 1e30).
     heights : sequence of float, optional
         Heights above the orifice where answers are needed (m): a list,
         tuple or 1-D array of numbers (a dict or set is refused), strictly
@@ -91,6 +91,14 @@ class Scene:
         ``"diffusion"``.
     tol : float
         Requested relative accuracy, in ``(0, 1)``.
+
+    Examples
+    --------
+    >>> import granflow
+    >>> d = 3e-3
+    >>> scene = granflow.Scene(granflow.Silo(20 * d, 4 * d, 200 * d), d, 1e-4, heights=(10 * d,))
+    >>> scene.geometry.kind, scene.observables, scene.tol
+    ('silo', ('velocity',), 0.001)
     """
 
     geometry: Geometry
@@ -410,7 +418,7 @@ class Scene:
 
         Errors name the offending key and its line in the file. The file must
         be a regular file of at most 1 MiB of UTF-8 text (a byte-order mark
-        is allowed), see :func:`read_toml`.
+        is allowed), see ``read_toml``.
         """
         data, text = read_toml(path, "scene file", SceneError)
         path = Path(path)

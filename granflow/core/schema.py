@@ -19,7 +19,7 @@ truth; :func:`validate` walks them.
 Measured data and model output
     A dataset is *model output* when it carries a ``granflow_model``
     attribute (:func:`granflow.solve` adds it; fields and tracks derived from
-    a model's result keep it); anything else is *data* (:func:`is_model_output`).
+    a model's result keep it); anything else is *data* (``is_model_output``).
     Data are held as measured: a measured field may have negative mean ``v``
     (noise in stagnant cells, backflow, a bouncing free surface), with or
     without ``v_std``/``count``. ``v >= 0`` is an invariant of model output
@@ -47,7 +47,7 @@ Dtypes
 Units
     ``field_dataset(..., units=...)`` converts inputs in other units (mm,
     grain diameters, tau, frames, pixels) to SI first and records the
-    original units; see :mod:`granflow.core.units`.
+    original units; see :func:`granflow.to_si`.
 """
 
 from __future__ import annotations
@@ -205,7 +205,7 @@ def field_dataset(
         per variable (``{"x": "mm", "v": "mm s-1"}``) or per kind
         (``{"length": "d", "velocity": "d tau-1", "time": "tau"}``), with
         calibration keys ``frame_rate``, ``pixel_size``, ``grain_diameter``
-        (default the scene's) and ``g``; see :mod:`granflow.core.units`.
+        (default the scene's) and ``g``; see :func:`granflow.to_si`.
         Converted variables record ``granflow_original_units``.
     **extra : array_like, xarray.DataArray or xarray.Variable
         Further variables: ``psi``, ``v_std``, ``u_std``, ``count``,
@@ -229,6 +229,16 @@ def field_dataset(
     -----
     GranflowWarning
         Where ``count`` is 0 but ``v`` is finite (a value without samples).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> x = np.linspace(-0.1, 0.1, 5)
+    >>> ds = field_dataset(x, [0.03], np.full((1, 5), 0.02), scene=scene)
+    >>> ds["v"].dims, ds["v"].attrs["units"], ds.attrs["granflow_kind"]
+    (('z', 'x'), 'm s-1', 'field')
     """
     sc = _scene_of(scene)
     arrays: dict[str, Any] = {"x": x, "z": z, "time": time, "v": v, "u": u, **extra}
@@ -396,7 +406,7 @@ def validate(ds: xr.Dataset, *, check_sign: bool | None = None) -> xr.Dataset:
         A field or tracks dataset.
     check_sign : bool, optional
         Whether a field's ``v`` must be >= 0: ``None`` (default) checks model
-        output only (:func:`is_model_output`), so measured fields may hold
+        output only (``is_model_output``), so measured fields may hold
         negative ``v``; ``True`` checks any field (:func:`granflow.solve`
         checks every backend's result so); ``False`` never checks. The check
         allows round-off (``1e-9 max|v|``), and where ``v_std`` and ``count``
@@ -412,6 +422,21 @@ def validate(ds: xr.Dataset, *, check_sign: bool | None = None) -> xr.Dataset:
         ``v`` where checked, negative or infinite ``v_std``/``u_std``,
         negative, fractional or NaN ``count``, missing scene attributes,
         unknown schema version.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import granflow
+    >>> scene = granflow.scenes.choi2005("silo")
+    >>> ds = granflow.field_dataset(np.linspace(-0.1, 0.1, 5), [0.03], np.full((1, 5), 0.02),
+    ...                             scene=scene)
+    >>> validate(ds) is ds
+    True
+    >>> try:
+    ...     validate(ds.drop_vars("v"))
+    ... except granflow.SchemaError as err:
+    ...     print(type(err).__name__, "'v'" in str(err))
+    SchemaError True
     """
     return _validate(ds, check_sign=check_sign, scene=None)
 

@@ -8,7 +8,7 @@ nested grids in eta (orifice edges on nodes); :func:`make_steps` the step
 sequence uniform in ``sigma(z) = ln(1 + z/z_s) + kappa ln(Lz(z)/W)`` that
 lands on every requested height and on the kink, with the first step split
 into backward-Euler sub-steps (Rannacher start).  The compiled pieces are in
-:mod:`granflow._numerics.kernels`, imported lazily.
+:mod:`granflow.numerics.kernels`, imported lazily.
 """
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ plugins' own ``_kernels.py``):
 * :func:`run_parallel` -- the independent runs on a thread pool (the
   kernels release the GIL);
 * :func:`velocity_error_estimate` -- the statistical-error attribute;
-* :class:`Progress` -- the progress line (:mod:`granflow.core.progress`).
+* :class:`Progress` -- the progress line (:class:`granflow.numerics.Progress`).
 
 Flux convention (PHYSICS.md): the scene's ``Q`` is the *bulk* flux, the
 grains' area flux divided by the packing fraction. A simulation whose

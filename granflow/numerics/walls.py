@@ -85,7 +85,7 @@ def clamp(x: Any, z: Any, geo: np.ndarray, m: Any) -> tuple[Any, Any]:
     x, z : float or numpy.ndarray
         Centres (m).
     geo : numpy.ndarray
-        The wall array (:attr:`granflow.numerics.packing.Container.array`).
+        The wall array (``Container.array``).
     m : float or numpy.ndarray
         Margin (m): the grain's radius.
 

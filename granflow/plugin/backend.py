@@ -299,7 +299,7 @@ class ModelBackend(abc.ABC):
 
     @classmethod
     def check_params(cls, params: dict[str, Any]) -> dict[str, Any]:
-        """Validate ``params`` against :attr:`parameters`; return them with defaults filled."""
+        """Validate ``params`` against ``parameters``; return them with defaults filled."""
         known = {p.name: p for p in cls.parameters}
         unknown = [k for k in params if k not in known]
         if unknown:

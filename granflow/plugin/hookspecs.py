@@ -42,7 +42,7 @@ __all__ = ["granflow_register_metrics", "granflow_register_models"]
 def granflow_register_models(registry: ModelRegistry) -> None:
     """Register model backends by calling ``registry.add(BackendClass)``.
 
-    :param registry: the model registry (:class:`granflow.registry.ModelRegistry`).
+    :param registry: the model registry (:class:`granflow.ModelRegistry`).
 
     Example::
 
@@ -57,7 +57,7 @@ def granflow_register_models(registry: ModelRegistry) -> None:
 def granflow_register_metrics(registry: MetricRegistry) -> None:
     """Register comparison metrics by calling ``registry.add(name, func, ...)``.
 
-    :param registry: the metric registry (:class:`granflow.registry.MetricRegistry`).
+    :param registry: the metric registry (:class:`granflow.MetricRegistry`).
 
     Example::
 

@@ -90,7 +90,7 @@ def plot_field(ds: xr.Dataset, var: str = "v", *, ax: Axes | None = None,
     Lengths in grain diameters, equal aspect; runs and times are averaged.
     ``v`` is drawn on a sequential colour scale starting at zero (negative
     cells below it), ``u`` on a diverging one symmetric about zero
-    (:func:`_colour_scale`); the colour bar is labelled with the variable and
+    (``_colour_scale``); the colour bar is labelled with the variable and
     its units. ``z_max`` (m) draws only the rows ``z <= z_max`` (e.g. the
     bottom 60 d of a tall silo, so the map is not a thin strip), and the
     colour scale spans the rows drawn. The walls are black lines labelled

@@ -20,9 +20,11 @@ The command (in a temporary folder holding ``dem.in`` and ``dem.data``)::
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -193,6 +195,44 @@ def _command(executable: str, ranks: int) -> Sequence[str]:
     return [launcher, "-np", str(ranks), *base]
 
 
+#: Seconds the LAMMPS process group gets to end after SIGINT before SIGKILL.
+_STOP_GRACE = 0.3
+
+
+def _run(cmd: Sequence[str], cwd: str) -> subprocess.CompletedProcess[str]:
+    """Run ``cmd`` in its own process group; on any exception (Ctrl-C) stop the whole group.
+
+    ``mpirun`` and its ranks share the group, so one ``killpg`` reaches every
+    rank: SIGINT first, SIGKILL after :data:`_STOP_GRACE` s. The caller's
+    temporary folder is removed as the exception unwinds.
+    """
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate()
+    except BaseException:
+        _stop_group(proc)
+        raise
+    return subprocess.CompletedProcess(list(cmd), proc.returncode, out, err)
+
+
+def _stop_group(proc: subprocess.Popen[str]) -> None:
+    """SIGINT to ``proc``'s process group; SIGKILL to what is left after :data:`_STOP_GRACE` s."""
+    pgid = proc.pid
+    for sig, grace in ((signal.SIGINT, _STOP_GRACE), (signal.SIGKILL, 1.0)):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(pgid, sig)
+        end = time.monotonic() + grace
+        while time.monotonic() < end:
+            proc.poll()  # reap the leader as soon as it ends
+            try:
+                os.killpg(pgid, 0)
+            except (ProcessLookupError, PermissionError):
+                return
+            time.sleep(0.005)
+    proc.wait()
+
+
 def simulate_external(
     lay: Layout, container: gp.Container, cfg: dict[str, Any], rng: np.random.Generator,
     progress: gp.Progress, offset: int,
@@ -204,7 +244,7 @@ def simulate_external(
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="granflow-dem-") as tmp:
         input_files(lay, cfg, x0, z0, diameter, container, seed, tmp)
-        proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, check=False)
+        proc = _run(cmd, tmp)
         log = Path(tmp, "dem.log")
         text = log.read_text(errors="replace") if log.exists() else ""
         errors = [ln for ln in (text + "\n" + proc.stdout + "\n" + proc.stderr).splitlines()
@@ -249,6 +289,10 @@ def simulate_external(
         if n_out and step <= rec_end:
             t_e += [step * cfg["dt"]] * n_out
             a_e += [area / n_out] * n_out
+    # the warm-up's exits, steps counted from the opening (its last chunk ends the warm-up)
+    warm = [ln.split() for ln in events[:mark] if ln.startswith("exit")]
+    t_warm = int(warm[-1][1]) * cfg["dt"] if warm else 0.0
+    t_open = [int(e[1]) * cfg["dt"] for e in warm for _ in range(int(e[2]))]
     progress.update(offset + cfg["steps_settle"] + cfg["steps_warm"] + rec_end)
     seen_x = np.where(rec_alive, rec_x, np.inf)
     seen_z = np.where(rec_alive, rec_z, np.inf)
@@ -261,7 +305,8 @@ def simulate_external(
         # create_atoms ... overlap d_max guarantees it; not measured here
         "insert_overlap": math.nan,
         "exit_t": np.asarray(t_e), "exit_area": np.asarray(a_e),
-        "t_rec": rec_end * cfg["dt"],
+        "t_rec": rec_end * cfg["dt"], "t_warm": t_warm,
+        "open_exit_t": np.r_[np.asarray(t_open, dtype=float), np.asarray(t_e) + t_warm],
         "phi": bulk_packing(seen_x, seen_z, dia, container, cfg["top"]),
         "particle_steps": float(x0.size - trimmed) * (cfg["steps_warm"] + rec_end),
         "engine_s": engine_s, "lammps_s": engine_s,

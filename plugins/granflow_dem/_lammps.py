@@ -47,6 +47,13 @@ MPI_SONAME = "libmpi.so.12"
 EXIT_DEPTH = 1.5
 #: Thickness of the bottom plate and of the orifice cover (d).
 PLATE = 1.0
+#: Particle-steps per LAMMPS ``run`` call (0.03-0.05 s on one free core at the
+#: measured 56-91 ns per particle-step; 0.2-0.4 s with the core shared five ways).
+#: Python sees a pending Ctrl-C only between calls into the library, so this
+#: bounds how long SIGINT waits. The steps per call depend only on the grain
+#: count (never on timing), so runs stay reproducible; each call costs one extra
+#: force evaluation (LAMMPS ``run N pre no``), under 1 % for up to 5,000 grains.
+PARTICLE_STEPS_PER_CALL = 500_000
 
 
 class DemError(GranflowError, RuntimeError):
@@ -248,10 +255,25 @@ class PythonEngine:
             raise DemError(msg) from None
         self._dirty = True
 
+    @property
+    def call_steps(self) -> int:
+        """Time steps per LAMMPS ``run`` call (:data:`PARTICLE_STEPS_PER_CALL` / grains)."""
+        return max(int(PARTICLE_STEPS_PER_CALL // max(self.n, 1)), 1)
+
     def run(self, steps: int) -> None:
-        """Advance ``steps`` time steps."""
-        if steps <= 0:
-            return
+        """Advance ``steps`` time steps, in calls of at most :attr:`call_steps` steps.
+
+        Between calls the interpreter runs, so a Ctrl-C (``KeyboardInterrupt``)
+        stops the run within one call (about 0.05 s on a free core), not at the end of
+        ``steps``.
+        """
+        left = int(steps)
+        while left > 0:
+            s = min(left, self.call_steps)
+            self._run_call(s)
+            left -= s
+
+    def _run_call(self, steps: int) -> None:
         pre = "yes" if self._dirty else "no"
         t0 = time.perf_counter()
         try:
@@ -295,6 +317,21 @@ class PythonEngine:
         vel[idx] = 0.0
         omega[idx] = 0.0
         self._dirty = True
+
+    def delete(self, slots: np.ndarray) -> None:
+        """Delete the grains in ``slots`` (0-based, in tag order) from the running simulation.
+
+        The others keep their positions, velocities, spins and tangential
+        contact histories (``delete_atoms ... compress no``: the remaining tags
+        keep their values; slots are re-counted in tag order).
+        """
+        if slots.size == 0:
+            return
+        tags = np.sort(self.lmp.numpy.extract_atom("id")[: self.n])[np.asarray(slots)]
+        ids = " ".join(str(int(t)) for t in tags)
+        self.command_list([f"group trim id {ids}", "delete_atoms group trim compress no",
+                           "group trim delete"])
+        self.n = int(self.lmp.get_natoms())
 
     def close(self) -> None:
         """Free the LAMMPS instance."""

@@ -57,19 +57,18 @@ def _simulate(
         done = cfg["steps_settle"]
         particle_steps += n * settled_steps
         # a pile that jammed looser than assumed (friction, narrow channels) stands
-        # above the fill height: remove the grains above it, so the free surface
-        # starts at the fill height (a fresh engine; the removed grains' contacts
-        # are at the surface, where tangential history is negligible)
+        # above the fill height: delete the grains above it in the running engine,
+        # so the free surface starts at the fill height while every other grain
+        # keeps its velocity, spin and tangential contact history
         x, z, _, _ = engine.state()
         keep = z <= cfg["top"]
         if not keep.all():
-            lammps_before = engine.run_seconds
-            engine.close()
-            x0, z0, diameter = x[keep], z[keep], diameter[keep]
-            n = x0.size
-            mass = diameter**2
-            engine = PythonEngine(lay, x0, z0, diameter)
-            engine.run_seconds += lammps_before
+            engine.delete(np.flatnonzero(~keep))
+            diameter = diameter[keep]
+            n = int(diameter.size)
+            if engine.n != n:
+                msg = f"model 'dem': trimming left {engine.n} grains in LAMMPS, expected {n}"
+                raise DemError(msg)
         trimmed = int(np.count_nonzero(~keep))
         engine.command_list(open_commands(lay))
         tid = np.arange(n, dtype=np.int64)
@@ -79,7 +78,7 @@ def _simulate(
         exits_t: list[float] = []
         exits_a: list[float] = []
 
-        def advance(steps: int, record: bool) -> None:
+        def advance(steps: int) -> None:
             left = steps
             while left > 0:
                 s = min(chunk, left)
@@ -93,9 +92,10 @@ def _simulate(
                     raise DemError(msg)
                 gone = np.flatnonzero(z < -EXIT_DEPTH)
                 if gone.size:
-                    if record:
-                        exits_t.extend([state["step"] * cfg["dt"]] * gone.size)
-                        exits_a.extend((0.25 * math.pi * diameter[gone] ** 2).tolist())
+                    # every exit from the opening on (the warm-up's too: the flux
+                    # against time shows whether the discharge became steady)
+                    exits_t.extend([state["step"] * cfg["dt"]] * gone.size)
+                    exits_a.extend((0.25 * math.pi * diameter[gone] ** 2).tolist())
                     alive = z >= -EXIT_DEPTH
                     xn, zn, over = reinsert(x, z, diameter, alive, gone, container, lid, rng)
                     engine.place(gone, xn, zn)
@@ -105,7 +105,7 @@ def _simulate(
                     state["overlap"] = max(state["overlap"], over)
                 progress.update(offset + done + state["step"])
 
-        advance(cfg["steps_warm"], record=False)
+        advance(cfg["steps_warm"])
         warm_end = state["step"]
         n_frames = cfg["n_frames"]
         rec_x = np.empty((n_frames, n))
@@ -114,7 +114,7 @@ def _simulate(
         rec_alive = np.ones((n_frames, n), dtype=np.bool_)
         for k in range(n_frames):
             if k:
-                advance(cfg["steps_frame"], record=True)
+                advance(cfg["steps_frame"])
             x, z, _, _ = engine.state()
             rec_x[k], rec_z[k], rec_id[k] = x, z, tid
             rec_alive[k] = z >= -EXIT_DEPTH
@@ -124,10 +124,16 @@ def _simulate(
         engine.close()
     outside = count_outside(rec_x, rec_z, diameter, container)
     t_rec = (state["step"] - warm_end) * cfg["dt"]
+    t_all = np.asarray(exits_t)
+    a_all = np.asarray(exits_a)
+    rec = t_all > warm_end * cfg["dt"]
     diag = {
         "n": n, "settle_time": settled_steps * cfg["dt"], "ke": ke,
         "reinserted": state["reinserted"], "insert_overlap": state["overlap"],
-        "exit_t": np.asarray(exits_t) - warm_end * cfg["dt"], "exit_area": np.asarray(exits_a),
+        "exit_t": t_all[rec] - warm_end * cfg["dt"], "exit_area": a_all[rec],
+        # exit times from the opening of the orifice, warm-up included (tau)
+        "open_exit_t": t_all, "t_open": state["step"] * cfg["dt"],
+        "t_warm": warm_end * cfg["dt"],
         "t_rec": t_rec, "phi": bulk_packing(rec_x, rec_z, diameter, container, cfg["top"]),
         "particle_steps": particle_steps, "engine_s": time.perf_counter() - t_engine,
         "lammps_s": lammps_s, "outside": outside, "trimmed": trimmed,

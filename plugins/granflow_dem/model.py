@@ -22,8 +22,9 @@ seed) fills the container so that, once settled, the pile reaches the fill
 height (the window top plus 10 d, at most ``H - 4 d``); it falls and settles
 with the orifice closed (until the mean kinetic energy per grain is below
 ``1e-5 m g d``, at most ``settle`` seconds); grains still above the fill
-height (a pile jammed looser than assumed) are removed (``dem_trimmed``); the
-orifice opens; every
+height (a pile jammed looser than assumed) are deleted from the running
+simulation (``dem_trimmed``; every other grain keeps its velocity, spin and
+tangential contact history); the orifice opens; every
 ``0.1 tau`` a grain that has fallen ``1.5 d`` below the orifice plane is
 re-inserted at rest on top of the pile by steepest-descent deposition
 (:func:`granflow.numerics.particles.deposit` with the largest diameter as the
@@ -40,6 +41,15 @@ second, m2 s-1), ``dem_packing_fraction`` (area fraction in the bulk, the
 middle of the pile away from walls and orifice) and ``dem_flow_rate``, the
 bulk flux ``Q = area flux / packing fraction`` (m2 s-1, PHYSICS.md). The
 scene's ``flow_rate`` is *not* used: in a DEM the flow rate is a result.
+The steady state is shown, not assumed: ``dem_flux_time`` (s since the orifice
+opened) and ``dem_flux_history`` (grains s-1) give the flux against time over
+the warm-up and the recording, ``dem_flux_drift`` (``_err``) the relative
+change of the flux across the recording from a straight line through its
+blocks, and ``dem_steady`` is 1 when that drift is within 3 standard errors
+of zero; ``dem_clogged`` is 1 when a run's last block has no exit (an arch).
+Either failure gives a :class:`granflow.GranflowWarning`. Its magnitude agrees
+with 2-D Beverloo, ``Q = C sqrt(g) (W - k d)^(3/2)`` with ``C`` and ``k`` in
+their published ranges (``tests/dem/test_dem_discharge.py``).
 
 Engines: by default the ``lammps`` Python module (``pip install
 granflow[dem]``, one process). With ``executable="/path/to/lmp"`` the same
@@ -285,7 +295,9 @@ class DemModel(ModelBackend):
         xarray.Dataset
             Tracks (m) on ``(run?, particle, time)``; attributes ``dem_number_flux``,
             ``dem_area_flux``, ``dem_packing_fraction``, ``dem_flow_rate`` (bulk
-            ``Q``), each with ``_err``, and the resolved ``dem_*`` parameters.
+            ``Q``), each with ``_err``; the steady-state diagnostics ``dem_flux_time``,
+            ``dem_flux_history``, ``dem_flux_drift`` (``_err``), ``dem_steady``,
+            ``dem_clogged``; and the resolved ``dem_*`` parameters.
 
         Raises
         ------
@@ -342,6 +354,7 @@ class DemModel(ModelBackend):
             ds = granflow.tracks_dataset(x, z, times, particle=ids, run=np.arange(cfg["runs"]),
                                          scene=scene)
         flux = discharge(diags, cfg, d)
+        _warn_unsteady(flux, cfg)
         engine = ("LAMMPS Python module" if cfg["executable"] is None
                   else f"external LAMMPS {cfg['executable']} on {cfg['mpi_ranks']} MPI rank(s)")
         ds.attrs.update({
@@ -394,6 +407,22 @@ class DemModel(ModelBackend):
         return Estimate(seconds=seconds, error=error, method="dem",
                         reason=f"{n:.0f} grains x {steps:.3g} steps of LAMMPS; 1/sqrt(samples "
                                "per 1.6 d cell)")
+
+
+def _warn_unsteady(flux: dict[str, Any], cfg: dict[str, Any]) -> None:
+    """A :class:`granflow.GranflowWarning` when the discharge clogged or drifted."""
+    import warnings
+
+    if flux["dem_clogged"]:
+        warnings.warn("model 'dem': the orifice clogged (a run's last block has no exit); "
+                      "dem_flow_rate includes the arrest: use a wider orifice",
+                      granflow.GranflowWarning, stacklevel=3)
+    elif not flux["dem_steady"]:
+        warnings.warn(f"model 'dem': the discharge was not steady: the flux changed by "
+                      f"{100 * flux['dem_flux_drift']:+.0f} +- "
+                      f"{100 * flux['dem_flux_drift_err']:.0f} % over the recording "
+                      f"(dem_flux_history); use a longer warmup than {cfg['warmup']!r} s",
+                      granflow.GranflowWarning, stacklevel=3)
 
 
 def _finite_max(values: list[float]) -> float:

@@ -445,7 +445,8 @@ def fake_study(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> list[dict[str
 
         calls.append({"outdir": str(outdir), **kwargs})
         row = {"quantity": "b", "paper": "2.24 d", "granflow": "2.2 d", "status": "ok"}
-        return SimpleNamespace(summary=[row], paths={"report": Path(outdir) / "report.md"})
+        return SimpleNamespace(summary=[row], paths={"report": Path(outdir) / "report.md"},
+                               checks=[], failed_checks=[])
 
     monkeypatch.setattr(granflow.workflows.study, "run_study", run_study)
     return calls
@@ -654,6 +655,6 @@ def test_console_script_is_declared() -> None:
 
     with open(ROOT / "pyproject.toml", "rb") as fh:
         scripts = tomllib.load(fh)["project"]["scripts"]
-    assert scripts["granflow"] == "granflow.cli:main"
+    assert scripts["granflow"] == "granflow.cli:entry"  # main(), then a fast exit on Ctrl-C
     text = textwrap.dedent((Path(cli.__file__).parent / "__main__.py").read_text())
     assert 'if __name__ == "__main__":' in text

@@ -3,7 +3,7 @@
 The tiny silo: L = 16 d, W = 6 d (narrower 2-D orifices clog by arching), H = 26 d
 (filled to 22 d: about 370 disks),
 3 tau of warm-up and 8.6 tau of recording; one simulation (module fixture)
-serves most tests, a few seconds of LAMMPS on one core.
+serves most tests (``tests/dem/conftest.py``), a few seconds of LAMMPS on one core.
 """
 
 from __future__ import annotations
@@ -28,11 +28,9 @@ def _silo(**kw) -> granflow.Scene:
 
 
 @pytest.fixture(scope="module")
-def silo_tracks():
-    backend = granflow.models()["dem"]
-    if backend.unavailable_reason() is not None:
-        pytest.skip(backend.unavailable_reason())
-    return granflow.solve(_silo(), model="dem", seed=7, warmup=0.05, duration=0.15)
+def silo_tracks(dem_silo):
+    """The session's tiny silo (tests/dem/conftest.py: L = 16 d, W = 6 d, H = 26 d)."""
+    return dem_silo
 
 
 def test_result_is_a_valid_tracks_dataset_with_provenance(silo_tracks) -> None:
@@ -323,3 +321,36 @@ def test_hard_geometries_drain_and_stay_inside(geometry) -> None:
     assert a["dem_insert_overlap_max"] <= 1e-9
     # no grain above the lid: the pile never overflows the container
     assert np.nanmax(ds["z"].values) <= geometry.height - 0.45 * D
+
+
+def test_trimming_deletes_grains_but_keeps_the_others_motion() -> None:
+    from granflow_dem._fill import _reduced_container, initial_fill
+    from granflow_dem._lammps import PythonEngine
+    from granflow_dem.model import DemModel
+
+    backend = DemModel()
+    scene = _silo()
+    cfg = backend._config(scene, backend.check_params({}))
+    lay = backend._layout(scene, cfg)
+    x0, z0, dia = initial_fill(_reduced_container(scene), 12.0, cfg["d_range"],
+                               np.random.default_rng(2))
+    engine = PythonEngine(lay, x0, z0, dia)
+    try:
+        engine.run(3000)  # falling and colliding: velocities and contact histories set
+        x, z, vx, vz = engine.state()
+        top = np.argsort(z)[-10:]
+        keep = np.setdiff1d(np.arange(x.size), top)
+        engine.delete(top)
+        assert engine.n == x.size - 10
+        x2, z2, vx2, vz2 = engine.state()
+        # the same grains, in the same order, with their positions and velocities
+        for before, after in ((x, x2), (z, z2), (vx, vx2), (vz, vz2)):
+            np.testing.assert_array_equal(after, before[keep])
+        assert np.any(vz2 != 0.0)
+        radius = engine.lmp.numpy.extract_atom("radius")[: engine.n]
+        tags = engine.lmp.numpy.extract_atom("id")[: engine.n]
+        np.testing.assert_array_equal(2 * radius[np.argsort(tags)], dia[keep])
+        engine.run(100)  # the simulation goes on with the remaining grains
+        assert np.all(np.isfinite(engine.state()[1]))
+    finally:
+        engine.close()

@@ -58,10 +58,64 @@ def test_tiny_study_with_dem_writes_the_dem_section(tmp_path) -> None:
     assert f"## {DEM_SECTION}" in text
     # the DEM section comes before the files section
     assert text.index(f"## {DEM_SECTION}") < text.index(f"## {SECTIONS[8]}")
-    assert "Where each model fails" in text
-    assert (tmp_path / "figures" / "dem.png").exists()
+    section = text[text.index(f"## {DEM_SECTION}"):text.index(f"## {SECTIONS[8]}")]
+    assert "**Steady state.**" in section and "claim of the paper" in section
+    assert (tmp_path / "figures" / "dem_claims.png").exists()
     assert (tmp_path / "results" / "dem_flow_rate_vs_width.nc").exists()
     quantities = [r["quantity"] for r in res.summary]
-    assert any(q.startswith("DEM flow rate vs orifice") for q in quantities)
+    # one summary row per claim of the paper (#18: the rows carry the claims' verdicts)
+    assert any(q.startswith("DEM: Beverloo exponent") for q in quantities)
     assert all(r["status"] == "measured" for r in res.summary if r["quantity"].startswith("DEM"))
     assert (res.dem["Q_W"] > 0).all()
+
+
+def _tiny_dem(tmp_path):
+    pytest.importorskip("lammps")
+    if granflow.models()["dem"].unavailable_reason() is not None:
+        pytest.skip(granflow.models()["dem"].unavailable_reason())
+    res = StudyResult(outdir=tmp_path, config=TINY, seed=3)
+    said: list[str] = []
+    run_dem(res, 3, said.append)
+    return res, said
+
+
+def test_tiny_dem_section_measures_every_claim_and_writes_its_figure(tmp_path) -> None:
+    """The smallest form of ``granflow study --dem`` (the CI's): every claim gets a verdict."""
+    from granflow.workflows.study.dem import DEM_SETTINGS
+    from granflow.workflows.study.dem_report import VERDICTS, claims, dem_section
+
+    res, said = _tiny_dem(tmp_path)
+    g = res.dem
+    st = DEM_SETTINGS["tiny"]
+    assert len(said) == 2 + len(st["widths"])  # silo, hopper, one line per orifice
+    assert g["Q"] > 0 and g["Q_err"] > 0 and (g["Q_W"] > 0).all()
+    # the steady-state diagnostics of every run, and the flux at every height
+    assert set(g["steady"]) == {"silo", "hopper60", *(f"W{w:g}" for w in st["widths"])}
+    assert g["flux_mean"].shape == g["flux_err"].shape == g["flux_z"].shape
+    assert g["n_blocks"] == st["blocks"]
+    found = claims(g)
+    assert len(found) == 6 and all(c.verdict in VERDICTS for c in found)
+    text = dem_section(res)
+    for c in found:
+        assert f"**{c.verdict}**" in text
+    assert (tmp_path / "figures" / "dem_claims.png").exists()
+    rows = _dem_rows(res)
+    assert [r["quantity"] for r in rows] == [f"DEM: {c.claim}" for c in found]
+    assert all(r["status"] == "measured" for r in rows)
+
+
+@pytest.mark.slow
+def test_full_dem_section_runs_and_is_steady(tmp_path) -> None:
+    """The full ``granflow study --dem`` (40 d silo; about 20 minutes on 2 cores)."""
+    pytest.importorskip("lammps")
+    from granflow.workflows.study import FULL
+    from granflow.workflows.study.dem_report import VERDICTS, claims, steady_heights
+
+    res = StudyResult(outdir=tmp_path, config=FULL, seed=2005)
+    run_dem(res, 2005, lambda s: None)
+    g = res.dem
+    assert g["L"] >= 40 * g["d"]
+    assert all(v[2] == 1 and v[3] == 0 for v in g["steady"].values()), g["steady"]
+    chk = steady_heights(g["flux_mean"], g["flux_err"], g["Q"], g["Q_err"], g["n_blocks"])
+    assert chk["rows"] > 30
+    assert all(c.verdict in VERDICTS for c in claims(g))

@@ -30,7 +30,7 @@ Measuring them back is a check of the measurement pipeline, never a
 prediction; the summary table marks every row accordingly
 (:data:`STATUS`).
 
-The simulations run in worker processes (:attr:`StudyConfig.workers`, two on
+The simulations run in worker processes (``StudyConfig.workers``, two on
 the 2-core development machine); everything else runs in the calling process.
 :func:`write_report` turns the :class:`StudyResult` into ``report.md`` and PNG
 figures.

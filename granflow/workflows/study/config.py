@@ -137,7 +137,7 @@ class StudyResult:
     geometries: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: The DEM section (``granflow study --dem``): measured numbers, or ``{"skipped": why}``.
     dem: dict[str, Any] = field(default_factory=dict)
-    #: The pipeline checks (:class:`~granflow.workflows.study.verdicts.Check`) behind the
+    #: The pipeline checks (``verdicts.Check``) behind the
     #: summary's check rows, each with its criterion and verdict.
     checks: list[Any] = field(default_factory=list)
     #: Warnings raised in each simulation task (recorded there, listed in the report).

@@ -11,7 +11,7 @@ configuration with the timings.
 
 No sentence that states a result is fixed text: each comes from
 :func:`~granflow.workflows.study.summary._findings` or a
-:class:`~granflow.workflows.study.verdicts.Check`, with its criterion.
+``verdicts.Check``, with its criterion.
 Lengths are in grain diameters ``d`` in every table.
 """
 
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from granflow.workflows.study.config import STATUS, StudyResult, config_dict
-from granflow.workflows.study.dem import dem_b_trend
+from granflow.workflows.study.dem_report import dem_section
 from granflow.workflows.study.figures import _LABELS, _figures
 from granflow.workflows.study.summary import PAPER_B, _findings
 from granflow.workflows.study.verdicts import fmt_pm, fmt_sig
@@ -296,78 +296,6 @@ def write_report(res: StudyResult, *, figures: bool = True) -> Path:
 
 
 def _dem_section(res: StudyResult, add: Any) -> None:
-    """The DEM section: ground truth from contact mechanics, and where each model fails."""
-    from granflow.core.presets import CHOI2005
-
-    d = CHOI2005["grain_diameter"]
-    g = res.dem
+    """The DEM section: the paper's claims against contact mechanics (``dem_report``)."""
     add(f"## {DEM_SECTION}\n")
-    if "skipped" in g:
-        add(f"Skipped: {g['skipped']}.\n")
-        return
-    a = g["silo_attrs"]
-    add("The `dem` backend (LAMMPS, `gran/hooke/history`; 2-D disks of 0.9-1.1 d, friction "
-        "0.5, k_n = 2e5 mg/d, dt = 1e-4 tau) simulates narrower containers than the paper's "
-        f"(L = 30d): the silo has {a['dem_grains']} disks. Nothing is imposed: the flow rate, "
-        "b and Phi are results. Before fitting, the field's scene flow rate is set to the "
-        f"DEM's measured bulk flux Q = {g['Q']:.4g} +- {a['dem_flow_rate_err']:.2g} m2/s "
-        f"(grain-area flux {a['dem_area_flux']:.4g} m2/s over the bulk packing fraction "
-        f"{a['dem_packing_fraction']:.3f}; block averages). Figure: `figures/dem.png`.\n")
-    rows = [{"z [d]": f"{z / d:.1f}", "b [d]": f"{b / d:.2f} +- {e / d:.2f}"}
-            for z, b, e in zip(g["rows"], g["b"], g["b_err"], strict=True)]
-    add(markdown_table(rows) + "\n")
-    lb = g["local_b_cells"] / d
-    if lb.size:
-        add(f"* local b = u/(dv/dx) in {lb.size} cells: 10-90 % range "
-            f"{np.percentile(lb, 10):.2f}d .. {np.percentile(lb, 90):.2f}d; b from the slope "
-            f"of <x^2>_v below 12d: {g['b_var'] / d:.2f}d.")
-    if g.get("phi_table") is not None:
-        t = g["phi_table"]
-        add("* Phi(v/v*) from local b: " + ", ".join(
-            f"{s:.2f}: {p:.2f} +- {e:.2f}" for s, p, e in
-            zip(t["s"].values, t["phi"].values, t["phi_stderr"].values, strict=True)) + ".")
-        add(f"* Joint fits to all rows: a constant b = {g['b_const'] / d:.2f}d misfits by "
-            f"{g['rmse_const'] / g['v_star']:.3f} v* rms; the nonlinear model with the measured "
-            f"Phi (b* = {g['b_star'] / d:.2f}d) by {g['rmse_nonlinear'] / g['v_star']:.3f} v*.")
-    elif "phi_error" in g:
-        add(f"* Phi could not be estimated from this record: {g['phi_error']}")
-    add("\nWhere each model fails:\n")
-    slope, slope_err, chi2 = dem_b_trend(g["rows"] / d, g["b"] / d, g["b_err"] / d)
-    if chi2 > 3.0:
-        trend = (f"it rises by {10 * slope:.2f} +- {10 * slope_err:.2f} d per 10 d of height"
-                 if slope > 2 * slope_err else
-                 f"it falls by {-10 * slope:.2f} +- {10 * slope_err:.2f} d per 10 d"
-                 if slope < -2 * slope_err else "without a clear trend")
-        add(f"* **Kinematic, constant b:** the fitted b varies with height far beyond its "
-            f"errors (reduced chi-square {chi2:.1f} against one b); {trend}. No single b "
-            "describes every height.")
-    else:
-        add(f"* **Kinematic, constant b:** b(z) is constant within its errors in this record "
-            f"(reduced chi-square {chi2:.1f}).")
-    if g.get("phi_table") is not None:
-        ratio = g["rmse_nonlinear"] / g["rmse_const"]
-        verdict = ("fits better than a constant b" if ratio < 0.9 else
-                   "fits about as well as a constant b (within 10 %)" if ratio <= 1.1 else
-                   "fits worse than a constant b")
-        add(f"* **Nonlinear with the measured Phi:** {verdict} (misfit ratio {ratio:.2f}); "
-            "Phi binned from noisy local b carries large errors.")
-    lo, hi = g["flux_far"]
-    add("* **Both kinematic models** take Q as an input and assume incompressible flow "
-        f"(integral v dx = Q at every height); in the DEM it is {g['flux_near']:.2f} Q in the "
-        f"lowest cell row and {lo:.2f} .. {hi:.2f} Q between 10d and 26d.")
-    for label, bev in (("k fitted", g["beverloo"]), ("k = 1", g["beverloo_k1"])):
-        if bev is None:
-            continue
-        n, ne = float(bev["n"]), float(bev["n_stderr"])
-        if not 0 < ne <= 0.5:
-            verdict = ("not constrained by these widths (k and n are strongly correlated; an "
-                       "error of 0 means the fit ran into a bound)")
-        else:
-            verdict = ("consistent with" if abs(n - 1.5) <= 2 * ne else "unlike") + \
-                " the 2-D value 1.5"
-        add(f"* **Beverloo ({label}):** DEM exponent n = {n:.2f} +- {ne:.2f} "
-            f"(k = {float(bev['k']):.2f}): {verdict}.")
-    rel = g["Q_angle"][1:] / g["Q_angle"][0]
-    add("* **Hopper angle:** Q / Q(flat silo) = " + ", ".join(
-        f"{th:g} deg {r:.2f}" for th, r in zip(g["angles"][1:], rel, strict=True))
-        + " (paper: rises, about 1.33 at 60 deg); no kinematic model predicts Q.\n")
+    add(dem_section(res))

@@ -141,7 +141,9 @@ def _run_local(scheduler: str, workers: int | None, tasks: list[dict[str, Any]],
     pool = multiprocessing.get_context("spawn").Pool(n, initializer=_ignore_sigint)
     try:
         with _Posttask():
-            dask.compute(*graph, scheduler="processes", pool=pool)
+            # one task per submission: sweep tasks are long, and dask's default batch of
+            # six would run them one after another in a single worker
+            dask.compute(*graph, scheduler="processes", pool=pool, chunksize=1)
     except BaseException:
         pool.terminate()  # SIGTERM: the workers stop now, mid-task
         raise

@@ -142,7 +142,7 @@ def _apply(base: Scene, changes: Mapping[str, Any]) -> Scene:
 def task_seeds(
     seed: int, n: int, bounds: tuple[int | None, int | None] = (0, _SEED_MAX)
 ) -> list[int]:
-    """The integer seeds of tasks ``0 .. n-1`` of a sweep with root ``seed``.
+    """The integer seeds of tasks ``0`` to ``n - 1`` of a sweep with root ``seed``.
 
     ``SeedSequence(seed).spawn(n)[i].generate_state(1, uint64)[0] >> 11`` (53
     bits, exact as a float64), mapped into the inclusive ``bounds`` of the
