@@ -151,11 +151,11 @@ def test_scene_toml_overwrite_is_atomic(monkeypatch: pytest.MonkeyPatch, tmp_pat
 
 READER = textwrap.dedent(
     """
-    import sys, time, granflow
-    path, deadline = sys.argv[1], time.time() + float(sys.argv[2])
+    import pathlib, sys, granflow
+    path, stop = sys.argv[1], pathlib.Path(sys.argv[2])
     seen = set()
     reads = 0
-    while time.time() < deadline:
+    while not stop.exists() or reads < 2:  # until the writer is done
         try:
             ds = granflow.open_dataset(path)
         except granflow.SchemaError as exc:
@@ -163,6 +163,8 @@ READER = textwrap.dedent(
             sys.exit(1)
         seen.add(int(ds.attrs["tag"]))
         reads += 1
+        if reads == 1:
+            print("READY", flush=True)
     print("OK", reads, sorted(seen), flush=True)
     """
 )
@@ -179,23 +181,24 @@ _RACE_BUG = (
 def test_reader_in_another_process_sees_old_or_new(tmp_path: Path) -> None:
     path = granflow.to_netcdf(_build(0), tmp_path / "live.nc")
     versions = [_build(tag) for tag in range(1, 4)]
-    reader = subprocess.Popen([sys.executable, "-c", READER, str(path), "4"],
+    stop = tmp_path / "stop"  # the writer's "done" signal (a plain file, not a temp)
+    reader = subprocess.Popen([sys.executable, "-c", READER, str(path), str(stop)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)  # let the reader import granflow and start reading
-        deadline = time.time() + 2.5
-        writes = 0
-        while time.time() < deadline:
+        assert reader.stdout is not None
+        first = reader.stdout.readline()  # the reader has imported granflow and read once
+        assert first.startswith("READY"), first + reader.stderr.read()
+        for writes in range(1, 41):  # 40 renames into place while the reader reads
             granflow.to_netcdf(versions[writes % len(versions)], path)
-            writes += 1
-        out, err = reader.communicate(timeout=60)
+        stop.touch()
+        out, err = reader.communicate(timeout=120)
     finally:
         if reader.poll() is None:
             reader.kill()
     assert reader.returncode == 0, out + err
     assert out.startswith("OK"), out + err
     assert writes > 3
-    assert _leftovers(tmp_path, {"live.nc"}) == []
+    assert _leftovers(tmp_path, {"live.nc", "stop"}) == []
 
 
 def test_replacing_the_file_between_header_check_and_open_is_harmless(

@@ -127,11 +127,13 @@ def test_one_ctrl_c_stops_a_sweep_of_long_tasks_on_threads(tmp_path: Path) -> No
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120.0  # hang detector for the start, not a bound
-        while len(list(marks.glob("start-*"))) < 2:
+        for _ in range(2400):  # a hang detector for the start (polls, not a clock)
+            if len(list(marks.glob("start-*"))) >= 2:
+                break
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the two first tasks never started"
             time.sleep(0.05)
+        else:
+            pytest.fail("the two first tasks never started")
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)  # the tasks alone would run 100 s
     finally:
@@ -199,11 +201,13 @@ def test_one_ctrl_c_ends_the_worker_processes_of_a_sweep(tmp_path: Path, schedul
                             stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path,
                             start_new_session=True)
     try:
-        deadline = time.monotonic() + 180.0  # hang detector for the start, not a bound
-        while len(list(marks.glob("start-*"))) < 2:
+        for _ in range(3600):  # a hang detector for the start (polls, not a clock)
+            if len(list(marks.glob("start-*"))) >= 2:
+                break
             assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the two first tasks never started"
             time.sleep(0.05)
+        else:
+            pytest.fail("the two first tasks never started")
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C at a terminal: the whole group
         out, err = proc.communicate(timeout=60)  # the tasks alone would run 100 s
     finally:
