@@ -26,6 +26,7 @@ NumPy only (importing this module does not import numba).
 """
 from __future__ import annotations
 
+import math
 import operator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -51,6 +52,7 @@ __all__ = [
     "orifice_profile",
     "plug_channel",
     "psi_dip",
+    "unmet_reason",
 ]
 
 #: Speeds (m/s) a solver represents: ``Q/L`` and ``Q/W`` must lie within.
@@ -339,3 +341,25 @@ def monotone_enough(dip: float, tol: float) -> bool:
     estimate below ``tol/2`` plus the dip stays below tol).
     """
     return bool(dip <= DIP_FRACTION * tol)
+
+
+def unmet_reason(trusted: float, why: str, diffs: list[float], *, safe_tol: float,
+                 n_cells: int, n_steps: int) -> str:
+    """Why the error control stopped short of tol, for a tolerance error's message.
+
+    Only an estimate the control trusted (``trusted``, relative to max v) is
+    quoted as the error reached; one below ``safe_tol`` (the acceptance
+    threshold, a fraction of tol) comes with ``why`` its level was still
+    refused. Without one (``trusted`` infinite), the last of ``diffs`` (the
+    differences between successive levels, relative to max v) is given as
+    such.
+    """
+    at = f"with {n_cells} cells and {n_steps} steps"
+    if math.isfinite(trusted) and trusted > safe_tol:
+        return f"the estimated relative error of v is {trusted:.3g} {at}"
+    if math.isfinite(trusted):
+        return (f"the estimated relative error of v is {trusted:.3g} {at}, but that level was "
+                f"not accepted: {why}")
+    last = f"{diffs[-1]:.3g}" if diffs else "none"
+    return (f"no error estimate could be trusted {at}: the differences between successive "
+            f"levels (last {last}, relative to max v) are not yet in an asymptotic regime")

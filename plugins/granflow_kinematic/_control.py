@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from granflow.numerics.continuum import DIP_FRACTION, monotone_enough
+from granflow.numerics.continuum import DIP_FRACTION, monotone_enough, unmet_reason
 from granflow_kinematic._problem import KinematicSolution, KinematicToleranceError, _Problem
 
 _N0 = 16          # cells across the half channel at level s = 1 ...
@@ -136,15 +136,8 @@ def _unmet(p: _Problem, r, trusted: float, dP: list, why: str) -> str:
     refused (``why``); without one, the last difference between levels is
     given as such.
     """
-    at = f"with {r.n_cells} cells and {r.n_steps} steps"
-    if math.isfinite(trusted) and trusted > _SAFE * p.tol:
-        return f"the estimated relative error of v is {trusted:.3g} {at}"
-    if math.isfinite(trusted):
-        return (f"the estimated relative error of v is {trusted:.3g} {at}, but that level was "
-                f"not accepted: {why}")
-    last = f"{dP[-1]:.3g}" if dP else "none"
-    return (f"no error estimate could be trusted {at}: the differences between successive "
-            f"levels (last {last}, relative to max v) are not yet in an asymptotic regime")
+    return unmet_reason(trusted, why, dP, safe_tol=_SAFE * p.tol, n_cells=r.n_cells,
+                        n_steps=r.n_steps)
 
 
 def _pde_plan(g, p: _Problem):

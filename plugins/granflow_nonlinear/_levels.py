@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from granflow.numerics.continuum import DIP_FRACTION, monotone_enough
+from granflow.numerics.continuum import DIP_FRACTION, monotone_enough, unmet_reason
 from granflow_nonlinear._march import _run
 from granflow_nonlinear._problem import _N0, NonlinearToleranceError, _Level, _Problem
 
@@ -106,16 +106,8 @@ def _unmet(p: _Problem, r: _Level, trusted: float, dv: list, why: str) -> str:
     with the reason its level was refused); without one, the last difference
     between levels is given as such.
     """
-    at = f"with {r.n_cells} cells and {r.n_steps} steps"
-    safe = p.settings.safe
-    if math.isfinite(trusted) and trusted > safe * p.tol:
-        return f"the estimated relative error of v reached {trusted:.3g} {at}"
-    if math.isfinite(trusted):
-        return (f"the estimated relative error of v is {trusted:.3g} {at}, but that level was "
-                f"not accepted: {why}")
-    last = f"{dv[-1]:.3g}" if dv else "none"
-    return (f"no error estimate could be trusted {at}: the differences between successive "
-            f"levels (last {last}, relative to max v) are not yet in an asymptotic regime")
+    return unmet_reason(trusted, why, dv, safe_tol=p.settings.safe * p.tol,
+                        n_cells=r.n_cells, n_steps=r.n_steps)
 
 
 def _plan(p: _Problem, g, spec):
