@@ -1,6 +1,7 @@
-"""Row profiles of a field: the flux and the speed-weighted variance (``granflow.metrics``).
+"""Row profiles of a field: the speed-weighted variance (``granflow.metrics``).
 
-:func:`flux` and :func:`variance` are public in :mod:`granflow.analysis.metrics`.
+:func:`variance` is public in :mod:`granflow.analysis.metrics` (the flux,
+integrated from wall to wall, lives there).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from granflow.analysis.checks import require_finite as _require_finite
 from granflow.analysis.checks import require_rows as _require_rows
 from granflow.exceptions import SchemaError
 
-__all__ = ["flux", "require_columns", "variance"]
+__all__ = ["require_columns", "variance"]
 
 
 def require_columns(ds: xr.Dataset, what: str) -> None:
@@ -24,35 +25,6 @@ def require_columns(ds: xr.Dataset, what: str) -> None:
         msg = (f"{what} integrates v over x and needs at least two x points (columns), the "
                f"field has {nx} (x = {xs} m); give each row's profile across the width")
         raise SchemaError(msg)
-
-
-def flux(ds: xr.Dataset) -> xr.DataArray:
-    """Bulk flux ``integral v dx`` at every height (m^2 s-1), trapezoid rule.
-
-    NaN cells (outside a hopper's walls, or unobserved) count as zero. The
-    integral runs between the outer columns (for cell-centred data that
-    stops half a cell short of each wall; :func:`flow_rate` extends it).
-
-    Raises
-    ------
-    SchemaError
-        Fewer than two ``x`` points.
-
-    Examples
-    --------
-    >>> import granflow
-    >>> scene = granflow.scenes.choi2005("silo")
-    >>> field = granflow.solve(scene, model="kinematic")
-    >>> q = granflow.metrics.flux(field)
-    >>> q.attrs["units"], bool((abs(q / scene.flow_rate - 1) < 1e-6).all())
-    ('m2 s-1', True)
-    """
-    _field(ds, "flux()")
-    require_columns(ds, "flux()")
-    v = ds["v"].fillna(0.0)
-    out = v.integrate("x")
-    out.attrs = {"units": "m2 s-1", "long_name": "bulk flux integral of v dx"}
-    return out.rename("flux")
 
 
 def variance(ds: xr.Dataset) -> xr.DataArray:

@@ -2,19 +2,21 @@
 
 The public functions are :func:`granflow.tracks.diffusion` and
 :func:`granflow.tracks.peclet` (:mod:`granflow.analysis.tracks`), which
-check their arguments here (:func:`check_tracks`, with :func:`uniform_frames`
-judging the frame spacing against the precision of the time values), take
-the mean flow from a field or from the tracks themselves
-(:mod:`granflow.analysis._meanflow`) and call
-:func:`random_displacements`: the mean squared random displacement after
-removing the mean flow along each path (compiled lag sums over chunks of
-particles; the mean of a product of two random displacements when a
+check their arguments (:func:`check_tracks`, with :func:`uniform_frames`
+judging the frame spacing against the precision of the time values; both
+in :mod:`granflow.analysis._frames`), take the mean flow from a field or
+from the tracks themselves (:mod:`granflow.analysis._meanflow`) and call
+:func:`random_displacements`, here: the mean squared random displacement
+after removing the mean flow along each path (compiled lag sums over chunks
+of particles; the mean of a product of two random displacements when a
 held-out mean flow is given), its local exponent, the crossover to
-diffusive motion and bootstrap errors over particles or runs, and the
+diffusive motion and bootstrap errors over particles or runs. The
 stationarity check (the MSDs of the segments starting in each third of the
 record, their contrast against its bootstrap error, a warning beyond
-:data:`STATIONARITY_Z`). The Peclet numbers are in
-:mod:`granflow.analysis._peclet`.
+:data:`STATIONARITY_Z`) is in :mod:`granflow.analysis._stationarity`, the
+Peclet numbers in :mod:`granflow.analysis._peclet`; the names this module
+has always offered (``check_tracks``, ``Frames``, ``STATIONARITY_Z``, ...)
+are importable from it.
 
 This module does not bin: the mean flow comes in as a function
 ``mean_flow(x, z) -> (u, v)``. Heavy imports (numba) happen on first use.
@@ -24,24 +26,26 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import xarray as xr
 
+from granflow.analysis._frames import Frames, check_tracks, uniform_frames
 from granflow.analysis._meanflow import block_edges
 from granflow.analysis._peclet import crossover, local_exponent
-from granflow.analysis.checks import require_kind
+from granflow.analysis._stationarity import (
+    STATIONARITY_Z,
+    block_contrast,
+    stationarity_lag,
+    warn_not_stationary,
+)
 from granflow.core.scene import Scene
 from granflow.exceptions import GranflowWarning, ParameterError, SchemaError
 
 __all__ = ["STATIONARITY_Z", "Frames", "HeldOut", "MeanFlow", "check_tracks", "crossover",
            "local_exponent", "random_displacements", "uniform_frames"]
-
-#: A block contrast beyond this many of its standard errors flags the record as not stationary
-#: (two-sided; a false alarm in 0.27 % of stationary records per axis for a Gaussian contrast).
-STATIONARITY_Z = 3.0
 
 #: ``mean_flow(x, z) -> (u, v)``: mean velocities (m s-1) at positions (m).
 MeanFlow = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -84,153 +88,6 @@ def _lag_kernel() -> Any:
     return _KERNELS["lags"]
 
 
-def _lags(n_time: int, max_lag: int | None, lags: Sequence[int] | None) -> np.ndarray:
-    if lags is not None:
-        out = np.unique(np.asarray(lags, dtype=np.int64))
-        if out.size == 0 or out[0] < 1 or out[-1] >= n_time:
-            msg = f"lags must be whole frames in [1, {n_time - 1}], got {list(lags)!r}"
-            raise SchemaError(msg)
-        return out
-    m = n_time // 2 if max_lag is None else int(max_lag)
-    if not 1 <= m <= n_time - 1:
-        msg = f"max_lag must be a whole number of frames in [1, {n_time - 1}], got {max_lag!r}"
-        raise SchemaError(msg)
-    return np.unique(np.round(np.geomspace(1, m, 48)).astype(np.int64))
-
-
-def _no_segment_window(
-    tracks: xr.Dataset, window: tuple[float, float, float, float] | None
-) -> tuple[float, ...] | None:
-    """The window when no particle is seen inside it in two consecutive frames, else None.
-
-    Used only to explain why invalid tracks (e.g. all NaN, or far outside the
-    container) cannot give a diffusion curve; any doubt answers None.
-    """
-    if tracks.attrs.get("granflow_kind") != "tracks":
-        return None
-    try:
-        win = Scene.from_attrs(tracks.attrs).window_or_container if window is None else tuple(
-            float(w) for w in window)
-        x = np.asarray(tracks["x"].transpose(..., "time").values, dtype=float)
-        z = np.asarray(tracks["z"].transpose(..., "time").values, dtype=float)
-        with np.errstate(invalid="ignore"):
-            seen = np.isfinite(x) & np.isfinite(z)
-            inwin = seen & (x >= win[0]) & (x <= win[1]) & (z >= win[2]) & (z <= win[3])
-        if bool((inwin[..., :-1] & seen[..., 1:]).any()):
-            return None
-        return tuple(float(w) for w in win)
-    except Exception:  # noqa: BLE001 - only an explanation; the schema error is raised anyway
-        return None
-
-
-class Frames(NamedTuple):
-    """The checked geometry of a diffusion measurement (from :func:`check_tracks`)."""
-
-    #: ``(x_min, x_max, z_min, z_max)`` (m), where segments start.
-    window: tuple[float, ...]
-    #: Frame times (s), uniformly spaced.
-    time: np.ndarray
-    #: Frame interval (s).
-    dt: float
-    #: Lags in frames, ascending.
-    lags: np.ndarray
-
-
-def check_tracks(
-    tracks: xr.Dataset,
-    *,
-    window: tuple[float, float, float, float] | None = None,
-    max_lag: int | None = None,
-    lags: Sequence[int] | None = None,
-    n_boot: int = 200,
-) -> Frames:
-    """Check the arguments of :func:`granflow.tracks.diffusion`; the window, frames and lags.
-
-    Raises
-    ------
-    SchemaError
-        Not a tracks dataset (naming the window when no particle is seen in
-        it), ``n_boot < 2``, a bad window, fewer than 3 or unevenly spaced
-        frames, or lags outside the record.
-    """
-    try:
-        require_kind(tracks, "tracks", "diffusion()")
-    except SchemaError as exc:
-        win0 = _no_segment_window(tracks, window)
-        if win0 is None:
-            raise
-        msg = f"no particle segment starts inside the window {win0!r} (m); {exc}"
-        raise SchemaError(msg) from None
-    if isinstance(n_boot, bool) or not isinstance(n_boot, int | np.integer) or n_boot < 2:
-        msg = f"n_boot must be a whole number of bootstrap resamples >= 2, got {n_boot!r}"
-        raise SchemaError(msg)
-    scene = Scene.from_attrs(tracks.attrs)
-    win = scene.window_or_container if window is None else tuple(float(w) for w in window)
-    if len(win) != 4 or not (win[0] < win[1] and win[2] < win[3]):
-        msg = f"window must be (x_min, x_max, z_min, z_max) in m with min < max, got {window!r}"
-        raise SchemaError(msg)
-    t_raw = np.asarray(tracks["time"].values)
-    t = t_raw.astype(float)
-    if t.size < 3:
-        msg = f"diffusion needs at least 3 frames, the tracks have {t.size}"
-        raise SchemaError(msg)
-    dt, resid, tol = uniform_frames(t_raw)
-    if resid > 1e-6 * dt and tol > 0.1 * dt:
-        msg = (
-            "the time values cannot resolve the frames: they are not uniformly spaced to "
-            f"their own precision, and single-precision round-off at |t| up to "
-            f"{float(np.max(np.abs(t))):.6g} s ({tol:.3g} s) is more than a tenth of the frame "
-            f"interval {dt:.3g} s; give times from the start of the record (t - t[0]) or from "
-            "the frame indices (time = frame / frame_rate)"
-        )
-        raise SchemaError(msg)
-    if resid > tol:
-        msg = (
-            "diffusion needs uniformly spaced frames: the time coordinate departs from "
-            f"t0 + k dt (dt = {dt:.6g} s) by up to {resid:.3g} s = {resid / dt:.3g} of a step "
-            f"at frame {int(np.argmax(np.abs(t - t[0] - dt * np.arange(t.size))))}, more than "
-            f"the round-off of its values ({tol:.3g} s); a missing frame? Give every frame "
-            "(NaN positions where a particle is unseen), or rebuild the times from the frame "
-            "indices (time = frame / frame_rate)"
-        )
-        raise SchemaError(msg)
-    uniform = t[0] + dt * np.arange(t.size)
-    return Frames(tuple(win), uniform, dt, _lags(t.size, max_lag, lags))
-
-
-def uniform_frames(time: np.ndarray) -> tuple[float, float, float]:
-    """The frame interval of ``time`` and how far the frames are from uniform.
-
-    The interval ``dt`` (s) is the least-squares slope of the times against
-    the frame index (the spacing recovered from the frame indices). The
-    largest departure from that line is to be judged against the precision
-    of the values: ``4 eps |t|max`` (a value rounded to ``eps`` relative
-    precision is within ``eps |t| / 2`` of its true time), with ``eps`` of
-    the dtype, and where the times are not uniform to that, of single
-    precision: times are often recorded in single precision (camera or
-    simulation output) and converted to seconds afterwards, which keeps
-    their round-off. At least ``1e-6 dt``; integer times are exact.
-
-    Returns
-    -------
-    (dt, departure, tolerance) : tuple of float
-        All in seconds.
-    """
-    t = np.asarray(time, dtype=float)
-    k = np.arange(t.size, dtype=float)
-    kc = k - k.mean()
-    dt = float(np.dot(kc, t - t.mean()) / np.dot(kc, kc))
-    resid = float(np.max(np.abs(t - t.mean() - dt * kc)))
-    dtype = np.asarray(time).dtype
-    floating = np.issubdtype(dtype, np.floating)
-    eps = float(np.finfo(dtype).eps) if floating else 0.0
-    tmax = float(np.max(np.abs(t)))
-    tol = max(4.0 * eps * tmax, 1e-6 * abs(dt))
-    if resid > tol and floating:  # not uniform to the dtype's precision: to single precision?
-        tol = max(4.0 * max(eps, float(np.finfo(np.float32).eps)) * tmax, 1e-6 * abs(dt))
-    return dt, resid, tol
-
-
 def _cumulative(sx: np.ndarray, sz: np.ndarray, ok: np.ndarray, um: np.ndarray, vm: np.ndarray,
                 dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Cumulative random displacements (rows, T) of steps ``sx``, ``sz`` about ``(um, vm)``."""
@@ -259,58 +116,6 @@ def _by_group(a: np.ndarray, group: np.ndarray) -> np.ndarray:
     """Sum the rows of ``a`` over each bootstrap unit (rows ordered by ``group``)."""
     _, first = np.unique(group, return_index=True)
     return np.add.reduceat(a, np.sort(first), axis=0)
-
-
-def _test_lag(lag_f: np.ndarray, n_time: int) -> int:
-    """Index of the lag of the stationarity test: the longest up to half a time block."""
-    ok = np.flatnonzero(lag_f <= max(1, (n_time - 1) // 6))
-    return int(ok[-1]) if ok.size else 0
-
-
-def _block_contrast(st: np.ndarray, w: np.ndarray, inflate: float) -> tuple[np.ndarray, ...]:
-    """Relative contrast ``((M_0 + M_2) / 2 - M_1) / M`` of the per-block MSDs, per axis.
-
-    ``st`` (units, (x, z, count), block) holds each bootstrap unit's sums at
-    the test lag, ``w`` (boot, units) the bootstrap weights. Returns the
-    contrast and its bootstrap standard error (scaled by ``inflate``), each
-    ``(2,)`` for x and z; NaN when a block has no segment.
-    """
-    def contrast(s: np.ndarray) -> np.ndarray:  # s (..., 3, 3) -> (..., 2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            m = s[..., :2, :] / s[..., 2:3, :]
-            pooled = s[..., :2, :].sum(-1) / s[..., 2:3, :].sum(-1)
-            return (0.5 * (m[..., 0] + m[..., 2]) - m[..., 1]) / pooled
-
-    c = contrast(st.sum(0))
-    if not np.all(st[:, 2, :].sum(0) > 0):
-        return np.full(2, np.nan), np.full(2, np.nan)
-    boot = contrast((w @ st.reshape(st.shape[0], -1)).reshape(w.shape[0], 3, 3))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        err = inflate * np.nanstd(boot, axis=0, ddof=1)
-    return c, err
-
-
-def _warn_not_stationary(contrast: np.ndarray, err: np.ndarray, lag: int,
-                         msd_block: np.ndarray) -> bool:
-    """Warn (and return False) when a block contrast exceeds :data:`STATIONARITY_Z` errors."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        z = np.abs(contrast) / err
-    bad = [ax for ax, zz in zip("xz", z) if zz > STATIONARITY_Z]
-    if not bad:
-        return True
-    parts = "; ".join(
-        f"<d{ax}^2> per third {', '.join(f'{v:.3g}' for v in msd_block[i])} m2: contrast "
-        f"{contrast[i]:+.3g} +- {err[i]:.2g}" for i, ax in enumerate("xz") if ax in bad)
-    warnings.warn(
-        f"diffusion(): the record is not stationary: at lag {lag} frames the MSD of the "
-        "segments starting in the middle third of the record is not the mean of those starting "
-        f"in the first and last thirds (beyond {STATIONARITY_Z:g} standard errors; {parts}). "
-        "A mean flow that changes during the record biases the MSD (high: the flow removed is "
-        "not the flow of the moment), whichever field removes it; analyse a steady part of the "
-        "record (tracks.isel(time=...)) or shorter records; attrs['granflow_stationary'] = 0",
-        GranflowWarning, stacklevel=4)
-    return False
 
 
 def random_displacements(
@@ -372,7 +177,7 @@ def random_displacements(
     lag_kernel = _lag_kernel()
     blk = np.clip(np.searchsorted(block_edges(t.size - 1, 3), np.arange(t.size), side="right")
                   - 1, 0, 2).astype(np.int64)
-    jt = _test_lag(lag_f, t.size)
+    jt = stationarity_lag(lag_f, t.size)
     SB = np.zeros((3, 3, K))  # (x, z, count) sums per (block, lag)
     ST = np.zeros((n_units, 3, 3))  # per unit, (x, z, count) per block at the test lag
     for a in range(0, n_units, rows):
@@ -426,7 +231,7 @@ def random_displacements(
         bx = (W @ Sx) / WN
         bz = (W @ Sz) / WN
         bV = (W @ SV) / (W @ NV)
-    contrast, contrast_err = _block_contrast(ST, W, inflate)
+    contrast, contrast_err = block_contrast(ST, W, inflate)
     if inflate != 1.0:  # spread the replicates about their mean, so every use sees the scale
         bx = bx.mean(0) + inflate * (bx - bx.mean(0))
         bz = bz.mean(0) + inflate * (bz - bz.mean(0))
@@ -442,7 +247,7 @@ def random_displacements(
     with np.errstate(invalid="ignore", divide="ignore"):
         msd_block = SB[:2] / SB[2]
     if np.all(np.isfinite(contrast_err)) and np.all(contrast_err > 0):
-        stationary = int(_warn_not_stationary(contrast, contrast_err, int(lag_f[jt]),
+        stationary = int(warn_not_stationary(contrast, contrast_err, int(lag_f[jt]),
                                               msd_block[:, :, jt]))
     else:
         stationary = -1

@@ -14,10 +14,10 @@ Profile metrics
 ---------------
 :func:`flux`, :func:`variance`, :func:`b_from_variance`, :func:`local_b`,
 :func:`phi_estimate`, :func:`flow_rate`, :func:`shocks`; and, on plain
-arrays, :func:`beverloo_fit`. :func:`flux` and :func:`variance` live in
-``granflow.analysis._profiles``, :func:`flow_rate` (the steady region)
-in ``granflow.analysis._flow``, the fits with honest errors
-(:func:`b_from_variance`, :func:`beverloo_fit`) in
+arrays, :func:`beverloo_fit`. :func:`flux` (integrated to the walls) is
+here; :func:`variance` lives in ``granflow.analysis._profiles``,
+:func:`flow_rate` (the steady region) in ``granflow.analysis._flow``, the
+fits with honest errors (:func:`b_from_variance`, :func:`beverloo_fit`) in
 ``granflow.analysis._fits``; all are public here.
 """
 
@@ -30,7 +30,7 @@ import xarray as xr
 
 from granflow.analysis._fits import b_from_variance, beverloo_fit
 from granflow.analysis._flow import flow_rate
-from granflow.analysis._profiles import flux, variance
+from granflow.analysis._profiles import require_columns, variance
 from granflow.analysis.checks import require_field as _field
 from granflow.analysis.checks import require_kind, require_scene
 from granflow.exceptions import FitError, ParameterError, SchemaError
@@ -47,6 +47,108 @@ __all__ = [
     "shocks",
     "variance",
 ]
+
+
+def _end_piece(v: np.ndarray, ok: np.ndarray, within: np.ndarray, x: np.ndarray, k: np.ndarray,
+               step: int, wall: np.ndarray) -> np.ndarray:
+    """``integral v dx`` from the outermost column with data ``k`` on to the wall (m2 s-1).
+
+    ``step`` points into the field (+1 at the left end, -1 at the right).
+    When the wall lies within one column spacing of ``k``: the exact
+    integral of the straight line through column ``k`` and its neighbour
+    ``k + step`` (``v`` held when that neighbour is empty). Otherwise, when
+    the next column out is an empty cell inside the walls: ``v`` falling
+    linearly to 0 there (the trapezoid rule with empty cells as no flow); else
+    0 (the field does not reach the wall).
+    """
+    nx = x.size
+    j = np.clip(k + step, 0, nx - 1)  # inwards
+    o = np.clip(k - step, 0, nx - 1)  # outwards
+    gap = np.abs(x[j] - x[k])
+    reach = np.where(np.isfinite(wall), np.abs(np.where(np.isfinite(wall), wall, 0.0) - x[k]),
+                     np.inf)
+
+    def at(a: np.ndarray, i: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(a, i[..., None], -1)[..., 0]
+
+    vk, vj = at(v, k), at(v, j)
+    okj = at(ok, j) & (gap > 0)
+    slope = np.where(okj, vk - vj, 0.0) / np.where(gap > 0, gap, 1.0)
+    near = (reach <= gap * (1 + 1e-9)) & (gap > 0)
+    line = np.where(near, reach, 0.0) * (vk + 0.5 * slope * np.where(near, reach, 0.0))
+    hole = (o != k) & within[np.arange(within.shape[0]), o]  # rows (nz,) against (..., nz)
+    return np.where(near, line, np.where(hole, 0.5 * np.abs(x[o] - x[k]) * vk, 0.0))
+
+
+def _flux_rows(v: np.ndarray, x: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """:func:`flux` on arrays: ``v`` of shape ``(..., nz, nx)``, walls of shape ``(nz,)``."""
+    nx = x.size
+    slack = 1e-9 * float(x[-1] - x[0])  # a column on a wall, to round-off
+    within = (x >= left[:, None] - slack) & (x <= right[:, None] + slack)
+    ok = np.isfinite(v) & within
+    f = np.where(ok, v, 0.0)
+    i0 = np.argmax(ok, axis=-1)
+    i1 = nx - 1 - np.argmax(ok[..., ::-1], axis=-1)
+    col = np.arange(nx - 1)
+    span = (col >= i0[..., None]) & (col < i1[..., None])
+    inner = (0.5 * np.diff(x) * (f[..., :-1] + f[..., 1:]) * span).sum(axis=-1)
+    ends = (_end_piece(f, ok, within, x, i0, 1, left)
+            + _end_piece(f, ok, within, x, i1, -1, right))
+    return np.where(ok.any(axis=-1), inner + ends, 0.0)
+
+
+def flux(ds: xr.Dataset) -> xr.DataArray:
+    """Bulk flux ``integral v dx`` at every height, from wall to wall (m^2 s-1).
+
+    The walls at each row's height are the scene's
+    (``scene.geometry.walls(z)``: ``+-L/2`` in a silo, the funnel
+    ``+-L(z)/2`` in a hopper). Between the outermost columns with data inside
+    the walls the trapezoid rule (empty cells between them count as no flow);
+    from each of those columns on to its wall, when the wall lies within one
+    column spacing of it, the exact integral of the straight line through it
+    and its inner neighbour. A free-slip wall is a streamline, not a
+    no-slip wall: ``v`` is not zero there (PHYSICS.md), and counting the
+    cells beyond the wall as zero, as the plain trapezoid rule did, missed
+    or added a strip of up to half a spacing at each wall. Columns outside
+    the walls are not used. A field that stops more than a spacing short of
+    a wall (a window) is integrated over its own span only; a row with no
+    data has flux 0.
+
+    For a smooth ``v`` the error is second order in the column spacing
+    ``h``: at most ``h^2 (L(z)/12 + 5h/6) max|v''|`` (the trapezoid rule's
+    ``L h^2 / 12``, and ``5 h^3 / 12`` at each end for the straight line).
+
+    Raises
+    ------
+    SchemaError
+        Fewer than two ``x`` points.
+
+    Examples
+    --------
+    The paper's 60 degree hopper: the funnel walls fall between the columns.
+
+    >>> import granflow
+    >>> hopper = granflow.scenes.choi2005("hopper", angle=60.0)
+    >>> field = granflow.solve(hopper, model="kinematic")
+    >>> ratio = granflow.metrics.flux(field) / hopper.flow_rate
+    >>> [round(float(r), 4) for r in ratio]
+    [0.9999, 1.0]
+    """
+    scene = _field(ds, "flux()")
+    require_columns(ds, "flux()")
+    v = ds["v"]
+    if np.any(np.diff(np.asarray(v["x"].values, dtype=float)) < 0):
+        v = v.sortby("x")
+    x = np.asarray(v["x"].values, dtype=float)
+    z = np.asarray(v["z"].values, dtype=float)
+    left, right = (np.asarray(w, dtype=float) for w in scene.geometry.walls(np.maximum(z, 0.0)))
+    below = z < 0.0  # no walls below the orifice plane
+    left, right = np.where(below, -np.inf, left), np.where(below, np.inf, right)
+    out = xr.apply_ufunc(_flux_rows, v.astype(float), input_core_dims=[["z", "x"]],
+                         output_core_dims=[["z"]], kwargs={"x": x, "left": left, "right": right})
+    out = out.transpose(*(dim for dim in v.dims if dim != "x"))
+    out.attrs = {"units": "m2 s-1", "long_name": "bulk flux integral of v dx, wall to wall"}
+    return out.rename("flux")
 
 
 def _centred_dvdx(v: xr.DataArray) -> xr.DataArray:
@@ -232,7 +334,7 @@ def shocks(ds: xr.Dataset) -> xr.Dataset:
     """
     _field(ds, "shocks()")
     v = ds["v"]
-    dv = np.abs(v.diff("x", label="lower"))
+    dv = abs(v.diff("x", label="lower"))
     scale = v.max("x")
     rel = (dv / scale.where(scale > 0)).fillna(-1.0)
     idx = rel.argmax("x")

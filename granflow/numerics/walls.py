@@ -30,7 +30,9 @@ One source for both: every function here is written with numpy ufuncs that
 numba also compiles for scalars (``np.sqrt``, ``np.abs``; ``np.where``,
 ``np.maximum`` and ``np.minimum`` through small wrappers that numba compiles
 as scalar selects, so no 0-d arrays are made), and
-branches only on the wall array. Called with numpy arrays, they work
+branches only on the wall array; what the functions share (the frame of the
+bottom walls, ``_frame``) is one helper that numba compiles from the same
+source (``numba.extending.register_jitable``). Called with numpy arrays, they work
 element-wise (the reference, :class:`Container` and the tests); :func:`jitted`
 compiles the very same functions with numba (``cache=True``, ``nogil``) for
 the kernels, imported lazily, so importing this module does not import
@@ -69,6 +71,18 @@ def _min(a: Any, b: Any) -> Any:
     return np.minimum(a, b)
 
 
+def _frame(geo: np.ndarray) -> tuple[Any, Any, Any]:
+    """The frame of the bottom walls: ``(a, sin, cos)``.
+
+    ``a`` the orifice axis (``x_c`` in a silo, 0 in a hopper), ``sin`` and
+    ``cos`` of the near bottom wall's angle from the horizontal (a silo's
+    plate: 0 and 1). Compiled for the kernels like the wrappers above.
+    """
+    if geo[_HOP] > 0.5:
+        return 0.0, geo[_SIN], geo[_COS]
+    return geo[_XC], 0.0, 1.0
+
+
 def clamp(x: Any, z: Any, geo: np.ndarray, m: Any) -> tuple[Any, Any]:
     """The legal centre nearest ``(x, z)`` for margin ``m`` (projection onto the legal region).
 
@@ -96,14 +110,7 @@ def clamp(x: Any, z: Any, geo: np.ndarray, m: Any) -> tuple[Any, Any]:
     """
     half = geo[_L2] - m
     w2 = geo[_W2]
-    if geo[_HOP] > 0.5:
-        ax = 0.0
-        s = geo[_SIN]
-        c = geo[_COS]
-    else:
-        ax = geo[_XC]
-        s = 0.0
-        c = 1.0
+    ax, s, c = _frame(geo)
     x = _min(_max(x, -half), half)
     z = _max(z, 0.0)
     dx = x - ax
@@ -142,7 +149,7 @@ def exits(x0: Any, z0: Any, x1: Any, z1: Any, geo: np.ndarray, r: Any) -> Any:
     below ``z = 0`` elsewhere does not leave (:func:`clamp` lifts it back).
     """
     w2 = geo[_W2]
-    ax = 0.0 if geo[_HOP] > 0.5 else geo[_XC]
+    ax = _frame(geo)[0]
     below = z1 < 0.0
     den = _where(below, z0 - z1, 1.0)
     frac = _min(_max(z0 / _max(den, _TINY), 0.0), 1.0)
@@ -159,14 +166,7 @@ def x_range(z: Any, geo: np.ndarray, m: Any) -> tuple[Any, Any]:
     """
     half = geo[_L2] - m
     w2 = geo[_W2]
-    if geo[_HOP] > 0.5:
-        ax = 0.0
-        s = geo[_SIN]
-        c = geo[_COS]
-    else:
-        ax = geo[_XC]
-        s = 0.0
-        c = 1.0
+    ax, s, c = _frame(geo)
     corner = w2 - np.sqrt(_max(m * m - z * z, 0.0))
     line = w2 + (z * c - m) / s if s > 0.0 else z * 0.0 + np.inf
     umax = _where(z >= m * c, line, corner)
@@ -186,14 +186,7 @@ def floor(x: Any, geo: np.ndarray, m: Any) -> Any:
     legal (beside a vertical channel).
     """
     w2 = geo[_W2]
-    if geo[_HOP] > 0.5:
-        ax = 0.0
-        s = geo[_SIN]
-        c = geo[_COS]
-    else:
-        ax = geo[_XC]
-        s = 0.0
-        c = 1.0
+    ax, s, c = _frame(geo)
     u = np.abs(x - ax)
     g = w2 - u
     corner = np.sqrt(_max(m * m - g * g, 0.0))
@@ -225,7 +218,7 @@ def jitted() -> SimpleNamespace:
     """
     if not _JIT:
         from numba import njit
-        from numba.extending import overload
+        from numba.extending import overload, register_jitable
 
         @overload(_where)
         def _where_scalar(cond, a, b):
@@ -248,6 +241,8 @@ def jitted() -> SimpleNamespace:
 
             return impl
 
+        # the shared helpers, compiled from the same source wherever a function calls them
+        register_jitable(inline="always")(_frame)
         for func in (clamp, exits, x_range, floor):
             _JIT[func.__name__] = njit(cache=True, nogil=True, inline="always")(func)
     return SimpleNamespace(**_JIT)

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from granflow.numerics import particles as gp
-from granflow.numerics.packing import GEO_COT, GEO_L2, GEO_W2, GEO_XC
+from granflow.numerics import walls
+from granflow.numerics.packing import GEO_COT, GEO_W2, GEO_XC
 
 __all__ = ["BLOCKS", "STEADY_SIGMAS", "bulk_packing", "count_outside", "discharge", "drift",
            "flux_history"]
@@ -26,61 +27,38 @@ BLOCKS = 8
 STEADY_SIGMAS = 3.0
 
 
-def _segment_distance(
-    px: np.ndarray, pz: np.ndarray, a: tuple[float, float], b: tuple[float, float],
-) -> np.ndarray:
-    """Distance from points to the segment ``a``-``b`` (reduced units)."""
-    ex, ez = b[0] - a[0], b[1] - a[1]
-    t = np.clip(((px - a[0]) * ex + (pz - a[1]) * ez) / (ex * ex + ez * ez), 0.0, 1.0)
-    return np.hypot(px - a[0] - t * ex, pz - a[1] - t * ez)
-
-
 def count_outside(
     fx: np.ndarray, fz: np.ndarray, diameter: np.ndarray, container: gp.Container,
-    tol: float = 0.01, far: float = 1e6,
+    tol: float = 0.01,
 ) -> int:
     """Recorded positions outside the container, other than grains leaving through the orifice.
 
-    The container's walls as segments (reduced units): the side walls; for a
-    silo the top of the bottom plate and the plate's faces in the slit
-    (``-1 d <= z <= 0``); for a hopper the funnel walls from the orifice edges
-    ``(+-W/2, 0)`` to the vertical walls, and the wedges' undersides. A centre
-    is inside when it lies on the container's side of them (above the plate or
-    funnel, or in the slit below the orifice) and keeps its radius, less ``tol``
-    d of contact overlap, from every segment. Below the plate a leaving grain
-    falls freely.
+    The walls are those of every particle backend, :mod:`granflow.numerics.walls`
+    (reduced units): at and above the orifice plane a centre is inside when
+    :func:`~granflow.numerics.walls.inside` holds for its radius less ``tol`` d
+    of contact overlap (side walls, the bottom plate or the funnel, the
+    orifice edges as corners). The one thing those walls do not model is the
+    LAMMPS plate's thickness: below the orifice plane, down to ``z = -PLATE``,
+    a leaving grain is in the slit under the orifice, inside when it lies in
+    :func:`~granflow.numerics.walls.x_range` there (the orifice less its
+    corners) and, where the slit has faces (a silo's plate; a vertical
+    channel, whose side walls go on down), keeps its radius from them:
+    ``|x - a| <= W/2 - r``. A hopper's funnel ends at the orifice plane (its
+    wedges' undersides), so its slit has only the corners. Below the plate a
+    leaving grain falls freely.
     """
     from granflow_dem._lammps import PLATE
 
-    a = container.array
-    half, w2, xc = float(a[GEO_L2]), float(a[GEO_W2]), float(a[GEO_XC])
-    r = np.broadcast_to(0.5 * diameter, fx.shape) - tol
+    geo = container.array
     x = np.asarray(fx, dtype=float)
     z = np.asarray(fz, dtype=float)
-    if container.hopper:
-        cot = float(a[GEO_COT])
-        side = w2 if cot == 0.0 else half
-        u = np.abs(x)  # mirror: both funnel walls alike
-        dist = side - u
-        if cot > 0.0:
-            z_t = (half - w2) / cot
-            dist = np.minimum(dist, _segment_distance(u, z, (w2, 0.0), (half, z_t)))
-            dist = np.minimum(dist, _segment_distance(u, z, (w2, 0.0), (w2 + far, 0.0)))
-            interior = np.where(z >= 0.0, u <= w2 + z * cot, u < w2)
-        else:
-            interior = u <= side
-        below = z < -PLATE  # falling below the orifice plane (no wall there)
-    else:
-        u = np.abs(x - xc)
-        dist = half - np.abs(x)
-        for sign in (-1.0, 1.0):  # plate tops and the slit's faces
-            edge = xc + sign * w2
-            outer = sign * (half + far)
-            dist = np.minimum(dist, _segment_distance(x, z, (edge, 0.0), (outer, 0.0)))
-            dist = np.minimum(dist, _segment_distance(x, z, (edge, 0.0), (edge, -PLATE)))
-        interior = np.where(z >= 0.0, np.abs(x) <= half, u < w2)
-        below = z < -PLATE
-    ok = below | (interior & (dist >= r))
+    m = np.broadcast_to(0.5 * diameter, x.shape) - tol
+    lo, hi = walls.x_range(z, geo, m)
+    legal = (x >= lo) & (x <= hi)  # with z >= 0: walls.inside; below: the orifice less its corners
+    if not container.hopper or float(geo[GEO_COT]) == 0.0:  # the slit's faces
+        axis = 0.0 if container.hopper else float(geo[GEO_XC])
+        legal &= (z >= 0.0) | (np.abs(x - axis) <= float(geo[GEO_W2]) - m)
+    ok = (z < -PLATE) | legal
     return int(np.count_nonzero(~ok))
 
 

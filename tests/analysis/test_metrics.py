@@ -496,3 +496,96 @@ def test_beverloo_fit_at_a_bound_warns_and_is_flagged():
     with pytest.warns(granflow.GranflowWarning, match="ends on a bound"):
         res = metrics.beverloo_fit(q, w * D, D, k=0.94)
     assert int(res["at_bound"]) == 1
+
+
+# -- flux integrates from wall to wall (the wedge between the last column and the wall) ---
+def _flux_bound(ds, geometry):
+    """The quadrature's error bound per row, relative to Q (second order in the spacing h).
+
+    ``h^2 (L(z)/12 + 5h/6) max|v''|``: the trapezoid rule over the columns and the
+    straight line from the outer columns to the walls (metrics.flux). ``max|v''|`` is
+    estimated by the largest second difference of the row, times 2 for what falls
+    between the samples (or beyond the last one).
+    """
+    x = ds["x"].values
+    h = float(np.max(np.diff(x)))
+    v = ds["v"].values
+    d2 = np.nanmax(np.abs(v[:, 2:] - 2 * v[:, 1:-1] + v[:, :-2]), axis=1) / h**2
+    lz = geometry.width_at(ds["z"].values)
+    return 2.0 * h**2 * (lz / 12 + 5 * h / 6) * d2 / ds.attrs["scene_flow_rate"]
+
+
+def _trapezoid_nan_zero(ds):
+    """The old rule: the trapezoid over all columns, cells beyond the walls counted as 0."""
+    return ds["v"].fillna(0.0).integrate("x")
+
+
+_HOPPER_Z_D = (1.0, 2.0, 3.0, 5.0, 9.1, 20.0, 29.1, 50.0)
+
+
+@pytest.mark.parametrize("angle", [30.0, 45.0, 60.0, 89.9])
+def test_flux_reaches_the_funnel_walls_to_second_order(angle):
+    # the kinematic backend's v is the derivative of a psi that is exactly -+Q/2 on the
+    # walls, so its integral from wall to wall is exactly Q: what flux() misses is the
+    # quadrature's error alone. The old rule (cells beyond a wall as 0) erred by up to
+    # half a spacing of v at each wall: 4.7e-3 to 4.1e-2 at h = d/4, first order
+    g = granflow.Hopper(40 * D, 6 * D, angle, 60 * D)
+    scene = granflow.Scene(g, D, 1e-4, heights=tuple(z * D for z in _HOPPER_Z_D))
+    err, old = [], []
+    for nx in (161, 321):  # h = d/4, d/8
+        f = granflow.solve(scene, model="kinematic", nx=nx)
+        q = metrics.flux(f).values / scene.flow_rate
+        assert np.all(np.abs(q - 1) <= _flux_bound(f, g) + 1e-12), (nx, q - 1)
+        err.append(np.max(np.abs(q - 1)))
+        old.append(np.max(np.abs(_trapezoid_nan_zero(f).values / scene.flow_rate - 1)))
+    assert err[0] / err[1] > 3.0  # second order (4); the old rule: 2.0-2.5
+    assert old[0] > 5 * err[0]
+
+
+def test_flux_of_a_nearly_vertical_channel_is_q():
+    # the finding: 89.9 deg, 6 d orifice, default grid: 0.9935 and 0.9821 of Q at z1, z2
+    scene = granflow.scenes.choi2005("hopper", angle=89.9, orifice=6 * D)
+    f = granflow.solve(scene, model="kinematic")
+    q = metrics.flux(f).values / scene.flow_rate
+    old = _trapezoid_nan_zero(f).values / scene.flow_rate
+    assert np.all(np.abs(old - 1) > 5e-3)
+    assert np.all(np.abs(q - 1) <= _flux_bound(f, scene.geometry) + 1e-12), q - 1
+    assert np.all(np.abs(q - 1) < 1e-4)
+
+
+@pytest.mark.parametrize("cells", [42, 84])  # 1.6 d and 0.8 d
+def test_flux_of_cell_centred_silo_data_reaches_the_walls(cells):
+    # binned particle data: centres half a cell from the walls; the old rule stopped
+    # there and lost a strip of half a cell of v at each wall
+    scene = granflow.scenes.choi2005()
+    g = scene.geometry
+    cell = g.width / cells
+    x = -g.width / 2 + (np.arange(cells) + 0.5) * cell
+    z = np.array([2.0, 9.1, 29.1, 60.0, 120.0, 160.0]) * D
+    v, u, _ = silo_series(x, z, scene.flow_rate, g.width, g.orifice, B)
+    ds = granflow.field_dataset(x, z, v, u, scene=scene)
+    q = metrics.flux(ds).values / scene.flow_rate
+    assert np.all(np.abs(q - 1) <= _flux_bound(ds, g) + 1e-12), q - 1
+    wall, _, _ = silo_series(np.array([g.width / 2]), z, scene.flow_rate, g.width, g.orifice, B)
+    strip = cell * wall[:, 0] / scene.flow_rate  # both half cells
+    old = _trapezoid_nan_zero(ds).values / scene.flow_rate
+    high = strip > 1e-3
+    assert high.sum() >= 2
+    np.testing.assert_allclose(1 - old[high], strip[high], rtol=0.05)
+    assert np.all(np.abs(q[high] - 1) < 0.05 * strip[high])  # O(h^2) against O(h)
+
+
+def test_flux_of_a_window_is_its_own_span_and_keeps_dims():
+    # a field that stops more than a spacing short of the walls is not extended
+    sf = silo_field()
+    window = sf.isel(x=slice(60, 200))
+    np.testing.assert_allclose(metrics.flux(window), _trapezoid_nan_zero(window), rtol=1e-12)
+    runs = erf_field(runs=3)
+    out = metrics.flux(runs)
+    assert out.dims == ("run", "z") and out.attrs["units"] == "m2 s-1" and out.name == "flux"
+    one = metrics.flux(sf.isel(z=[1]))
+    assert float(one[0]) == pytest.approx(float(metrics.flux(sf)[1]), rel=1e-12)
+    # empty cells between data, and next to a wall, count as no flow, as before
+    holes = sf.copy()
+    holes["v"] = sf["v"].where((np.abs(sf["x"]) > 0.01) & (sf["x"] < sf["x"][-3]))
+    np.testing.assert_allclose(metrics.flux(holes), _trapezoid_nan_zero(holes), rtol=1e-12)

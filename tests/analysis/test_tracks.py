@@ -181,7 +181,9 @@ def test_memory_is_chunked(scene, monkeypatch):
     """Chunking over time changes nothing."""
     tr = walks(scene, n=50, frames=40)
     whole = gt.to_field(tr)
-    monkeypatch.setattr(gt, "CHUNK_ELEMENTS", 50 * 7)
+    from granflow.analysis import _binning
+
+    monkeypatch.setattr(_binning, "CHUNK_ELEMENTS", 50 * 7)  # where to_field reads it
     chunked = gt.to_field(tr)
     np.testing.assert_array_equal(whole["count"].values, chunked["count"].values)
     np.testing.assert_allclose(whole["v"].values, chunked["v"].values, rtol=1e-12)
