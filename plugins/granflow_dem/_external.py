@@ -35,7 +35,7 @@ import numpy as np
 
 from granflow import ParameterError
 from granflow.numerics import particles as gp
-from granflow_dem._fill import initial_fill
+from granflow_dem._fill import deposited_fill
 from granflow_dem._lammps import EXIT_DEPTH, DemError, Layout, open_commands, setup_commands
 from granflow_dem._measure import bulk_packing, count_outside
 
@@ -44,6 +44,8 @@ if TYPE_CHECKING:
 
 __all__ = ["input_files", "read_dump", "simulate_external"]
 
+#: Largest base seed of the script's random numbers (LAMMPS allows 900,000,000 in all).
+_SEED_MAX = 400_000_000
 #: 4/pi: disks of this areal density have mass d^2 (m = 1 for d = 1).
 _DENSITY = 4.0 / math.pi
 
@@ -239,8 +241,11 @@ def simulate_external(
 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], dict[str, Any]]:
     """One run through an external ``lmp``: same protocol, LAMMPS-side re-insertion."""
     cmd = _command(cfg["executable"], cfg["mpi_ranks"])
-    x0, z0, diameter = initial_fill(container, cfg["top"], cfg["d_range"], rng)
-    seed = int(rng.integers(1, 2**30))
+    x0, z0, diameter = deposited_fill(container, cfg["top"], cfg["d_range"], rng,
+                                      lid=cfg["top_lid"])
+    # LAMMPS's Marsaglia generator takes seeds up to 900,000,000; the script adds up to
+    # 1,000,003 + 7919 per re-insertion block to this one
+    seed = int(rng.integers(1, _SEED_MAX))
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="granflow-dem-") as tmp:
         input_files(lay, cfg, x0, z0, diameter, container, seed, tmp)

@@ -2,9 +2,13 @@
 
 Lengths in grain diameters ``d`` (LAMMPS ``units lj``, see
 :mod:`granflow_dem._lammps`): :func:`_reduced_container` is the scene's
-container in those units, :func:`initial_fill` the dilute lattice that
-settles to the fill height, :func:`reinsert` the steepest-descent deposition
-of the grains that left through the orifice.
+container in those units; :func:`deposited_fill` the backend's start, a
+disordered pile deposited grain by grain as a silo is filled (the same
+steepest-descent deposition that re-inserts grains, so the packing the flow
+starts from is the packing it keeps building); :func:`initial_fill` the
+older dilute lattice that falls and settles to the fill height (ordered, and
+slow to settle: kept for callers that drive the engine directly);
+:func:`reinsert` the deposition of the grains that left through the orifice.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from granflow.numerics.packing import GEO_L2, GEO_W2, GEO_XC
 if TYPE_CHECKING:
     from granflow import Scene
 
-__all__ = ["initial_fill", "reinsert"]
+__all__ = ["deposited_fill", "initial_fill", "reinsert"]
 
 #: Settled packing fraction assumed to size the initial fill (2-D polydisperse disks).
 _PHI_SETTLED = 0.83
@@ -63,6 +67,40 @@ def initial_fill(
     x, z = x[order], z[order]
     diameter = rng.uniform(d_min, d_max, x.size)
     return x, z, diameter
+
+
+#: Area fraction of a deposited pile (numerics.packing.random_packing: 0.79-0.80 measured).
+_PHI_DEPOSITED = 0.80
+
+
+def deposited_fill(
+    container: gp.Container, top: float, d_range: tuple[float, float], rng: np.random.Generator,
+    lid: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A disordered pile (reduced units) filling the container to about ``top``, at rest.
+
+    :func:`granflow.numerics.packing.random_packing` with the orifice closed:
+    grains with diameters uniform in ``d_range`` dropped one at a time onto
+    the free surface, each rolling downhill until it rests on two grains or
+    a wall (overlap-free); their summed area is 0.80 of the container's area
+    below ``top`` (the pile's own area fraction, so the free surface ends
+    near ``top``). Unlike the lattice of :func:`initial_fill` nothing falls:
+    under gravity the pile only takes up its contact overlaps (about
+    ``1e-3 d``), so it settles within a few ``tau``, and its bond order is
+    that of the re-inserted grains (``|psi_6|`` about 0.5, against about 1 for
+    a lattice), so the flow does not slowly erase an ordered start. ``lid``:
+    the highest centre allowed (d). About 0.2 ms per grain.
+
+    Returns
+    -------
+    x, z, diameter : numpy.ndarray
+    """
+    d_min, d_max = d_range
+    nominal = 0.5 * (d_min + d_max)
+    p = (d_max - d_min) / (d_max + d_min)
+    x, z, rad = gp.random_packing(container, nominal, top, rng, polydispersity=p,
+                                  fraction=_PHI_DEPOSITED, lid=lid)
+    return x, z, 2.0 * rad
 
 
 def reinsert(

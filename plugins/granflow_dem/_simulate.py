@@ -1,6 +1,7 @@
 """One run of the ``dem`` backend on the ``lammps`` Python module (reduced units).
 
-:func:`_simulate` fills the container, settles the pile with the orifice
+:func:`_simulate` fills the container (a pile deposited grain by grain,
+:func:`granflow_dem._fill.deposited_fill`), settles it with the orifice
 closed, trims what stands above the fill height, opens the orifice, warms up
 and records the frames, re-inserting the grains that leave
 (:func:`granflow_dem._fill.reinsert`); the protocol is described in
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from granflow.numerics import particles as gp
-from granflow_dem._fill import initial_fill, reinsert
+from granflow_dem._fill import deposited_fill, reinsert
 from granflow_dem._measure import bulk_packing, count_outside
 
 #: Settling stops once the mean kinetic energy per grain is below this (m g d).
@@ -33,7 +34,8 @@ def _simulate(
     """One run on the Python-module engine: fill, settle, open, warm up, record."""
     from granflow_dem._lammps import EXIT_DEPTH, DemError, PythonEngine, open_commands
 
-    x0, z0, diameter = initial_fill(container, cfg["top"], cfg["d_range"], rng)
+    x0, z0, diameter = deposited_fill(container, cfg["top"], cfg["d_range"], rng,
+                                      lid=cfg["top_lid"])
     n = x0.size
     mass = diameter**2
     t_engine = time.perf_counter()

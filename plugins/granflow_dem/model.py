@@ -17,12 +17,14 @@ converted to SI with the scene's ``d`` and ``g = 9.81 m s-2`` (so one reduced
 time unit is ``tau = sqrt(d / g)`` seconds). The granflow height ``z`` is the
 LAMMPS ``y`` axis.
 
-Protocol of one run: a dilute random lattice of grains (reproducible from the
-seed) fills the container so that, once settled, the pile reaches the fill
-height (the window top plus 10 d, at most ``H - 4 d``); it falls and settles
-with the orifice closed (until the mean kinetic energy per grain is below
-``1e-5 m g d``, at most ``settle`` seconds); grains still above the fill
-height (a pile jammed looser than assumed) are deleted from the running
+Protocol of one run: a disordered pile deposited grain by grain with the
+orifice closed, as a silo is filled (:func:`granflow_dem._fill.deposited_fill`,
+the steepest-descent deposition that also re-inserts grains; reproducible from
+the seed), fills the container to the fill height (the window top plus 10 d,
+at most ``H - 4 d``); it settles under gravity with the orifice closed
+(until the mean kinetic energy per grain is below ``1e-5 m g d``, at most
+``settle`` seconds; about 8 tau for a pile 66 d tall); grains still above the
+fill height (a pile deposited looser than assumed) are deleted from the running
 simulation (``dem_trimmed``; every other grain keeps its velocity, spin and
 tangential contact history); the orifice opens; every
 ``0.1 tau`` a grain that has fallen ``1.5 d`` below the orifice plane is
@@ -88,7 +90,7 @@ import xarray as xr
 import granflow
 from granflow import Estimate, ModelBackend, ParameterError, ParameterSpec
 from granflow.numerics import particles as gp
-from granflow_dem._fill import _PHI_LATTICE, _PHI_SETTLED, _reduced_container
+from granflow_dem._fill import _PHI_DEPOSITED, _PHI_LATTICE, _reduced_container
 from granflow_dem._measure import discharge
 from granflow_dem._simulate import _simulate
 
@@ -104,6 +106,9 @@ _MARGIN_IN_D = 10.0
 _HEADROOM_IN_D = 4.0
 #: Default longest settling time (tau).
 _SETTLE_TAU = 40.0
+#: Settling time of a deposited pile for the estimate (tau; 7.5 tau measured for a
+#: 40 d x 66 d silo of 2,662 disks).
+_SETTLE_EST_TAU = 8.0
 #: Measured cost of the Python-module engine on one core of the development
 #: machine (s per particle-step), for :meth:`DemModel.estimate`.
 _SECONDS_PER_PARTICLE_STEP = 1.0e-7
@@ -393,8 +398,9 @@ class DemModel(ModelBackend):
         container = _reduced_container(scene)
         p = cfg["polydispersity"]
         mean_area = 0.25 * math.pi * (1.0 + p * p / 3.0)
-        n = _PHI_SETTLED * container.area(cfg["top"]) / mean_area
-        steps = (0.5 * cfg["steps_settle"] + cfg["steps_warm"]
+        n = _PHI_DEPOSITED * container.area(cfg["top"]) / mean_area
+        settle = min(cfg["steps_settle"], round(_SETTLE_EST_TAU / cfg["dt"]))
+        steps = (settle + cfg["steps_warm"]
                  + (cfg["n_frames"] - 1) * cfg["steps_frame"]) * cfg["runs"]
         seconds = n * steps * _SECONDS_PER_PARTICLE_STEP / cfg["mpi_ranks"] + 1.0
         x0, x1, z0, z1 = scene.window_or_container

@@ -1,12 +1,15 @@
 """End to end on data granflow did not make: a LAMMPS silo, read, binned, fitted, diffused.
 
-A 2-D granular silo (about 600 disks, 20 d wide, a 6 d slit, Hookean contacts
-with history) is run by the ``lammps`` module with commands written here
-(``tests/analysis/_lammps_silo.py``), and each frame is written by LAMMPS's
-own ``write_dump ... custom ... id type x y``. granflow reads that file
-(:func:`granflow.read_lammps_dump`), bins it, fits ``b`` and measures the
-particle diffusion; each number is checked against an independent analysis
-written here in plain numpy/scipy on the raw dump text:
+A 2-D granular silo (about 600 disks, 20 d wide, a 6 d slit) is run by the
+``dem`` backend's own LAMMPS engine (``tests/analysis/_lammps_silo.py``: the
+backend's parameters, container, contact law, walls, fill and
+:class:`granflow_dem._lammps.PythonEngine`), and LAMMPS writes the frames
+itself with ``dump ... custom ... id type x y``. Grains that leave are
+deleted, not re-inserted, so each atom id is one grain's whole track (checked
+below). granflow reads that file (:func:`granflow.read_lammps_dump`), bins
+it, fits ``b`` and measures the particle diffusion; each number is checked
+against an independent analysis written here in plain numpy/scipy on the raw
+dump text:
 
 * the cell-mean downward speed of frame-to-frame steps, binned by hand;
 * ``b`` from a scipy least-squares fit of the exact silo series
@@ -17,8 +20,8 @@ written here in plain numpy/scipy on the raw dump text:
 * (with trackpy) the same positions without ids, linked by ``trackpy.link``,
   through :func:`granflow.tracks_from_dataframe`, against the id-based result;
 * the stationarity check of :func:`granflow.tracks.diffusion` against the
-  mean speed per third of the record by hand: the column drains, and the
-  window up to the final free surface is flagged.
+  same statistic by hand (the held-out MSD per third of the record): the
+  column drains, and the window up to the final free surface is flagged.
 
 Tolerances come from the data: the sampling errors each side states
 (bootstrap or least-squares), never tuned constants; identical statistics
@@ -40,7 +43,7 @@ from scipy.optimize import least_squares
 
 import granflow
 
-#: SI grain diameter (m) and gravity (m s-2) that d and tau stand for.
+#: SI grain diameter (m) and gravity (m s-2, the dem backend's) that d and tau stand for.
 D, G = 1e-3, 9.81
 TAU = math.sqrt(D / G)
 #: Cell size (m): 2 d, so that the 20 d silo holds a whole number of cells.
@@ -67,29 +70,35 @@ def _helper() -> Any:
 
 
 SILO = _helper()
+#: The LAMMPS time step (tau), a dem backend parameter.
+DT = SILO.PARAMS["dt"]
 
 
 @pytest.fixture(scope="module")
 def scene() -> granflow.Scene:
     """The LAMMPS silo in SI (Q a rough Beverloo guess: the fits use each row's flux)."""
-    q = 8.0 * D * D / TAU
-    return granflow.Scene(granflow.Silo(SILO.WIDTH * D, SILO.ORIFICE * D, 45 * D), D, q,
-                          observables=("tracks",))
+    return SILO.scene(D, 8.0 * D * D / TAU)
 
 
 @pytest.fixture(scope="module")
-def dump(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The dump LAMMPS writes (frames every 0.1 tau, 30 tau of drainage)."""
+def run(tmp_path_factory: pytest.TempPathFactory,
+        scene: granflow.Scene) -> tuple[Path, dict[str, float]]:
+    """The dump LAMMPS writes (frames every 0.1 tau, 30 tau of drainage) and the run's numbers."""
     pytest.importorskip("lammps")
     dem = pytest.importorskip("granflow_dem._lammps")
     try:
-        lammps = dem.load_lammps()
+        dem.load_lammps()
     except granflow.GranflowError as exc:
         pytest.skip(str(exc))
     path = tmp_path_factory.mktemp("lammps_silo") / "silo.dump"
-    diag = SILO.run(path, lammps)
+    diag = SILO.run(path, scene)
     assert diag["left"] < 0.8 * diag["n"], diag  # it drained: a flow, not a jammed pile
-    return path
+    return path, diag
+
+
+@pytest.fixture(scope="module")
+def dump(run: tuple[Path, dict[str, float]]) -> Path:
+    return run[0]
 
 
 @pytest.fixture(scope="module")
@@ -116,12 +125,12 @@ def parse_dump(dump: Path) -> dict[str, np.ndarray]:
         x[rows, j] = f[:, 2] * D
         z[rows, j] = f[:, 3] * D
     steps = np.array([s for s, _ in frames])
-    return {"id": ids, "x": x, "z": z, "steps": steps, "t": steps * SILO.DT * TAU}
+    return {"id": ids, "x": x, "z": z, "steps": steps, "t": steps * DT * TAU}
 
 
 @pytest.fixture(scope="module")
 def tracks(dump: Path, scene: granflow.Scene) -> Any:
-    return granflow.read_lammps_dump(dump, scene=scene, dt=SILO.DT,
+    return granflow.read_lammps_dump(dump, scene=scene, dt=DT,
                                      units={"length": "d", "time": "tau"})
 
 
@@ -161,6 +170,36 @@ def _hand_field(raw: dict[str, np.ndarray], nx: int, nz: int,
     v = np.bincount(c, (-dz / dt)[use], minlength=nx * nz)
     with np.errstate(invalid="ignore", divide="ignore"):
         return (u / cnt).reshape(nz, nx), (v / cnt).reshape(nz, nx), cnt.reshape(nz, nx)
+
+
+def test_the_dump_is_the_engine_run_with_one_track_per_atom(run, raw):
+    """LAMMPS's frames: every 0.1 tau from the warm-up's end; an atom id never comes back.
+
+    The backend would re-insert a leaving grain under its LAMMPS tag (a jump
+    from the orifice to the pile top); here leaving grains are deleted, so
+    each id is seen on one unbroken run of frames, ending either at the
+    record's end or just above the orifice plane (where it left the dump).
+    """
+    _, diag = run
+    steps = round(SILO.FRAME_TAU / DT)
+    assert raw["steps"].size == SILO.FRAMES
+    np.testing.assert_array_equal(raw["steps"], diag["first_step"] + steps * np.arange(
+        SILO.FRAMES))
+    seen = np.isfinite(raw["x"])
+    first = np.argmax(seen, axis=1)
+    last = seen.shape[1] - 1 - np.argmax(seen[:, ::-1], axis=1)
+    np.testing.assert_array_equal(seen.sum(axis=1), last - first + 1)  # no gap, no return
+    assert np.all(first == 0)  # no grain is created during the record
+    gone = last < seen.shape[1] - 1
+    z_last = raw["z"][np.flatnonzero(gone), last[gone]]
+    # a grain leaves the dump below EXIT: its last frame is within one step of it
+    step = np.nanmax(np.abs(np.diff(raw["z"], axis=1)))
+    assert np.all(z_last < (SILO.EXIT * D) + step), z_last.max() / D
+    assert gone.sum() > 0.2 * raw["id"].size  # the column drains during the record
+    # the grains left in LAMMPS: those in the last frame and some of the jet below EXIT
+    assert seen[:, -1].sum() <= diag["left"] <= seen[:, -1].sum() + gone.sum()
+    # the ids are the fill's LAMMPS tags 1..n (those not yet gone in the warm-up)
+    assert raw["id"][0] >= 1 and raw["id"][-1] <= diag["n"]
 
 
 def test_reader_matches_the_raw_dump(tracks, raw):
@@ -264,42 +303,86 @@ def _interpolant(u: np.ndarray) -> Any:
     return lambda pts: f(np.clip(pts, lo, hi))
 
 
-def _hand_msd_x(raw: dict[str, np.ndarray], nx: int, nz: int, lags: tuple[int, ...],
-                window: tuple[float, float, float, float],
-                held_out: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """<dx^2> of random displacements ``dx' - sum u dt`` with a bootstrap error over atoms.
+def _random_paths(raw: dict[str, np.ndarray], nx: int, nz: int,
+                  held_out: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative random displacements ``sum(dx - u dt)``, ``sum(dz + v dt)`` per atom (m).
 
-    ``u`` at each step's midpoint: with ``held_out``, from the cells binned
-    from the other half of the atoms (even against odd ids), so the field
-    holds none of the atom's own steps; else from all atoms (the own field).
+    ``u``, ``v`` at each step's midpoint: with ``held_out``, from the cells
+    binned from the other half of the atoms (even against odd ids), so the
+    field holds none of the atom's own steps; else from all atoms (the own field).
     """
-    dx, _, xm, zm, dt = _steps(raw)
+    dx, dz, xm, zm, dt = _steps(raw)
     u = np.full_like(dx, np.nan)
+    v = np.full_like(dx, np.nan)
     halves = [raw["id"] % 2 == 0, raw["id"] % 2 == 1] if held_out else [raw["id"] >= 0]
     for k, rows in enumerate(halves):
         src = halves[1 - k] if held_out else rows
-        flow = _interpolant(_hand_field(raw, nx, nz, rows=src)[0])
+        hu, hv, _ = _hand_field(raw, nx, nz, rows=src)
         pts = np.column_stack([zm[rows].ravel(), xm[rows].ravel()])
         good = np.all(np.isfinite(pts), axis=1)
-        vals = np.full(pts.shape[0], np.nan)
-        vals[good] = flow(pts[good])
-        u[rows] = vals.reshape(zm[rows].shape)
-    r = np.concatenate([np.zeros((dx.shape[0], 1)), np.cumsum(dx - u * dt, axis=1)], axis=1)
+        for flow, out in ((_interpolant(hu), u), (_interpolant(hv), v)):
+            vals = np.full(pts.shape[0], np.nan)
+            vals[good] = flow(pts[good])
+            out[rows] = vals.reshape(zm[rows].shape)
+    zero = np.zeros((dx.shape[0], 1))
+    return (np.concatenate([zero, np.cumsum(dx - u * dt, axis=1)], axis=1),
+            np.concatenate([zero, np.cumsum(dz + v * dt, axis=1)], axis=1))
+
+
+def _segment_sums(raw: dict[str, np.ndarray], r: np.ndarray, lag: int,
+                  window: tuple[float, float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Per atom and third of the record (by start frame): sum of squared segments, count."""
     x0, x1, z0, z1 = window
     inside = ((raw["x"] >= x0) & (raw["x"] <= x1) & (raw["z"] >= z0) & (raw["z"] <= z1))
-    rng = np.random.default_rng(1)
-    n_p = dx.shape[0]
-    boot = rng.integers(0, n_p, size=(N_BOOT, n_p))
+    seg = r[:, lag:] - r[:, :-lag]  # NaN unless seen at every frame of the segment
+    use = inside[:, :-lag] & np.isfinite(seg)
+    n = r.shape[1] - 1  # steps; a segment starting at step k is in third 3 k // n
+    third = np.minimum(3 * np.arange(seg.shape[1]) // n, 2)
+    sq = np.where(use, seg**2, 0.0)
+    sums = np.stack([sq[:, third == b].sum(1) for b in range(3)], axis=1)
+    cnts = np.stack([use[:, third == b].sum(1) for b in range(3)], axis=1)
+    return sums, cnts
+
+
+def _boot_rows(n: int) -> np.ndarray:
+    return np.random.default_rng(1).integers(0, n, size=(N_BOOT, n))
+
+
+def _hand_msd(raw: dict[str, np.ndarray], nx: int, nz: int, lags: tuple[int, ...],
+              window: tuple[float, float, float, float], held_out: bool = True,
+              axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
+    """<dx^2> (or <dz^2>) of the random displacements with a bootstrap error over atoms."""
+    r = _random_paths(raw, nx, nz, held_out)["xz".index(axis)]
+    boot = _boot_rows(r.shape[0])
     msd, err = [], []
     for lag in lags:
-        seg = r[:, lag:] - r[:, :-lag]  # NaN unless seen at every frame of the segment
-        use = inside[:, :-lag] & np.isfinite(seg)
-        sums = np.where(use, seg**2, 0.0).sum(axis=1)
-        cnts = use.sum(axis=1)
+        sums, cnts = (a.sum(1) for a in _segment_sums(raw, r, lag, window))
         msd.append(sums.sum() / cnts.sum())
         reps = sums[boot].sum(axis=1) / cnts[boot].sum(axis=1)
         err.append(reps.std(ddof=1))
     return np.array(msd), np.array(err)
+
+
+def _hand_block_contrast(raw: dict[str, np.ndarray], nx: int, nz: int, lag: int,
+                         window: tuple[float, float, float, float]) -> tuple[np.ndarray, ...]:
+    """``((M_0 + M_2) / 2 - M_1) / M`` of the held-out MSD per third, x and z, and errors.
+
+    ``M_b`` is the MSD of the segments starting in third ``b`` of the record,
+    ``M`` the pooled one; the error is a bootstrap over atoms.
+    """
+    paths = _random_paths(raw, nx, nz, held_out=True)
+    boot = _boot_rows(paths[0].shape[0])
+
+    def contrast(sums: np.ndarray, cnts: np.ndarray) -> np.ndarray:
+        m = sums / cnts
+        return (0.5 * (m[..., 0] + m[..., 2]) - m[..., 1]) / (sums.sum(-1) / cnts.sum(-1))
+
+    c, e = np.zeros(2), np.zeros(2)
+    for i, r in enumerate(paths):
+        sums, cnts = _segment_sums(raw, r, lag, window)
+        c[i] = contrast(sums.sum(0), cnts.sum(0))
+        e[i] = contrast(sums[boot].sum(1), cnts[boot].sum(1)).std(ddof=1)
+    return c, e
 
 
 def _at(diff: Any, lag: int, name: str) -> float:
@@ -309,7 +392,7 @@ def _at(diff: Any, lag: int, name: str) -> float:
 def test_diffusion_with_a_given_field_is_the_hand_msd(tracks, field, raw):
     """(c) With the tracks' own field given, diffusion()'s <dx^2> is the hand sum exactly."""
     diff = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL, field=field)
-    msd, _ = _hand_msd_x(raw, field.sizes["x"], field.sizes["z"], LAGS, WINDOW, held_out=False)
+    msd, _ = _hand_msd(raw, field.sizes["x"], field.sizes["z"], LAGS, WINDOW, held_out=False)
     for k, lag in enumerate(LAGS):
         # the same segments and mean flow: only the summation order differs
         np.testing.assert_allclose(_at(diff, lag, "msd_x"), msd[k], rtol=1e-9)
@@ -323,10 +406,13 @@ def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw):
     time blocks instead. Both are free of the self-bias (the own field is
     1-2 % lower here), so they must agree within their sampling errors:
     they resample the same atoms, so 2x the larger error bounds the gap.
-    The discharge is still speeding up during the record (the mean speed in
-    this window rises by about a quarter from the first third to the last,
-    measured by hand below), so diffusion() may flag the record as not
-    stationary; when it does, the hand speeds must show the change.
+    The column drains during the record, so diffusion() may flag this
+    window as not stationary; when it does, the same statistic computed by
+    hand (the held-out MSD per third of the record, middle against outer
+    thirds, :func:`_hand_block_contrast`) must show the change beyond 3 of
+    its bootstrap errors. (The two contrasts need not agree within errors in
+    a window whose flow changes: each mean-flow removal is biased there in
+    its own way, time blocks held out against atoms held out.)
     """
     window = WINDOW_LOW
     with warnings.catch_warnings(record=True) as caught:
@@ -334,10 +420,15 @@ def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw):
         diff = tracks.granflow.diffusion(window=window, lags=list(LAGS), cell=CELL)
     warned = any("not stationary" in str(w.message) for w in caught)
     assert diff.attrs["granflow_stationary"] == (0 if warned else 1)
+    lag = diff.attrs["granflow_stationarity_lag_frames"]
+    hc, he = _hand_block_contrast(raw, field.sizes["x"], field.sizes["z"], lag, window)
+    for i, ax in enumerate("xz"):
+        gc, ge = diff[f"block_contrast_{ax}"].item(), diff[f"block_contrast_{ax}_err"].item()
+        print(f"window z 2-10 d, lag {lag}: block contrast {ax} diffusion {gc:+.3f} +- "
+              f"{ge:.3f}, hand {hc[i]:+.3f} +- {he[i]:.3f}")
     if warned:
-        v, e = _hand_speed_per_third(raw, window)
-        assert abs(v[2] - v[0]) > 3 * math.hypot(e[2], e[0]), (v, e)
-    msd, err = _hand_msd_x(raw, field.sizes["x"], field.sizes["z"], LAGS, window)
+        assert np.max(np.abs(hc) / he) > 3.0, (hc, he)
+    msd, err = _hand_msd(raw, field.sizes["x"], field.sizes["z"], LAGS, window)
     for k, lag in enumerate(LAGS):
         g, ge = _at(diff, lag, "msd_x"), _at(diff, lag, "msd_x_err")
         print(f"window z {window[2] / D:.0f}-{window[3] / D:.0f} d, lag {lag} frames "
@@ -358,7 +449,7 @@ def test_default_diffusion_agrees_with_a_held_out_hand_msd(tracks, field, raw):
 
 def test_peclet_runs_on_the_dem_tracks_and_flags_its_regime(tracks):
     """peclet() gives Pe with an error and says whether the lags used are diffusive."""
-    with warnings.catch_warnings():  # the window drains (see the test above)
+    with warnings.catch_warnings():  # the column drains (see the tests below)
         warnings.filterwarnings("ignore", "diffusion.*not stationary", granflow.GranflowWarning)
         diff = tracks.granflow.diffusion(window=WINDOW, max_lag=200, cell=CELL)
     with warnings.catch_warnings(record=True) as caught:
@@ -378,7 +469,7 @@ def test_trackpy_linking_agrees_with_the_atom_ids(tracks, raw, scene):
     trackpy = pytest.importorskip("trackpy")
     import pandas as pd
 
-    frame0 = int(raw["steps"][0]) // round(SILO.FRAME_TAU / SILO.DT)
+    frame0 = int(raw["steps"][0]) // round(SILO.FRAME_TAU / DT)
     seen = np.isfinite(raw["x"])
     pid, k = np.nonzero(seen)
     rng = np.random.default_rng(3)
@@ -399,7 +490,7 @@ def test_trackpy_linking_agrees_with_the_atom_ids(tracks, raw, scene):
         linked, pixel_size=D, frame_rate=1 / (SILO.FRAME_TAU * TAU), orifice_px=(0.0, 0.0),
         scene=scene)
     np.testing.assert_allclose(linked_tracks["time"].values, raw["t"], rtol=1e-9)
-    with warnings.catch_warnings():  # the window drains: both are flagged, alike
+    with warnings.catch_warnings():  # the column drains: both are flagged alike
         warnings.filterwarnings("ignore", "diffusion.*not stationary", granflow.GranflowWarning)
         a = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
         b = linked_tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
@@ -451,14 +542,18 @@ def _hand_speed_per_third(raw: dict[str, np.ndarray],
 def test_a_draining_window_is_flagged_as_not_stationary(tracks, field, raw):
     """The body of the column up to the final free surface drains during the record.
 
-    The free surface crosses this window in the last third of the record:
-    the mean flow there is not the flow of the first two thirds, so any
-    stationary mean flow (the default's time blocks, or a field over the
-    whole record) biases <dx^2> (here 12-17 % above the held-out hand MSD,
-    3 sigma, before this check existed). diffusion() must say so: the
-    segments starting in the middle third do not have the mean MSD of the
-    outer thirds, by more than 3 bootstrap errors, so a GranflowWarning and
-    ``attrs["granflow_stationary"] = 0``.
+    The free surface falls from about 28 d to 15 d and crosses this window
+    in the last third of the record: the segments there are not those of
+    the first two thirds, so any stationary mean flow (the default's time
+    blocks, or a field over the whole record) is not the flow of the
+    moment. diffusion() must say so: the segments starting in the middle
+    third do not have the mean MSD of the outer thirds, by more than 3
+    bootstrap errors, so a GranflowWarning and
+    ``attrs["granflow_stationary"] = 0``. The independent evidence is the
+    same contrast by hand (:func:`_hand_block_contrast`: atoms held out,
+    not time blocks), beyond 3 of its errors on one axis at least. (The
+    mean downward speed in the window, by hand per third, is printed: here
+    it stays within its errors, so it is no evidence either way.)
     """
     with pytest.warns(granflow.GranflowWarning, match="not stationary"):
         diff = tracks.granflow.diffusion(window=WINDOW, lags=list(LAGS), cell=CELL)
@@ -471,11 +566,12 @@ def test_a_draining_window_is_flagged_as_not_stationary(tracks, field, raw):
     print(f"window z 4-20 d, lag {lag}: <dx^2> per third {blocks / D**2} d^2, contrast x "
           f"{c:+.3f} +- {e:.3f}, z {cz:+.3f} +- {ez:.3f}")
     assert max(abs(c) / e, abs(cz) / ez) > 3.0
-    # the independent evidence: the mean speed of the window changes by over 3 of its errors
+    hc, he = _hand_block_contrast(raw, field.sizes["x"], field.sizes["z"], lag, WINDOW)
+    print(f"hand contrast x {hc[0]:+.3f} +- {he[0]:.3f}, z {hc[1]:+.3f} +- {he[1]:.3f}")
+    assert np.max(np.abs(hc) / he) > 3.0
     v, ev = _hand_speed_per_third(raw, WINDOW)
     print(f"hand V per third {v * TAU / D} d/tau +- {ev * TAU / D}")
-    assert abs(v[2] - v[0]) > 3 * math.hypot(ev[2], ev[0])
-    msd, err = _hand_msd_x(raw, field.sizes["x"], field.sizes["z"], LAGS, WINDOW)
+    msd, err = _hand_msd(raw, field.sizes["x"], field.sizes["z"], LAGS, WINDOW)
     for k, lag in enumerate(LAGS):
         print(f"lag {lag}: diffusion {_at(diff, lag, 'msd_x') / D**2:.5f} +- "
               f"{_at(diff, lag, 'msd_x_err') / D**2:.5f} d^2, hand {msd[k] / D**2:.5f} +- "

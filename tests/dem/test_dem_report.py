@@ -189,7 +189,7 @@ def test_section_states_the_verdicts_computed_from_the_numbers(tmp_path) -> None
                  flux_mean=np.r_[np.full(5, 3e-3), np.full(30, 4e-3)])
     text2 = dem_section(res)
     assert "4 supported, 2 not supported, 0 not resolved" in text2
-    assert "differs from Q beyond its noise" in text2
+    assert "differ from Q beyond their noise" in text2
     rows = [ln for ln in text2.splitlines() if ln.startswith("| b(z) rises")]
     assert rows and rows[0].endswith(f"**{NOT_SUPPORTED}** |")
 
@@ -198,3 +198,63 @@ def test_skipped_section_says_why(tmp_path) -> None:
     res = SimpleNamespace(outdir=tmp_path, dem={"skipped": "no lammps"})
     assert dem_section(res) == "Skipped: no lammps.\n"
     assert dr.VERDICTS == (SUPPORTED, NOT_SUPPORTED, NOT_RESOLVED)
+
+
+def test_row_number_flux_counts_the_grains_crossing_each_height() -> None:
+    """Columns of grains falling one spacing per frame: each passes 1 grain per frame."""
+    import granflow
+    from granflow.analysis import tracks as gt
+    from granflow.workflows.study.dem import row_number_flux
+
+    cell, cols, frames, dt = 1.6 * D, 10, 9, 0.01
+    s = cell / 4  # four grains of a column in each row
+    L = cols * cell
+    scene = granflow.Scene(granflow.Silo(L, 4 * D, 40 * D), D, 1e-3,
+                           window=(-0.5 * L, 0.5 * L, 0.0, 12 * cell), observables=("tracks",))
+    xs = -0.5 * L + (np.arange(cols) + 0.5) * cell
+    z0 = (np.arange(4 * 12 + 4 * frames) + 0.3) * s  # above the window; no step on an edge
+    x = np.repeat(xs, z0.size)[:, None] * np.ones(frames)
+    z = np.tile(z0, cols)[:, None] - s * np.arange(frames)[None, :]  # v = s / dt downward
+    x, z = np.where(z > 0, x, np.nan), np.where(z > 0, z, np.nan)  # gone through the floor
+    tr = granflow.tracks_dataset(x, z, np.arange(frames) * dt, scene=scene)
+    fld = gt.to_field(tr, cell=cell)
+    jz = row_number_flux(fld, frames - 1, cell)
+    inner = jz[1:-1]  # the window's edge rows lose the steps that cross the edge
+    # exact: every column sends one grain across every level per frame interval
+    assert inner == pytest.approx(np.full(inner.size, cols / dt), rel=1e-9)
+
+
+def test_section_checks_the_number_flux_against_the_exit_flux(tmp_path) -> None:
+    n = np.arange(0.8, 56, 1.6).size
+    g = _g(flux_kind="number", flux_ref=600.0, flux_ref_err=10.0,
+           flux_mean=np.full(n, 600.0), flux_err=np.full(n, 12.0), vdx_range=(0.97, 1.14))
+    text = dem_section(SimpleNamespace(outdir=tmp_path, dem=g))
+    assert "grains crossing each height per second" in text and "at every one of" in text
+    assert "1.14 Q" in text  # integral v dx stated beside, for comparison
+    assert "all within the warm-up" not in text  # no flux history given: nothing said
+    g["steady_after"] = {"silo": 0.1, "hopper60": 0.5}  # warm-up 0.3 s for both
+    assert "later than the warm-up in hopper60" in dem_section(
+        SimpleNamespace(outdir=tmp_path, dem=g))
+    g["steady_after"] = {"silo": 0.1, "hopper60": 0.2}
+    assert "all within the warm-up" in dem_section(SimpleNamespace(outdir=tmp_path, dem=g))
+    g["flux_mean"] = np.r_[np.full(5, 480.0), np.full(n - 5, 600.0)]  # 8 sigma low
+    text2 = dem_section(SimpleNamespace(outdir=tmp_path, dem=g))
+    assert "differ from J, the grains leaving through the orifice per second" in text2
+
+
+def test_steady_after_finds_the_end_of_the_start_up_transient() -> None:
+    from granflow.workflows.study.dem import steady_after
+
+    width, warm = 0.05, 0.3
+    t = np.arange(0.5 * width, warm + 8 * width, width)  # 6 warm-up bins, then 8 blocks
+    rng = np.random.default_rng(4)
+    rate = 600.0 + rng.normal(0.0, 10.0, t.size)
+    rate[:2] = [150.0, 420.0]  # the orifice opening: 45 and 18 SD below the steady level
+    got = steady_after({"dem_flux_time": t, "dem_flux_history": rate}, warm)
+    assert got == pytest.approx(2 * width)  # the end of the second bin
+    assert steady_after({"dem_flux_time": t, "dem_flux_history": np.full(t.size, 6.0)},
+                        warm) == 0.0
+    late = rate.copy()
+    late[8] = 300.0  # a bin of the recording far off: the warm-up was too short
+    assert steady_after({"dem_flux_time": t, "dem_flux_history": late}, warm) > warm
+    assert math.isnan(steady_after({}, warm))

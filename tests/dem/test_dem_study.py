@@ -93,6 +93,12 @@ def test_tiny_dem_section_measures_every_claim_and_writes_its_figure(tmp_path) -
     assert set(g["steady"]) == {"silo", "hopper60", *(f"W{w:g}" for w in st["widths"])}
     assert g["flux_mean"].shape == g["flux_err"].shape == g["flux_z"].shape
     assert g["n_blocks"] == st["blocks"]
+    # checked from the lowest analysed row to one cell under the window top, against
+    # the grains leaving per second
+    assert g["flux_z"].min() >= st["near"][0] * g["d"]
+    assert g["flux_z"].max() <= st["top"] * g["d"] - 1.6 * g["d"] + 1e-12
+    assert g["flux_ref"] == g["silo_attrs"]["dem_number_flux"]
+    assert set(g["cpu_s"]) == set(g["steady"]) and all(v > 0 for v in g["cpu_s"].values())
     found = claims(g)
     assert len(found) == 6 and all(c.verdict in VERDICTS for c in found)
     text = dem_section(res)
@@ -106,7 +112,7 @@ def test_tiny_dem_section_measures_every_claim_and_writes_its_figure(tmp_path) -
 
 @pytest.mark.slow
 def test_full_dem_section_runs_and_is_steady(tmp_path) -> None:
-    """The full ``granflow study --dem`` (40 d silo; about 20 minutes on 2 cores)."""
+    """The full ``granflow study --dem`` (40 d silo; at most 20 minutes on 2 cores)."""
     pytest.importorskip("lammps")
     from granflow.workflows.study import FULL
     from granflow.workflows.study.dem_report import VERDICTS, claims, steady_heights
@@ -116,6 +122,10 @@ def test_full_dem_section_runs_and_is_steady(tmp_path) -> None:
     g = res.dem
     assert g["L"] >= 40 * g["d"]
     assert all(v[2] == 1 and v[3] == 0 for v in g["steady"].values()), g["steady"]
-    chk = steady_heights(g["flux_mean"], g["flux_err"], g["Q"], g["Q_err"], g["n_blocks"])
-    assert chk["rows"] > 30
+    # the grains crossing every height per second against those leaving (#18: steady
+    # at every height, the number flux, which needs no packing fraction)
+    assert g["flux_kind"] == "number"
+    chk = steady_heights(g["flux_mean"], g["flux_err"], g["flux_ref"], g["flux_ref_err"],
+                         g["n_blocks"])
+    assert chk["rows"] > 30 and chk["passed"], chk
     assert all(c.verdict in VERDICTS for c in claims(g))

@@ -7,15 +7,23 @@ several orifice widths; it measures what the paper's claims are about (b(z)
 near the orifice, b from ``<x^2>_v``, particle diffusion in the plug, the
 flow rate against angle and orifice, joint fits of a constant b and of the
 nonlinear model with Phi measured from local b) and checks that the discharge
-was steady at every height. The numbers go to ``res.dem``; the verdicts and
-the markdown are :mod:`granflow.workflows.study.dem_report`.
+was steady: each run's drift, when its flux history reached the recorded level
+(:func:`steady_after`), and in the silo the grains crossing every height per
+second against those leaving (:func:`row_number_flux`; the grain flux is
+conserved at every height, while ``integral v dx`` at the bulk packing is not
+where the packing dilates near the orifice, PHYSICS.md). The numbers go to
+``res.dem``; the verdicts and the markdown are
+:mod:`granflow.workflows.study.dem_report`.
 :func:`_dem_rows` gives the summary table's rows; :func:`dem_b_trend` the
 weighted line through b(z).
 
-Cost: LAMMPS takes about 1e-7 s per particle-step on one core (PHYSICS.md's
-56-91 ns measured); the ``full`` settings are about 2,900 + 2,400 + 4 x 1,300
-disks for 1.3-1.6 s of simulated time each (1e-4 tau steps), run on
-``res.config.workers`` processes.
+Cost: LAMMPS takes about 1e-7 s per particle-step on one free core (PHYSICS.md's
+56-91 ns measured; about 2e-7 s of CPU with five jobs on two cores); the
+``full`` settings are about 2,700 + 2,200 + 4 x 1,300 disks for 1.3, 0.8 and
+0.6 s of simulated time (plus about 8 tau of settling each) at dt = 2e-4 tau,
+run on ``res.config.workers`` processes. The steady state is reached within
+about 0.1 s of the opening because the pile starts as deposited grain by grain
+(the re-inserted grains' packing), not from a settled lattice.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from granflow.exceptions import GranflowError, GranflowWarning
 from granflow.workflows.study.config import StudyResult
 from granflow.workflows.study.dem_report import claims, dem_b_trend
 
-__all__ = ["DEM_SETTINGS", "dem_b_trend", "run_dem"]
+__all__ = ["DEM_SETTINGS", "dem_b_trend", "row_number_flux", "run_dem", "steady_after"]
 
 _BASE: dict[str, Any] = {
     # the silo (and the hopper): width, orifice, height; window top (all in d)
@@ -51,6 +59,10 @@ _BASE: dict[str, Any] = {
     # time blocks for the noise of the flux, and for the noise of the joint fits'
     # misfits (each block refits both models: the nonlinear fit is the costly part)
     "near": (2.0, 20.0), "plug": (36.0, 56.0), "blocks": 8, "fit_blocks": 4,
+    # the time step (tau): the contact law of PHYSICS.md (k_n = 2e5 m g/d) with
+    # dt = 2e-4 tau, 1/22 of the shortest contact time (0.0045 tau; the backend
+    # allows up to 1/10; Silbert et al. 2001 used 1e-4)
+    "dt": 2e-4,
 }
 
 #: Relative tolerance of the model solves in the fits to the DEM field.
@@ -145,6 +157,7 @@ def _tasks(st: dict[str, Any], seed: int) -> list[dict[str, Any]]:
                       "tracks": False})
     for k, t in enumerate(tasks):
         t["seed"] = seeds[k]
+        t["params"] = {"dt": st["dt"]}
     return tasks
 
 
@@ -153,19 +166,21 @@ def _simulate(task: dict[str, Any]) -> dict[str, Any]:
     from granflow.plugin.solve import solve
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", GranflowWarning)
         try:
             ds = solve(task["scene"], model="dem", seed=task["seed"], warmup=task["warmup"],
-                       duration=task["duration"])
+                       duration=task["duration"], **task["params"])
         except GranflowError as exc:
             # one failed run (a clog filling the container, LAMMPS lost atoms) is a
             # missing value in the section, stated, not the end of the study
             return {"key": task["key"], "tracks": None, "attrs": _FAILED, "error": str(exc),
-                    "wall_s": time.perf_counter() - t0,
+                    "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
                     "warnings": [f"{task['key']} failed: {exc}"]}
     return {"key": task["key"], "tracks": ds if task["tracks"] else None,
             "attrs": dict(ds.attrs), "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0,
             "warnings": [f"{task['key']}: {w.message}" for w in caught]}
 
 
@@ -191,7 +206,7 @@ def _run(tasks: list[dict[str, Any]], workers: int, say: Callable[[str], None],
         out[r["key"]] = r
         say(f"dem {r['key']}: {a['dem_grains']} disks, Q = {a['dem_flow_rate']:.4g} +- "
             f"{a['dem_flow_rate_err']:.2g} m2/s, {t['warmup']:g} + {t['duration']:g} s "
-            f"simulated in {r['wall_s']:.0f} s wall")
+            f"simulated in {r['wall_s']:.0f} s wall ({r['cpu_s']:.0f} s CPU)")
         bar.advance(t["warmup"] + t["duration"])
 
     from granflow.workflows.study.running import _NoTerminal, _quiet_worker
@@ -223,13 +238,34 @@ def _run(tasks: list[dict[str, Any]], workers: int, say: Callable[[str], None],
     return out
 
 
+def _block_edges(frames: int, n: int) -> np.ndarray:
+    """Frame indices bounding ``n`` consecutive time blocks (sharing their edge frames)."""
+    return np.linspace(0, frames - 1, n + 1).round().astype(int)
+
+
 def _blocks(tracks: xr.Dataset, n: int, cell: float) -> list[xr.Dataset]:
     """Fields of ``n`` consecutive time blocks of the record (sharing their edge frames)."""
     from granflow.analysis import tracks as gt
 
-    edges = np.linspace(0, tracks.sizes["time"] - 1, n + 1).round().astype(int)
+    edges = _block_edges(tracks.sizes["time"], n)
     return [gt.to_field(tracks.isel(time=slice(a, b + 1)), cell=cell)
             for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def row_number_flux(field: xr.Dataset, intervals: int, cell: float) -> np.ndarray:
+    """Grains per second crossing each row of a tracks field, downward (s-1).
+
+    ``sum over x of count v / (intervals cell)``: every frame-to-frame step of
+    a grain in the row moves it ``v dt`` down, so the row's summed steps over
+    its height, per recorded time ``intervals dt``, are the number of grains
+    crossing a level in the row per unit time. Unlike ``integral v dx`` it
+    needs no packing fraction, so in a steady discharge it equals the
+    number of grains leaving through the orifice per second at every height,
+    also where the packing dilates near the orifice. (Rows at the window's
+    edges lose the steps that cross the edge.)
+    """
+    flow = (field["count"] * field["v"].fillna(0.0)).sum("x").values
+    return np.asarray(flow, dtype=float) / (int(intervals) * cell)
 
 
 def _analyse(res: StudyResult, st: dict[str, Any], out: dict[str, dict[str, Any]],
@@ -261,19 +297,31 @@ def _analyse(res: StudyResult, st: dict[str, Any], out: dict[str, dict[str, Any]
     res.results["dem_silo_fit_b"] = kin
     res.datasets["dem_silo_tracks"] = tracks
     res.datasets["dem_silo_field"] = fld
-    # the steady state at every height: the flux of each time block's field
+    # the steady state at every height: the grains crossing each row per second, in
+    # each time block, against the grains leaving through the orifice per second
     blocks = _blocks(tracks, st["blocks"], cell)
     for b in blocks:
         b.attrs.update(scene.to_attrs())
-    fz = np.array([metrics.flux(b).values for b in blocks])
-    g["flux_z"] = z
-    g["flux_mean"] = metrics.flux(fld).values
-    g["flux_err"] = fz.std(axis=0, ddof=1) / math.sqrt(fz.shape[0])
+    edges = _block_edges(tracks.sizes["time"], st["blocks"])
+    check = (z >= st["near"][0] * d) & (z <= st["top"] * d - cell)
+    jz = np.array([row_number_flux(b, int(e1 - e0), cell)
+                   for b, e0, e1 in zip(blocks, edges[:-1], edges[1:], strict=True)])
+    J, J_err = float(a["dem_number_flux"]), float(a["dem_number_flux_err"])
+    g["flux_kind"] = "number"
+    g["flux_z"] = z[check]
+    g["flux_mean"] = row_number_flux(fld, tracks.sizes["time"] - 1, cell)[check]
+    g["flux_err"] = jz[:, check].std(axis=0, ddof=1) / math.sqrt(jz.shape[0])
+    g["flux_ref"], g["flux_ref_err"] = J, J_err
     g["n_blocks"] = len(blocks)
-    flux = g["flux_mean"] / Q
-    far = flux[(z >= 10 * d) & (z <= st["top"] * d - cell)]
-    g["flux_near"] = float(flux[0])
+    rel = g["flux_mean"] / J
+    far = rel[g["flux_z"] >= 10 * d]
+    g["flux_near"] = float(rel[0]) if rel.size else math.nan
     g["flux_far"] = (float(far.min()), float(far.max())) if far.size else (math.nan,) * 2
+    # integral v dx at the bulk packing, for comparison: it differs from Q where the
+    # packing is not the bulk's (dilated near the orifice)
+    vdx = metrics.flux(fld).values[check] / Q
+    g["vdx_range"] = (float(np.nanmin(vdx)), float(np.nanmax(vdx))) if vdx.size else (
+        math.nan,) * 2
     # how well the record resolves the 1.6 d cells: the block standard error of v in
     # the cells of the row at the paper's z2, relative to the row's peak
     z2 = CHOI2005["z2"]
@@ -414,8 +462,55 @@ def _flow_rates(res: StudyResult, st: dict[str, Any], out: dict[str, dict[str, A
                              float(o["attrs"]["dem_flux_drift_err"]),
                              int(o["attrs"]["dem_steady"]), int(o["attrs"]["dem_clogged"]))
                          for k, o in out.items()},
+              "steady_after": {k: steady_after(o["attrs"], _by_key(st, k)[0])
+                               for k, o in out.items()},
               "walls_s": {k: float(o["wall_s"]) for k, o in out.items()},
+              "cpu_s": {k: float(o["cpu_s"]) for k, o in out.items()},
               "grains": {k: int(o["attrs"]["dem_grains"]) for k, o in out.items()}})
+
+
+def _by_key(st: dict[str, Any], key: str) -> tuple[float, float]:
+    """Warm-up and recorded time (s) of the run ``key``."""
+    if key == "silo":
+        return st["warmup"], st["duration"]
+    if key.startswith("hopper"):
+        return st["warmup"], st["hopper_duration"]
+    return st["flow_warmup"], st["flow_duration"]
+
+
+#: Family-wise false-alarm probability of :func:`steady_after` over a run's bins.
+STEADY_ALPHA = 0.05
+
+
+def steady_after(attrs: dict[str, Any], warmup: float) -> float:
+    """When the discharge reached its steady level (s since the orifice opened).
+
+    From the run's flux history (``dem_flux_time``, ``dem_flux_history``: bins
+    of one recording block): the end of the last bin whose flux differs from
+    the recording's level, 0 when none does. Each bin is set against the mean
+    ``m`` and standard deviation ``s`` of the recording's other blocks: its
+    pull ``(rate - m) / (s sqrt(1 + 1/n))`` (``n`` blocks in ``m``) against the
+    Student quantile for ``n - 1`` degrees of freedom at the Bonferroni level
+    :data:`STEADY_ALPHA` ``/ (2 bins)``; leaving the bin out keeps an outlying
+    block of the recording from hiding itself. A value beyond ``warmup`` means
+    the warm-up was too short. NaN without a history of at least 3 blocks.
+    """
+    from scipy import stats
+
+    t = np.asarray(attrs.get("dem_flux_time", []), dtype=float)
+    r = np.asarray(attrs.get("dem_flux_history", []), dtype=float)
+    rec = np.flatnonzero(t > warmup)
+    if t.size < 2 or rec.size < 3:
+        return math.nan
+    thr = float(stats.t.ppf(1.0 - STEADY_ALPHA / (2 * t.size), rec.size - 2))
+    off = []
+    for i in range(t.size):
+        others = r[rec[rec != i]]
+        m, sd = float(others.mean()), float(others.std(ddof=1))
+        gap = abs(r[i] - m)
+        if (gap > thr * sd * math.sqrt(1.0 + 1.0 / others.size)) if sd > 0 else gap > 0:
+            off.append(i)
+    return float(t[max(off)] + 0.5 * (t[1] - t[0])) if off else 0.0
 
 
 def _dem_rows(res: StudyResult) -> list[dict[str, str]]:

@@ -172,9 +172,12 @@ def verdict_better(diffs: Sequence[float]) -> tuple[str, float, float, float]:
 
 def steady_heights(flux: np.ndarray, flux_err: np.ndarray, Q: float, Q_err: float,
                    n_blocks: int, alpha: float = FLUX_ALPHA) -> dict[str, Any]:
-    """Whether ``integral v dx`` equals Q within its noise at every height.
+    """Whether a flux measured at every height equals its reference within the noise.
 
-    The pull of each row, ``(flux - Q) / sqrt(flux_err^2 + Q_err^2)``, against
+    The study passes the grains crossing each height per second against the
+    grains leaving per second (``flux_kind = "number"``); any flux and its
+    reference in one unit work (``integral v dx`` against Q, say). The pull
+    of each row, ``(flux - Q) / sqrt(flux_err^2 + Q_err^2)``, against
     the Student quantile for ``n_blocks - 1`` degrees of freedom at the
     Bonferroni level ``alpha / (2 rows)`` (a ``alpha`` chance that a steady
     flow fails somewhere). Returns the rows used, the largest ``|pull|``, the
@@ -257,7 +260,7 @@ def claims(g: dict[str, Any]) -> list[Claim]:
         bound = {"lower": "upper", "upper": "lower"}.get(pe.get("bound", ""), "")
         measured = (f"Pe_x = {fmt(pe['Pe_x'], pe['Pe_x_err'])}, w_x = b_p/b = "
                     f"{fmt(pe['w_x'], pe['w_x_err'])}"
-                    + (f" (Pe_x a {pe['bound']} bound: not diffusive over the lags)"
+                    + (f" (Pe_x only an {pe['bound']} bound: not diffusive over the lags)"
                        if pe.get("bound") else ""))
         verdict = verdict_below(pe["w_x"], pe["w_x_err"], W_FAR_BELOW, bound)
     else:
@@ -339,7 +342,8 @@ def dem_section(res: Any) -> str:
         f"same width and orifice, and silos {g['series_L'] / d:g}d wide with orifices "
         f"{', '.join(f'{w / d:g}' for w in g['W'])} d. Warm-up {st['warmup']:g} s, recorded "
         f"{st['duration']:g} s (silo), {st['hopper_duration']:g} s (hopper), "
-        f"{st['flow_duration']:g} s (series); {g['wall_s']:.0f} s of wall time. Nothing about "
+        f"{st['flow_duration']:g} s (series); {g['wall_s']:.0f} s of wall time"
+        f"{_cpu_text(g)}. Nothing about "
         f"the flow is imposed: Q = {fmt(g['Q'], g['Q_err'], 1e-4)} cm2/s is measured (grain "
         f"area flux over the bulk packing {a['dem_packing_fraction']:.3f}). Fields on 1.6d "
         f"cells; fits use each row's own flux (`flow_rate=\"{g['flux_used']}\"`).\n",
@@ -361,8 +365,8 @@ def dem_section(res: Any) -> str:
         text.append("Backend warnings: " + "; ".join(g["warnings"]) + "\n")
     path = _figure(g, Path(res.outdir) / "figures" / "dem_claims.png")
     if path is not None:
-        text.append(f"Figure: `figures/{path.name}` (b(z) near the orifice; integral v dx / Q "
-                    "at every height; Q against W; the silo's flux against time).\n")
+        text.append(f"Figure: `figures/{path.name}` (b(z) near the orifice; the flux at every "
+                    "height over its reference; Q against W; the silo's flux against time).\n")
     return "\n".join(text)
 
 
@@ -371,20 +375,75 @@ def _steady_text(g: dict[str, Any]) -> str:
     for key, (dr, de, ok, clog) in g["steady"].items():
         state = "clogged" if clog else ("steady" if ok else "NOT steady")
         parts.append(f"{key} {fmt(100 * dr, 100 * de)} % ({state})")
-    chk = steady_heights(g["flux_mean"], g["flux_err"], g["Q"], g["Q_err"], g["n_blocks"])
-    flux = (f"the flux integral v dx equals Q within its noise at every one of {chk['rows']} "
-            if chk["passed"] else
-            f"the flux integral v dx differs from Q beyond its noise at some of {chk['rows']} ")
+    ref, ref_err = _flux_ref(g)
+    chk = steady_heights(g["flux_mean"], g["flux_err"], ref, ref_err, g["n_blocks"])
+    z = np.asarray(g["flux_z"], dtype=float) / g["d"]
+    span = f"{z.min():.1f}d to {z.max():.1f}d" if z.size else "none"
+    if g.get("flux_kind") == "number":
+        what, unit = ("the grains crossing each height per second (from the grains' "
+                      "frame-to-frame steps)", "J")
+        against = "J, the grains leaving through the orifice per second,"
+    else:
+        what, unit, against = "the flux integral v dx", "Q", "Q"
+    flux = (f"{what} equal {against} within their noise at every one of {chk['rows']} "
+            f"heights ({span})" if chk["passed"] else
+            f"{what} differ from {against} beyond their noise at some of {chk['rows']} "
+            f"heights ({span})")
+    vdx = g.get("vdx_range")
+    extra = (f" (integral v dx at the bulk packing, for comparison: {vdx[0]:.2f} .. "
+             f"{vdx[1]:.2f} Q; it differs where the packing is not the bulk's)"
+             if vdx is not None and g.get("flux_kind") == "number" else "")
+    after = {k: v for k, v in g.get("steady_after", {}).items() if _finite(v)}
+    warm = _warmups(g)
+    late = [k for k, v in after.items() if v > warm.get(k, math.inf)]
+    reached = ("" if not after else
+               "Each run's flux against time reached its recorded level (every later bin "
+               "within the noise of the recording's other blocks: Student t, Bonferroni 5 % "
+               "per run) after " + ", ".join(f"{k} {v:.2f} s" for k, v in after.items())
+               + " from the opening, against warm-ups of "
+               + ", ".join(f"{v:g} s ({k})" for k, v in _warmup_names(g).items()) + ": "
+               + (f"later than the warm-up in {', '.join(late)} (one outlying recorded "
+                  "block is enough). " if late else "all within the warm-up. "))
     return (f"Flux drift over each recording (a line through its blocks; steady if within 3 SE "
-            f"of 0): {', '.join(parts)}. In the silo {flux}heights (largest |pull| "
-            f"{chk['max_pull']:.2f} against the threshold {chk['threshold']:.2f}: Student t "
+            f"of 0): {', '.join(parts)}. {reached}In the silo {flux}: largest |pull| "
+            f"{chk['max_pull']:.2f} against the threshold {chk['threshold']:.2f} (Student t "
             f"over {g['n_blocks']} time blocks, Bonferroni {100 * FLUX_ALPHA:g} % "
-            f"family-wise); {g['flux_near']:.2f} Q in the lowest row, "
-            f"{g['flux_far'][0]:.2f} .. {g['flux_far'][1]:.2f} Q above 10d. The 1.6d cells "
+            f"family-wise); {g['flux_near']:.2f} {unit} in the lowest row checked, "
+            f"{g['flux_far'][0]:.2f} .. {g['flux_far'][1]:.2f} {unit} above 10d{extra}. "
+            f"The 1.6d cells "
             f"at z2 = 29.1d: v to {100 * g.get('cell_rel_err_z2', math.nan):.1f} % of the "
             f"row's peak (median block SE). Plug: at "
             f"z = {g['settings']['plug'][0]:g}d the wall cells move at "
             f"{g['plug_ratio']:.2f} of the fastest.")
+
+
+def _warmups(g: dict[str, Any]) -> dict[str, float]:
+    """The warm-up (s) of each run of the section."""
+    st = g["settings"]
+    return {k: float(st["warmup"] if k == "silo" or k.startswith("hopper")
+                     else st.get("flow_warmup", st["warmup"])) for k in g["steady"]}
+
+
+def _warmup_names(g: dict[str, Any]) -> dict[str, float]:
+    st = g["settings"]
+    return {"silo and hopper": float(st["warmup"]),
+            "series": float(st.get("flow_warmup", st["warmup"]))}
+
+
+def _cpu_text(g: dict[str, Any]) -> str:
+    cpu = g.get("cpu_s")
+    if not cpu:
+        return ""
+    worst = max(cpu, key=cpu.get)
+    return (f", {sum(cpu.values()):.0f} s of CPU in the runs (the longest, {worst}: "
+            f"{cpu[worst]:.0f} s)")
+
+
+def _flux_ref(g: dict[str, Any]) -> tuple[float, float]:
+    """What the flux at every height is checked against: J (number flux) or Q."""
+    if g.get("flux_kind") == "number":
+        return float(g["flux_ref"]), float(g["flux_ref_err"])
+    return float(g["Q"]), float(g["Q_err"])
 
 
 def _figure(g: dict[str, Any], path: Path) -> Path | None:
@@ -401,11 +460,14 @@ def _figure(g: dict[str, Any], path: Path) -> Path | None:
     a.errorbar(g["rows"] / d, g["b"] / d, g["b_err"] / d, fmt="o")
     a.set(xlabel="z / d", ylabel="kinematic b / d", title="b(z) near the orifice")
     z = g["flux_z"] / d
-    b.fill_between(z, (g["flux_mean"] - 2 * g["flux_err"]) / g["Q"],
-                   (g["flux_mean"] + 2 * g["flux_err"]) / g["Q"], alpha=0.3, label="+- 2 SE")
-    b.plot(z, g["flux_mean"] / g["Q"], "-", label="integral v dx / Q")
+    ref, _ = _flux_ref(g)
+    unit = "J" if g.get("flux_kind") == "number" else "Q"
+    b.fill_between(z, (g["flux_mean"] - 2 * g["flux_err"]) / ref,
+                   (g["flux_mean"] + 2 * g["flux_err"]) / ref, alpha=0.3, label="+- 2 SE")
+    b.plot(z, g["flux_mean"] / ref, "-",
+           label="grains crossing / J" if unit == "J" else "integral v dx / Q")
     b.axhline(1.0, color="0.4", ls="--")
-    b.set(xlabel="z / d", ylabel="flux / Q", title="steady at every height?")
+    b.set(xlabel="z / d", ylabel=f"flux / {unit}", title="steady at every height?")
     b.legend(fontsize="small")
     ok = np.asarray(g["flowing"], dtype=bool)
     c.errorbar(g["W"][ok] / d, g["Q_W"][ok], g["Q_W_err"][ok], fmt="o", label="DEM")
