@@ -2,6 +2,7 @@
 
     python benchmarks/particles.py [--quick] [--experiment-only | --no-experiment]
                                    [--window band|paper] [--duration S] [--warmup S]
+                                   [--one-sweep-too]
 
 Prints, on one core (numba kernels are single-threaded; each timing is the
 best of several repeats, since the machine may be shared):
@@ -10,7 +11,8 @@ best of several repeats, since the machine may be shared):
 * spot moves per second and grain updates per second, without relaxation
   and with a relaxation sweep after every move (and with the default
   relaxation: every 10th move, repeated until no overlap above 1 %, side by side
-  with one sweep per relaxation: their ratio is issue #20's item 6), in the paper's 2-D silo
+  with one sweep per relaxation, alternating, best of the repeats of each: their
+  ratio is issue #20's item 6, target at most 1.5), in the paper's 2-D silo
   (L = 67 d, W = 5.33 d, filled to 179 d: about 12,000 disks), against the
   published cost of the original 3-D C++ code (Rycroft et al.: 7.15 us per
   spot move, 115 us per relaxation) and the 2-D targets (0.7 us, 10 us);
@@ -78,12 +80,16 @@ def _setup(K, scene: granflow.Scene, seed: int = 1):  # type: ignore[no-untyped-
 
     g = K.Grains(px, pz, rad, np.ones(n, dtype=np.bool_))
     return {"g": g, "c": cell_lists(K, g, container.array, d, top), "geo": container.array,
-            "d": d, "top": top, "rng": rng, "work": K.work_arrays(n)}
+            "d": d, "top": top, "rng": rng, "work": K.work_arrays(n),
+            "pairs": K.pair_arrays(n)}
 
 
 def _run(K, s, n_spots: int, relax: int, repeat: int = 1,
-         relax_tol: float = 0.0) -> tuple[float, float, float, float]:
-    """Best of ``repeat`` timings (the machine may be shared): (s, moves, sweeps, relaxations)."""
+         relax_tol: float = 0.0) -> tuple[float, ...]:
+    """Best of ``repeat`` timings (the machine may be shared).
+
+    ``(s, moves, sweeps, relaxations, checks, pair-list rebuilds)``.
+    """
     best = None
     for _ in range(repeat):
         out = _run_once(K, s, n_spots, relax, relax_tol)
@@ -93,17 +99,18 @@ def _run(K, s, n_spots: int, relax: int, repeat: int = 1,
     return best
 
 
-def _run_once(K, s, n_spots: int, relax: int,
-              relax_tol: float = 0.0) -> tuple[float, float, float, float]:
+def _run_once(K, s, n_spots: int, relax: int, relax_tol: float = 0.0) -> tuple[float, ...]:
     d = s["d"]
     st = s["work"].stats
     st[:] = 0.0
     p = K.SpotParams(d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8, relax_tol,
                      s["top"] - 6.5 * d)
     t0 = time.perf_counter()
-    K.run_spots(s["g"], s["c"], s["geo"], s["work"], p, s["top"], n_spots, np.inf, s["rng"], 0)
+    K.run_spots(s["g"], s["c"], s["geo"], s["work"], s["pairs"], p, s["top"], n_spots, np.inf,
+                s["rng"], 0)
     dt = time.perf_counter() - t0
-    return dt, float(st[K.ST_MOVES]), float(st[K.ST_SWEEPS]), float(st[K.ST_RELAXATIONS])
+    return (dt, float(st[K.ST_MOVES]), float(st[K.ST_SWEEPS]), float(st[K.ST_RELAXATIONS]),
+            float(st[K.ST_CHECKS]), float(st[K.ST_REBUILDS]))
 
 
 def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
@@ -116,7 +123,22 @@ def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
 
 
 def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
-    """The 3-run paper-silo synthetic experiment; prints its figures, returns pass/fail."""
+    """The 3-run paper-silo synthetic experiment; prints its figures, returns pass/fail.
+
+    With ``--one-sweep-too`` the same experiment follows with one sweep per
+    relaxation (``relax_tol=0``), and the ratio of their wall times is printed.
+    """
+    ok, wall = _experiment_once(scene, args, None)
+    if args.one_sweep_too:
+        _, wall0 = _experiment_once(scene, args, 0.0)
+        print(f"1 % guarantee / one sweep per relaxation, whole experiment, side by side: "
+              f"{wall / wall0:.2f}x wall; load average {os.getloadavg()[0]:.2f}")
+    return ok
+
+
+def _experiment_once(scene: granflow.Scene, args: argparse.Namespace,
+                     relax_tol: float | None) -> tuple[bool, float]:
+    """One experiment (``relax_tol`` None: the default); (pass, wall time in s)."""
     from granflow.analysis.tracks import to_field
 
     d = scene.grain_diameter
@@ -124,6 +146,8 @@ def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
     if args.window == "band":
         scene = scene.replace(window=(-0.5 * L, 0.5 * L, 17 * 1.6 * d, 20 * 1.6 * d))
     params = {"duration": args.duration, "warmup": args.warmup, "relax": args.relax}
+    if relax_tol is not None:
+        params["relax_tol"] = relax_tol
     if args.polydispersity is not None:
         params["polydispersity"] = args.polydispersity
     # compile (or load from the cache) outside the timing
@@ -177,8 +201,9 @@ def _experiment(scene: granflow.Scene, args: argparse.Namespace) -> bool:
           f"{np.sqrt(np.mean(rel ** 2)):.4f}; run-to-run rms {np.sqrt(np.mean(runs_sem ** 2)):.4f}"
           f"; drift second-first half {drift:+.3f} of v")
     print(f"  criterion (max <= 3 %, wall <= 180 s): "
-          f"{'met' if ok and wall <= 180.0 else 'NOT met'}")
-    return ok and wall <= 180.0
+          f"{'met' if ok and wall <= 180.0 else 'NOT met'}; load average "
+          f"{os.getloadavg()[0]:.2f}")
+    return ok and wall <= 180.0, wall
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="grain size spread p (default: the backend's default)")
     ap.add_argument("--relax", type=int, default=10)
     ap.add_argument("--blocks", type=int, default=5, help="time blocks per run (noise)")
+    ap.add_argument("--one-sweep-too", action="store_true",
+                    help="repeat the experiment with one sweep per relaxation (relax_tol=0)")
     args = ap.parse_args(argv)
     scene = granflow.scenes.choi2005("silo", observables=("tracks",))
     if args.experiment_only:
@@ -216,9 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     n_spots = 20 if args.quick else 50
     repeat = 3 if args.quick else 7
     rows = []
-    dt0, moves0, _, _ = _run(K, s, n_spots, 0, repeat)
+    dt0, moves0, *_ = _run(K, s, n_spots, 0, repeat)
     per_move = dt0 / moves0
-    dt1, moves1, sweeps1, _ = _run(K, s, n_spots, 1, repeat)
+    dt1, moves1, sweeps1, *_ = _run(K, s, n_spots, 1, repeat)
     per_relax = (dt1 - moves1 * per_move) / sweeps1
     # item 6 of issue #20, side by side: one sweep per relaxation against the 1 % guarantee
     # (alternating, best of the repeats of each, so both see the same load)
@@ -229,8 +256,8 @@ def main(argv: list[str] | None = None) -> int:
         best10 = a10 if best10 is None or a10[0] / a10[1] < best10[0] / best10[1] else best10
         bestd = ad if bestd is None or ad[0] / ad[1] < bestd[0] / bestd[1] else bestd
     assert best10 is not None and bestd is not None
-    dt10, moves10, sweeps10, _ = best10
-    dtd, movesd, sweepsd, relaxd = bestd
+    dt10, moves10, sweeps10, *_ = best10
+    dtd, movesd, sweepsd, relaxd, checksd, rebuildsd = bestd
     g = _grain_updates(K, s, 1)
     rows.append(("spot move (no relaxation)", per_move * 1e6, PUBLISHED_MOVE_US, TARGET_MOVE_US,
                  1.0 / per_move, g / per_move))
@@ -251,10 +278,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:32s} {us:9.3f} {pub_s} {tgt_s} {rate:12.3g} {gu_s}{ok}")
     ratio = (dtd / movesd) / (dt10 / moves10)
     print(f"(a spot holds about {g:.0f} grains; grain updates/s = grains moved per second; "
-          f"the 1 % guarantee made {sweepsd / max(relaxd, 1):.2f} sweeps per relaxation, "
-          f"the later ones over only the grains that met an overlap and their neighbours)")
-    print(f"1 % guarantee / one sweep per relaxation, per move: {ratio:.2f}x (target <= 1.5x): "
-          f"{'met' if ratio <= 1.5 else 'NOT met'}")
+          f"the 1 % guarantee made {sweepsd / max(relaxd, 1):.2f} sweeps and "
+          f"{checksd / max(relaxd, 1):.2f} checks per relaxation, the later sweeps and the "
+          f"check read the pair lists of the first, made again {rebuildsd:.0f} times)")
+    print(f"1 % guarantee / one sweep per relaxation, per move, side by side: {ratio:.2f}x "
+          f"(target <= 1.5x): {'met' if ratio <= 1.5 else 'NOT met'}; load average "
+          f"{os.getloadavg()[0]:.2f}")
 
     # void kernels
     print()

@@ -187,6 +187,7 @@ def simulate(
     g = K.Grains(px, pz, rad, alive)
     c = cell_lists(K, g, geo, d, top)
     work = K.work_arrays(n)
+    pairs = K.pair_arrays(n)
     stats = work.stats
     z_meas = max(top - cfg["r_s"] - 4.0 * d, 0.5 * top)
     p = K.SpotParams(float(d), float(cfg["b"]), float(cfg["w"]), float(cfg["r_s"]),
@@ -212,7 +213,7 @@ def simulate(
         while stats[K.ST_DISP] < target:
             check_interrupt()  # 256 spots at a time: Ctrl-C stops a run on any thread
             z_delete = float(np.max(pz[alive])) + cfg["r_s"]
-            n_exit = K.run_spots(g, c, geo, work, p, z_delete, 256, target, rng, 0)
+            n_exit = K.run_spots(g, c, geo, work, pairs, p, z_delete, 256, target, rng, 0)
             if n_exit:
                 for i in work.exitq[:n_exit]:
                     x_new, z_new = _reinsert(px, pz, alive, container, d, rng, lid,

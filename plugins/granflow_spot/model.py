@@ -4,7 +4,9 @@ Free volume rises from the orifice in extended spots. A spot is born at a
 uniformly random point of the orifice and steps ``dz_s`` up and ``dx_s``
 sideways, ``dx_s ~ N(0, 2 b dz_s)`` (so ``b = Var(dx_s) / (2 dz_s)``, the
 Kinematic Model's diffusion length), the step truncated so that the spot
-centre keeps a buffer of one grain diameter from the walls. Each step moves
+centre keeps a buffer of one grain diameter from the walls (below that
+height it may be anywhere over the orifice, corners included: the
+Kinematic Model's source is the whole orifice). Each step moves
 every grain within ``r_s`` of the step's midpoint by ``-w (dx_s, dz_s)`` as a
 block; with ``relax = k > 0`` every ``k``-th step is followed by a
 relaxation of the region the spot disturbed since the last one (grains within

@@ -143,6 +143,30 @@ def test_no_grain_tunnels_through_the_plate_or_the_funnel_at_w_1(scene) -> None:
     _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
 
 
+@pytest.mark.parametrize("scene", [_silo(), _hopper()], ids=["silo", "hopper"])
+def test_spot_centres_cover_the_whole_orifice_below_the_buffer_height(scene) -> None:
+    # The Kinematic Model's source is a uniform speed over the whole orifice, so a spot
+    # centre may be anywhere over it near z = 0; keeping the 1 d buffer from the orifice
+    # corners narrowed the source to W - 2 d there and lowered the fitted b near the
+    # orifice by about 0.1 d. Above the buffer height it keeps the buffer from the walls.
+    from granflow.numerics import walls
+    from granflow_spot import _kernels as K
+
+    geo = gp.Container.from_scene(scene).array
+    buf = D
+    W2 = 0.5 * scene.geometry.orifice
+    L2 = 0.5 * scene.geometry.width
+    for z in (-2.5 * D, -0.5 * D, 0.0, 0.3 * D, 0.99 * D):
+        lo, hi = K.spot_x_range(z, geo, buf)
+        assert lo <= -W2 + 1e-12 * D and hi >= W2 - 1e-12 * D, (z / D, lo / D, hi / D)
+        assert lo >= -L2 + buf - 1e-12 * D and hi <= L2 - buf + 1e-12 * D
+    for z in (1.01 * D, 3 * D, 10 * D):  # the walls' range with the buffer, unchanged
+        lo, hi = K.spot_x_range(z, geo, buf)
+        wlo, whi = walls.x_range(z, geo, buf)
+        assert math.isclose(lo, float(wlo), abs_tol=1e-12 * D)
+        assert math.isclose(hi, float(whi), abs_tol=1e-12 * D)
+
+
 def test_cell_lists_stay_consistent_through_moves() -> None:
     K, g, cells, geo, work, rng = _state(_silo(), 9)
     p = _params(K, 0.3)
@@ -163,25 +187,101 @@ def test_a_swapped_kernel_argument_does_not_compile() -> None:
         K.spot_move(cells, g, geo, work, _params(K, 0.1), K.Move(0.0, D, 0.0, 0.1 * D), 0)
 
 
-def test_restricted_sweeps_relax_as_full_sweeps_do() -> None:
+def _compress(K, g, cells, geo, reg, factor: float) -> None:
+    """Pull the grains of the region ``reg`` towards its centre by ``factor`` (kept inside)."""
+    from granflow.numerics import walls
+
+    inside = g.alive & ((g.px - reg.cx) ** 2 + (g.pz - reg.cz) ** 2 < reg.radius ** 2)
+    x = reg.cx + factor * (g.px[inside] - reg.cx)
+    z = reg.cz + factor * (g.pz[inside] - reg.cz)
+    g.px[inside], g.pz[inside] = walls.clamp(x, z, geo, g.rad[inside])
+    K.build_cells(g, cells)
+
+
+@pytest.mark.parametrize(("squeeze", "factor"), [(0.97, 1.0), (1.0, 0.93)],
+                         ids=["squeezed-3%", "region-compressed-7%"])
+def test_restricted_sweeps_relax_as_full_sweeps_do(squeeze: float, factor: float) -> None:
     # relax_region sweeps, after the first, only the grains that met an overlap and the
-    # movable grains around them: the same displacements as sweeping every movable grain
-    # (relax_step), so the two end in the same state
+    # movable grains around them, reading the pair lists its first sweep made (made
+    # again once a grain has moved more than half their margin: the compressed region,
+    # whose edge grains move back by up to 0.3 d), or ends at a check of those lists:
+    # the same displacements as sweeping every movable grain with brute-force
+    # neighbours (the numpy reference), so the two end in the same state
     scene = _silo()
-    K, g, cells, geo, work, _ = _state(scene, 6, squeeze=0.97)
-    x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
+    K, g, cells, geo, work, _ = _state(scene, 6, squeeze=squeeze)
     p = _params(K, 0.05, relax_tol=1e-4)
     reg = K.Region(1.0 * D, 8.0 * D, 4.0 * D)
+    _compress(K, g, cells, geo, reg, factor)
+    x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
     movable = alive & ((x - reg.cx) ** 2 + (z - reg.cz) ** 2 < reg.radius ** 2)
-    K.relax_region(g, cells, geo, work, p, reg, 0)
+    K.relax_region(g, cells, geo, work, K.pair_arrays(x.size), p, reg, 0)
     sweeps = int(work.stats[K.ST_SWEEPS])
     assert sweeps > 3
+    if factor < 1.0:
+        assert work.stats[K.ST_REBUILDS] > 0  # the lists were made again
     # the same number of full sweeps of the movable set (fixed when the relaxation starts)
     for _ in range(sweeps):
         x, z, alive = _relax_with_fixed(x, z, g.rad, alive, geo, 0.8, movable)
     np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-10 * D)
     np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-10 * D)
     assert work.stats[K.ST_WORST] <= 1e-4
+    assert work.stats[K.ST_STALLS] == 0
+
+
+def _worst_pair_with(x, z, rad, alive, movable) -> float:
+    """Brute force: the worst overlap of a pair with a movable grain, over its contact distance."""
+    idx = np.flatnonzero(movable & alive)
+    others = np.flatnonzero(alive)
+    r = np.hypot(x[idx, None] - x[None, others], z[idx, None] - z[None, others])
+    c = rad[idx, None] + rad[None, others]
+    rel = np.where(idx[:, None] != others[None, :], (c - r) / c, -np.inf)
+    return float(rel.max())
+
+
+@pytest.mark.parametrize(("factor", "poly"), [(0.95, 0.0), (0.93, 0.2), (0.9, 0.2)],
+                         ids=["compressed-5%", "compressed-7%-polydisperse",
+                              "compressed-10%-polydisperse"])
+def test_relaxation_leaves_no_pair_overlapping_above_its_tolerance(factor, poly) -> None:
+    # The guarantee, pair by pair against brute force: after relax_region with
+    # relax_tol = 1 %, no pair with a movable grain overlaps by more than 1 % of its
+    # contact distance (the check that ends a relaxation reads the pair lists of its
+    # first sweep, so a pair missing from them would show here), and the grains
+    # outside the region did not move. Regions in the bulk, at the walls and at the
+    # orifice, each first compressed towards its centre by 5-10 % (overlaps above 1.2 %,
+    # so the test can fail; at 10 % edge grains move back by more than half the lists'
+    # margin, so the lists are made again).
+    K, g, cells, geo, work, rng = _state(_silo(), 11, squeeze=1.0)
+    if poly:
+        from granflow.numerics import walls
+
+        g.rad[:] = 0.5 * D * (1 + 0.5 * poly * (2 * rng.random(g.rad.size) - 1))
+        g.rad[:] = np.minimum(g.rad, 0.5 * D)  # no overlap before the compression
+        g.px[:], g.pz[:] = walls.clamp(g.px, g.pz, geo, g.rad)
+        K.build_cells(g, cells)
+    pairs = K.pair_arrays(g.px.size)
+    p = _params(K, 0.05, relax_tol=0.01)
+    centres = [(0.0, 1.0), (-13.0, 6.0), (13.5, 12.0)]
+    centres += [(rng.uniform(-12, 12), rng.uniform(2, 16)) for _ in range(6)]
+    n_exit = 0
+    for cx, cz in centres:
+        reg = K.Region(cx * D, cz * D, rng.uniform(2.5, 5.0) * D)
+        _compress(K, g, cells, geo, reg, factor)
+        x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
+        movable = alive & ((x - reg.cx) ** 2 + (z - reg.cz) ** 2 < reg.radius ** 2)
+        assert _worst_pair_with(x, z, g.rad, alive, movable) > 0.012
+        stalls = work.stats[K.ST_STALLS]
+        n_exit = K.relax_region(g, cells, geo, work, pairs, p, reg, n_exit)
+        assert work.stats[K.ST_STALLS] == stalls
+        # the check's worst overlap is the brute-force one (to round-off), within 1 %
+        worst = _worst_pair_with(g.px, g.pz, g.rad, g.alive, movable)
+        assert worst <= 0.01 + 1e-12
+        assert work.stats[K.ST_WORST] == pytest.approx(worst, abs=1e-12)
+        fixed = ~movable & alive
+        assert np.array_equal(g.px[fixed], x[fixed]) and np.array_equal(g.pz[fixed], z[fixed])
+    assert work.stats[K.ST_CHECKS] == len(centres)
+    if factor < 0.95:
+        assert work.stats[K.ST_REBUILDS] > 0
+    _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
 
 
 def _relax_with_fixed(x, z, rad, alive, geo, alpha, movable):
