@@ -9,7 +9,11 @@
   :func:`deposit`, as a silo is filled;
 * :func:`bond_order` -- the local order ``|psi_6|`` of a packing.
 
-Numpy only; :mod:`granflow.particles` re-exports every name.
+The deposition (:func:`deposit`, :func:`random_packing`) runs in numba kernels
+(:mod:`granflow.numerics._deposit`, imported on the first call, so importing
+this module does not import numba; ``cache=True``: compiled once per
+install, a few seconds); the rest is numpy. :mod:`granflow.particles`
+re-exports every name.
 """
 
 from __future__ import annotations
@@ -186,32 +190,12 @@ def jittered_lattice(
     return x, z
 
 
-def _arc_exit(container: Container, xj: float, zj: float, c: float, phi0: float, s: float,
-              span: float, r0: float, z_min: float = -np.inf) -> float | None:
-    """First rotation in ``(0, span]`` at which a centre rolling about ``(xj, zj)`` leaves.
-
-    The centre is at ``(xj + c sin(phi), zj + c cos(phi))``, ``phi = phi0 + s rot``;
-    ``None`` if it stays inside (margin ``r0``, and ``z >= z_min``). The allowed
-    region is convex, so 64 samples and a bisection find the exit.
-    """
-    rot = np.linspace(0.0, span, 65)[1:]
-    ang = phi0 + s * rot
-    zs = zj + c * np.cos(ang)
-    ok = container.inside(xj + c * np.sin(ang), zs, r0, tol=1e-12 * c) & (zs >= z_min)
-    if ok.all():
-        return None
-    k = int(np.argmin(ok))
-    a, b = (0.0 if k == 0 else float(rot[k - 1])), float(rot[k])
-    for _ in range(40):
-        m = 0.5 * (a + b)
-        am = phi0 + s * m
-        zm = zj + c * math.cos(am)
-        if zm >= z_min and container.inside(np.array([xj + c * math.sin(am)]), np.array([zm]),
-                                            r0, tol=1e-12 * c)[0]:
-            a = m
-        else:
-            b = m
-    return a
+def _check_rng(rng: object) -> None:
+    """Refuse anything but a :class:`numpy.random.Generator` (the kernels draw from it)."""
+    if not isinstance(rng, np.random.Generator):
+        msg = (f"rng must be a numpy.random.Generator (numpy.random.default_rng(seed)), got "
+               f"{type(rng).__name__}")
+        raise ParameterError(msg)
 
 
 def deposit(
@@ -228,7 +212,10 @@ def deposit(
     that of a random close packing of disks. Only grains within ``8 d`` of the
     drop column are consulted (re-gathered around the grain once it has rolled
     4 d away). Each contact uses the pair's own contact
-    distance, so polydisperse grains leave no gaps.
+    distance, so polydisperse grains leave no gaps. A numba kernel
+    (:mod:`granflow.numerics._deposit`); the random draws are those of
+    ``rng`` (one ``uniform`` for the drop point unless ``x0`` is given, one
+    ``random`` to break a tie of a grain dropped exactly over another).
 
     Parameters
     ----------
@@ -255,115 +242,30 @@ def deposit(
     (x, z) : tuple of float
         The resting position (m).
     """
+    from granflow.numerics import _deposit as K  # noqa: N812 - numba, imported lazily
+
+    _check_rng(rng)
     r0 = 0.5 * d if radius is None else float(radius)
-    zmax = float(np.max(z[alive])) if np.any(alive) else 0.0
-    lo_a, hi_a = container.x_bounds(np.array(zmax), r0)
-    lo, hi = float(lo_a), float(hi_a)
-    if x0 is None:
-        x0 = float(rng.uniform(lo, hi)) if hi > lo else 0.5 * (lo + hi)
-    else:
-        x0 = float(min(max(float(x0), lo), hi)) if hi > lo else 0.5 * (lo + hi)
-    z_min = r0 if closed else -np.inf  # a closed orifice: the floor is flat
-
-    def floor_at(xp: float) -> float:
-        return max(float(container.floor(np.array(xp), r0)), z_min)
-
-    X = Z = C = C2 = np.zeros(0)
-    xc = x0
-
-    def gather(centre: float) -> None:
-        """The grains within 8 d (in x) of ``centre``, and their contact distances."""
-        nonlocal X, Z, C, C2, xc
-        near = alive & (np.abs(x - centre) < 8.0 * d)
-        X = x[near]
-        Z = z[near]
-        C = r0 + (np.full(X.size, 0.5 * d) if radii is None else radii[near])
-        C2 = C * C
-        xc = centre
-
-    gather(x0)
-
-    def drop(xp: float, zp: float) -> tuple[float, int]:
-        dx2 = C2 - (X - xp) ** 2
-        ok = (dx2 > 0.0) & (Z < zp)
-        floor = floor_at(xp)
-        if not np.any(ok):
-            return floor, -1
-        land = np.where(ok, Z + np.sqrt(np.maximum(dx2, 0.0)), -np.inf)
-        j = int(np.argmax(land))
-        if land[j] <= floor:
-            return floor, -1
-        return float(land[j]), j
-
-    px, (pz, j) = x0, drop(x0, np.inf)
-    for _ in range(max_iter):
-        if j < 0:
-            break
-        if abs(px - xc) > 4.0 * d:  # rolled far: consult the grains around it now
-            gather(px)
-            pz, j = drop(px, pz + 1e-9 * d)
-            continue
-        cj = float(C[j])
-        s = math.copysign(1.0, px - X[j]) if px != X[j] else (1.0 if rng.random() < 0.5 else -1.0)
-        phi0 = math.atan2(px - X[j], pz - Z[j])  # angle from the upward vertical
-        phi_end = s * 0.5 * math.pi
-        best = abs(phi_end - phi0)
-        event, kk = "fall", -1
-        # another grain met while rolling around j: the circles of radius C[j]
-        # about j and C[k] about k intersect
-        cx = X - X[j]
-        cz = Z - Z[j]
-        dist2 = cx * cx + cz * cz
-        cand = (dist2 < (cj + C) ** 2) & (dist2 > 1e-24)
-        cand[j] = False
-        for k in np.flatnonzero(cand):
-            dk = math.sqrt(dist2[k])
-            a = (cj * cj - C2[k] + dist2[k]) / (2.0 * dk)
-            h2 = cj * cj - a * a
-            if h2 <= 0.0:
-                continue
-            hchord = math.sqrt(h2)
-            mx, mz = a * cx[k] / dk, a * cz[k] / dk
-            for sign in (1.0, -1.0):
-                qx = mx + sign * hchord * (-cz[k] / dk)
-                qz = mz + sign * hchord * (cx[k] / dk)
-                ang = math.atan2(qx, qz)
-                rot = (ang - phi0) * s
-                if 1e-12 < rot < best:
-                    best, event, kk = rot, "grain", int(k)
-        # a wall (side, funnel or floor) met while rolling
-        rot_wall = _arc_exit(container, float(X[j]), float(Z[j]), cj, phi0, s, best, r0, z_min)
-        if rot_wall is not None:
-            best, event = rot_wall, "wall"
-        ang = phi0 + s * best
-        px, pz = X[j] + cj * math.sin(ang), Z[j] + cj * math.cos(ang)
-        if event == "wall":
-            break
-        if event == "grain":
-            if (X[kk] - px) * s > 0.0:
-                break  # resting on j and kk, one on each side
-            j = kk
-            continue
-        # rolled to the equator of j: fall from there
-        pz, j = drop(px, pz - 1e-12 * d)
-    # inside the walls (the nearest legal centre; raising it keeps it legal)
-    cx, cz = container.clamp(px, pz, r0)
-    px, pz = float(cx), max(float(cz), z_min)
-    # guard: never overlap a neighbour. A round-off overlap is lifted off its grain;
-    # anything larger (a roll that did not settle within max_iter) falls back to a
-    # vertical drop from above at px, onto the highest grain of that column, which
-    # cannot overlap.
-    gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
-    if gap2.size and float(np.min(gap2 / C2)) < -1e-9:
-        kn = int(np.argmin(gap2 / C2))
-        pz = float(Z[kn] + math.sqrt(max(C2[kn] - (X[kn] - px) ** 2, 0.0)) + 1e-9 * d)
-        gap2 = (X - px) ** 2 + (Z - pz) ** 2 - C2
-        if float(np.min(gap2 / C2)) < -1e-9:
-            reach2 = C2 - (X - px) ** 2
-            col = reach2 > 0.0
-            top = float(np.max(Z[col] + np.sqrt(reach2[col]))) if col.any() else -np.inf
-            pz = max(top + 1e-9 * d, floor_at(px))
-    return px, pz
+    n = int(np.size(x))
+    sizes = {"x": np.shape(x), "z": np.shape(z), "alive": np.shape(alive)}
+    if radii is not None:
+        sizes["radii"] = np.shape(radii)
+    if any(shape != (n,) for shape in sizes.values()):
+        msg = ("deposit needs 1-D arrays of one length (one entry per grain), got shapes "
+               + ", ".join(f"{k}={v}" for k, v in sizes.items()))
+        raise ParameterError(msg)
+    # the grains in place and the dropped one last (index n): the kernel of random_packing
+    xs = np.append(np.asarray(x, dtype=np.float64), 0.0)
+    zs = np.append(np.asarray(z, dtype=np.float64), 0.0)
+    live = np.append(np.asarray(alive, dtype=np.bool_), False)
+    rad = np.full(n + 1, r0) if radii is None else np.append(
+        np.asarray(radii, dtype=np.float64), r0)
+    zmax = float(np.max(zs[:n][live[:n]])) if np.any(live) else 0.0
+    buf = np.empty((4, n + 1))
+    K.fill(xs, zs, rad, live, n, n + 1, zmax, container.array, float(d), radii is None,
+           bool(closed), 0.0 if x0 is None else float(x0), x0 is not None, math.inf, 1, rng,
+           int(max_iter), buf[0], buf[1], buf[2], buf[3])
+    return float(xs[n]), float(zs[n])
 
 
 
@@ -382,8 +284,10 @@ def random_packing(
     the bulk of such a packing has an area fraction of about 0.80 and a bond
     order ``|psi_6|`` of about 0.55 (measured 0.79-0.80 and 0.53-0.56 in a silo
     and a hopper with ``polydispersity = 0.2``; 0.79-0.80 and 0.29-0.50 with
-    0), so the free surface ends close to ``top``. About 0.17 ms per grain (the
-    paper's silo, 12,000 grains: about 2 s). Reproducible from ``rng``.
+    0), so the free surface ends close to ``top``. About 0.04 ms per grain (the
+    paper's silo, 12,000 grains: 0.5 s; the former numpy code, step for step
+    the same and bit for bit the same packing, took 0.2-0.8 ms). Reproducible
+    from ``rng``.
 
     Parameters
     ----------
@@ -417,23 +321,25 @@ def random_packing(
         msg = (f"need a grain diameter d > 0 and a fill height top > 0 (m), got d={d!r}, "
                f"top={top!r}")
         raise ParameterError(msg)
+    _check_rng(rng)
     mean_area = 0.25 * math.pi * d * d * (1.0 + polydispersity**2 / 3.0)
     n = int(fraction * container.area(top) / mean_area)
     rad = 0.5 * d * (1.0 + polydispersity * (2.0 * rng.random(n) - 1.0))
+    from granflow.numerics import _deposit as K  # noqa: N812 - numba, imported lazily
+
     x = np.zeros(n)
     z = np.zeros(n)
-    alive = np.zeros(n, dtype=bool)
-    for i in range(n):
-        if i % 64 == 0:
-            check_interrupt()  # on a worker thread, a Ctrl-C stops the packing here
-        for _ in range(16):
-            x[i], z[i] = deposit(x, z, alive, container, d, rng, radii=rad, radius=float(rad[i]),
-                                 closed=True)
-            if lid is None or z[i] <= lid:
-                break
-        else:
+    alive = np.zeros(n, dtype=np.bool_)
+    buf = np.empty((4, max(n, 1)))
+    top_lid = math.inf if lid is None else float(lid)
+    i, zmax = 0, 0.0
+    while i < n:
+        check_interrupt()  # on a worker thread, a Ctrl-C stops the packing here
+        i1 = min(i + 256, n)
+        i, zmax = K.fill(x, z, rad, alive, i, i1, zmax, container.array, float(d), False, True,
+                         0.0, False, top_lid, 16, rng, 64, buf[0], buf[1], buf[2], buf[3])
+        if i < i1:
             return x[:i], z[:i], rad[:i]  # full to the lid
-        alive[i] = True
     return x, z, rad
 
 

@@ -64,8 +64,9 @@ def assert_v_nonnegative(ds: xr.Dataset) -> None:
     row, where ``e = granflow_error_estimate`` is the relative error of ``v``
     (``max|v - v_exact| / max v`` per row) and ``eps`` the dtype's precision.
     Tracks: the field binned from them (:func:`granflow.tracks.to_field`,
-    1.6 d cells) has ``v >= -(SIGMAS * v_std / sqrt(count) + 64 eps max|v|)``
-    in every cell with at least 4 samples (the binned field's own per-cell
+    1.6 d cells) has ``v >= -(SIGMAS * v_std / sqrt(count) + 64 eps (max|v| +
+    max|x, z| / dt))`` (``dt`` the frame interval: the round-off of a speed
+    computed from positions) in every cell with at least 4 samples (the binned field's own per-cell
     error; a tracks result's ``granflow_error_estimate`` is only its order of
     magnitude).
     """
@@ -75,7 +76,12 @@ def assert_v_nonnegative(ds: xr.Dataset) -> None:
         n = np.asarray(field["count"].values, dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):
             stderr = np.asarray(field["v_std"].values, dtype=float) / np.sqrt(n)
-        eps = 64 * np.finfo(float).eps * float(np.nanmax(np.abs(v)))
+        # round-off: a speed is a difference of positions over a frame interval, so
+        # a resting grain's speed is off by about eps * |position| / interval
+        t = np.asarray(ds["time"].values, dtype=float)
+        frame = float(np.min(np.diff(t))) if t.size > 1 else 1.0
+        scale = max(float(np.nanmax(np.abs(ds[c].values))) for c in ("x", "z"))
+        eps = 64 * np.finfo(float).eps * (float(np.nanmax(np.abs(v))) + scale / frame)
         checked = (n >= 4) & np.isfinite(v) & np.isfinite(stderr)
         allowed = SIGMAS * stderr + eps
         what = f"{SIGMAS:g} standard errors of the binned cell mean"

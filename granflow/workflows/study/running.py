@@ -6,7 +6,9 @@ processes, longest first, and :func:`_solve_task` bins each one's field and,
 for the silo runs, keeps the tracks (thinned to every k-th particle when
 large) and the plug-region diffusion. :class:`_StageLog` writes the study's
 stage lines and makes the live reporter (:class:`~granflow.core.progress.Progress`)
-of each long stage.
+of each long stage. On a fresh install each numba kernel set (the packing,
+the spot kernels, the kinematic fits) is compiled by one process only while the
+others wait for numba's cache (:mod:`~granflow.workflows.study.compiling`).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import xarray as xr
 
 from granflow.core.progress import Progress, format_seconds
 from granflow.exceptions import GranflowError
+from granflow.workflows.study.compiling import WARM, compile_once, install_gates, warm_and_open
 from granflow.workflows.study.config import StudyConfig
 
 __all__: list[str] = []
@@ -139,13 +142,15 @@ def _window_top(kind: str, angle: float, d: float) -> float:
 
 
 #: CPU seconds per unit of :func:`_cost`'s two terms on the development machine
-#: (spot; measured by benchmarks/study.py): packing per grain, and per spot step.
-_PACK_S_PER_GRAIN = 2.0e-4
-_SPOT_S_PER_STEP = 2.0e-6
+#: (spot; fitted to the quick study's seven spot tasks by benchmarks/study.py, load 4-6,
+#: within 1.1 s of each): per grain in the container (packing, cell lists, recording),
+#: and per spot step. Only their ratio to :data:`_VOID_S_PER_SIM_S` matters (the order).
+_PACK_S_PER_GRAIN = 2.9e-4
+_SPOT_S_PER_STEP = 4.1e-6
 
 
 def _cost(kind: str, W: float, angle: float, top: float, runs: int, t_sim: float) -> float:
-    """Estimated CPU seconds of a spot task: packing plus spot steps (longest first)."""
+    """Estimated CPU seconds of a spot task: per grain plus per spot step (longest first)."""
     from granflow.core.presets import CHOI2005, beverloo_flow_rate
 
     d = CHOI2005["grain_diameter"]
@@ -198,8 +203,12 @@ def _solve_task_quietly(task: _Task, max_elements: int) -> dict[str, Any]:
 
     scene = _scene(task.kind, task.orifice, task.angle, task.top)
     t0, c0 = time.perf_counter(), time.process_time()
+    compile_once("packing")  # every particle backend starts from a random packing
+    if task.model == "spot":
+        compile_once("spot")
     tr = solve(scene, model=task.model, **task.params)
     t_solve, c_solve = time.perf_counter() - t0, time.process_time() - c0
+    compile_once("kinematic")  # the fits' kernels: compiled by the parent (_run_tasks)
     t1, c1 = time.perf_counter(), time.process_time()
     fld = gt.to_field(tr)  # the field and its analysis count as the task's "fit" part
     out: dict[str, Any] = {"key": task.key, "field": fld, "solve_s": t_solve,
@@ -268,8 +277,9 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
     return sorted(tasks, key=lambda t: -t.cost)  # longest first: balances the workers
 
 
-#: CPU seconds per simulated second of the void silo (benchmarks/study.py).
-_VOID_S_PER_SIM_S = 10.0
+#: CPU seconds per simulated second of the void silo, its fits and diffusion included
+#: (benchmarks/study.py, the same run as the spot constants: 5.5 s for 1.1 s).
+_VOID_S_PER_SIM_S = 5.0
 
 
 def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
@@ -321,11 +331,14 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
     # error) terminate() stops the running simulations at once, where an
     # executor's shutdown would wait for every queued task to finish
     n_proc = min(cfg.workers, len(tasks))
-    pool = mp.get_context(method).Pool(processes=n_proc, initializer=_quiet_worker)
+    ctx = mp.get_context(method)
+    gates = {name: (ctx.Lock(), ctx.Event()) for name in WARM}
     # while the workers simulate, this process compiles (or loads) the kinematic model's
-    # kernels that every worker's fits need next, so that on a fresh install they find
-    # them in numba's cache instead of each compiling its own
-    warm = threading.Thread(target=_warm_fits, daemon=True)
+    # kernels that every worker's fits need next; the workers wait for it (their fits
+    # then load numba's cache) instead of each compiling its own
+    gates["kinematic"][0].acquire()
+    pool = ctx.Pool(processes=n_proc, initializer=_init_worker, initargs=(gates,))
+    warm = threading.Thread(target=warm_and_open, args=(gates["kinematic"][1],), daemon=True)
     warm.start()
     started = {t.key: math.nan for t in tasks}
     t_all = time.perf_counter()
@@ -372,18 +385,6 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
     return done
 
 
-def _warm_fits() -> None:
-    """Compile the kernels of the study's kinematic fits (a hopper PDE and a silo series)."""
-    from granflow.core.presets import choi2005
-    from granflow.plugin.solve import solve
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        with contextlib.suppress(Exception):  # only a head start: the fits compile anyway
-            solve(choi2005("hopper", angle=45.0), model="kinematic")
-            solve(choi2005("silo"), model="kinematic")
-
-
 class _NoTerminal:
     """A worker's stderr: the parent's, but never a terminal.
 
@@ -411,6 +412,12 @@ class _NoTerminal:
 def _quiet_worker() -> None:
     """Pool initializer: stderr is not a terminal in the workers (see :class:`_NoTerminal`)."""
     sys.stderr = _NoTerminal(sys.stderr)  # type: ignore[assignment]
+
+
+def _init_worker(gates: dict[str, tuple[Any, Any]]) -> None:
+    """Pool initializer of the study's workers: :func:`_quiet_worker` and the compile gates."""
+    _quiet_worker()
+    install_gates(gates)
 
 
 def _solve_job(job: tuple[_Task, int]) -> dict[str, Any]:
