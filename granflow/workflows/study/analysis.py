@@ -26,12 +26,17 @@ __all__: list[str] = []
 
 
 def _rows_at(ens: xr.Dataset, heights: tuple[float, ...]) -> xr.Dataset:
-    """A field with the rows ``heights`` (m), linear in ``z`` between cell rows (``interp``)."""
-    out = ens[["v", "u"]].interp(z=np.asarray(heights, dtype=float))
-    out.attrs = dict(ens.attrs)
+    """A field with the rows ``heights`` (m), linear in ``z`` between cell rows."""
+    from granflow.core.schema import field_dataset
+
+    z = np.asarray(heights, dtype=float)
+    v = ens["v"].interp(z=z).transpose("z", "x").values
+    u = ens["u"].interp(z=z).transpose("z", "x").values
+    out = field_dataset(ens["x"].values, z, np.where(np.isfinite(v), np.maximum(v, 0.0), np.nan),
+                        u, scene=ens.attrs)
     out.attrs["granflow_rows_note"] = (
         "rows interpolated linearly in z between the two neighbouring 1.6 d cell rows "
-        "of the run-averaged field"
+        "of the run-averaged field (negative interpolated v clipped to 0)"
     )
     return out
 
