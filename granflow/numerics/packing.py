@@ -10,7 +10,7 @@
 * :func:`bond_order` -- the local order ``|psi_6|`` of a packing.
 
 The deposition (:func:`deposit`, :func:`random_packing`) runs in numba kernels
-(:mod:`granflow.numerics._deposit`, imported on the first call, so importing
+(``granflow.numerics._deposit``, imported on the first call, so importing
 this module does not import numba; ``cache=True``: compiled once per
 install, a few seconds); the rest is numpy. :mod:`granflow.particles`
 re-exports every name.
@@ -213,7 +213,7 @@ def deposit(
     drop column are consulted (re-gathered around the grain once it has rolled
     4 d away). Each contact uses the pair's own contact
     distance, so polydisperse grains leave no gaps. A numba kernel
-    (:mod:`granflow.numerics._deposit`); the random draws are those of
+    (``granflow.numerics._deposit``); the random draws are those of
     ``rng`` (one ``uniform`` for the drop point unless ``x0`` is given, one
     ``random`` to break a tie of a grain dropped exactly over another).
 
