@@ -39,6 +39,7 @@ import math
 
 from numba import njit
 
+from granflow.numerics.particles import GEO_HOPPER, GEO_L2, GEO_W2, GEO_XC
 from granflow_spot._cells import (
     N_STATS,
     PAIR_SLOTS,
@@ -187,9 +188,9 @@ def spot_x_range(z, geo, buf):  # type: ignore[no-untyped-def]
     """
     lo, hi = wall_x_range(z, geo, buf)
     if z < buf:
-        a = 0.0 if geo[6] > 0.5 else geo[2]
-        lo = max(min(lo, a - geo[1]), -geo[0] + buf)
-        hi = min(max(hi, a + geo[1]), geo[0] - buf)
+        a = 0.0 if geo[GEO_HOPPER] > 0.5 else geo[GEO_XC]
+        lo = max(min(lo, a - geo[GEO_W2]), -geo[GEO_L2] + buf)
+        hi = min(max(hi, a + geo[GEO_W2]), geo[GEO_L2] - buf)
     return lo, hi
 
 

@@ -18,7 +18,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -721,7 +720,7 @@ def _dead_pid() -> int:
 def _temp(folder: Path, name: str, age_s: float) -> Path:
     path = folder / name
     path.write_bytes(b"\x89HDF partial")
-    then = time.time() - age_s
+    then = path.stat().st_mtime - age_s  # aged from its own write time: no clock read
     os.utime(path, (then, then))
     return path
 
@@ -775,7 +774,8 @@ def test_temp_of_a_killed_writer_is_removed_by_the_next_write(tmp_path: Path) ->
             child.communicate()
     left = _leftovers(tmp_path, {path.name})
     assert len(left) == 1 and left[0].startswith(f".archive.nc.{child.pid}-"), left
-    then = time.time() - 30  # older than the guard against a pid-namespace neighbour
-    os.utime(tmp_path / left[0], (then, then))
+    temp = tmp_path / left[0]
+    then = temp.stat().st_mtime - 30  # older than the guard against a pid-namespace neighbour
+    os.utime(temp, (then, then))
     granflow.to_netcdf(_build(1), path)
     assert _leftovers(tmp_path, {path.name}) == []
