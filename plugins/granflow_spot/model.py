@@ -85,7 +85,7 @@ warm-up).
 
 Bookkeeping (issue #20): the packing fraction that sets ``J`` is the flowing
 bulk's, the 1.5 d wall layers left out (``spot_packing_fraction``; with the
-whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, now 0.986-0.989 at
+whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, now 0.984-0.990 at
 10 d and 20 d in a 30 d silo). ``spot_relaxation_giveback`` is the share of the
 block moves' downward displacement that relaxation gives back (0.14 with the
 defaults); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and

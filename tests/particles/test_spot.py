@@ -696,7 +696,9 @@ def test_mean_flow_matches_the_kinematic_model_at_two_heights() -> None:
     # 0.088 (20 d). The bounds 0.05 (10 d) and 0.08 (20 d) reject a b off by 20-25 % at
     # both heights (the former single bound 0.10 at 20 d accepted 0.8-1.25 b).
     # integral v dx / Q: 0.986-0.989 at both heights (0.97-0.98 before the packing
-    # fraction left the wall layers out).
+    # fraction left the wall layers out). After spot centres were allowed over the whole
+    # orifice (seed 2005): 0.033 (10 d), 0.071 (20 d) against b; 0.113 / 0.149 against
+    # 0.8 b; 0.069 / 0.087 against 1.25 b; integral v dx / Q 0.984, 0.990.
     err = _mean_flow_errors(1.5, 2, 15, heights=(10.0, 20.0), factors=(0.8, 1.0, 1.25),
                             workers=2)
     assert err[10.0, 1.0] < 0.05
