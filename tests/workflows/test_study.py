@@ -73,6 +73,25 @@ def test_every_file_exists_and_granflow_archives_open(
             assert ds.attrs["granflow_kind"] in ("field", "tracks")
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="the figure processes are forked")
+def test_figures_drawn_on_forked_processes_are_the_serial_ones(
+    tiny: tuple[StudyResult, str], tmp_path: Path,
+) -> None:
+    """The forked figure processes draw what the serial path draws (same PNG sizes)."""
+    from dataclasses import replace
+
+    from granflow.workflows.study.figures import _start_figures
+
+    res = tiny[0]
+    serial = {k[len("figures/"):]: p for k, p in res.paths.items() if k.startswith("figures/")}
+    forked = _start_figures(replace(res, outdir=tmp_path), workers=2).result()
+    assert set(forked) == set(serial)
+    for name, path in forked.items():
+        assert path.parent == tmp_path / "figures"
+        # same figure, drawn by another process: PNG encoding is deterministic
+        assert path.read_bytes() == serial[name].read_bytes(), name
+
+
 def test_fit_heights_are_the_papers(tiny: tuple[StudyResult, str]) -> None:
     res = tiny[0]
     fit = res.results["silo_W16_fit_b"]

@@ -196,18 +196,79 @@ def _fig_dem(res: StudyResult, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _figures(res: StudyResult) -> dict[str, Path]:
+def _jobs(res: StudyResult) -> list[tuple[str, Any, tuple[Any, ...]]]:
+    """The figures to draw: ``(name, function, arguments after res)``, costliest first."""
     figdir = res.outdir / "figures"
-    out: dict[str, Path] = {}
-    for key in res.geometries:
-        if key.startswith("void"):
-            continue
-        out[f"profiles_{key}"] = _fig_profiles(res, key, figdir / f"profiles_{key}.png")
-    out["flow_rate"] = _fig_flow(res, figdir / "flow_rate.png")
-    out["local_b"] = _fig_local_b(res, figdir / "local_b.png")
-    out["variance"] = _fig_variance(res, figdir / "variance.png")
-    out["msd"] = _fig_msd(res, figdir / "msd.png")
+    jobs: list[tuple[str, Any, tuple[Any, ...]]] = [
+        (f"profiles_{key}", _fig_profiles, (key, figdir / f"profiles_{key}.png"))
+        for key in res.geometries if not key.startswith("void")]
+    jobs += [("msd", _fig_msd, (figdir / "msd.png",)),
+             ("flow_rate", _fig_flow, (figdir / "flow_rate.png",)),
+             ("local_b", _fig_local_b, (figdir / "local_b.png",)),
+             ("variance", _fig_variance, (figdir / "variance.png",))]
     if res.dem and "skipped" not in res.dem:
-        out["dem"] = _fig_dem(res, figdir / "dem.png")
-    return out
+        jobs.append(("dem", _fig_dem, (figdir / "dem.png",)))
+    return jobs
 
+
+#: The result the forked figure processes draw from (set just before they fork).
+_FORKED: StudyResult | None = None
+
+
+def _draw(job: tuple[str, Any, tuple[Any, ...]]) -> tuple[str, Path]:
+    """One figure from :data:`_FORKED` (a figure process's call)."""
+    name, fn, args = job
+    return name, fn(_FORKED, *args)
+
+
+class _Pending:
+    """Figures being drawn: :meth:`result` waits for them and returns their paths."""
+
+    def __init__(self, res: StudyResult, workers: int) -> None:
+        global _FORKED
+        import multiprocessing as mp
+
+        self._res = res
+        self._jobs = _jobs(res)
+        self._pool: Any = None
+        self._async: Any = None
+        n = min(int(workers), len(self._jobs))
+        if n > 1 and "fork" in mp.get_all_start_methods():
+            _FORKED = res  # inherited by the forked processes: nothing is pickled
+            try:
+                self._pool = mp.get_context("fork").Pool(n)
+                self._async = self._pool.map_async(_draw, self._jobs, chunksize=1)
+            finally:
+                _FORKED = None
+
+    def cancel(self) -> None:
+        """Stop the figure processes (on an error or Ctrl-C elsewhere)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+
+    def result(self) -> dict[str, Path]:
+        """The figures' paths by name, in the order of :func:`_jobs` (drawn here if not yet)."""
+        if self._pool is None:
+            return {name: fn(self._res, *args) for name, fn, args in self._jobs}
+        try:
+            out = dict(self._async.get())
+            self._pool.close()
+        finally:
+            self._pool.terminate()
+            self._pool.join()
+        return {name: out[name] for name, _, _ in self._jobs}
+
+
+def _start_figures(res: StudyResult, workers: int = 1) -> _Pending:
+    """Start drawing the study's figures on ``workers`` forked processes (1: later, here).
+
+    The figures are independent, so while they are drawn the caller can write
+    the archives; :meth:`_Pending.result` returns their paths.
+    """
+    return _Pending(res, workers)
+
+
+def _figures(res: StudyResult) -> dict[str, Path]:
+    """Draw every figure of the study here (in this process) and return their paths."""
+    return _start_figures(res, 1).result()

@@ -24,6 +24,7 @@ from granflow.workflows.study.analysis import _fit_geometries, _flow_rate_series
 from granflow.workflows.study.archive import _write_archives
 from granflow.workflows.study.config import FULL, QUICK, StudyConfig, StudyResult
 from granflow.workflows.study.dem import _dem_rows, run_dem
+from granflow.workflows.study.figures import _start_figures
 from granflow.workflows.study.report import write_report
 from granflow.workflows.study.running import _run_tasks, _StageLog, _tasks
 from granflow.workflows.study.summary import _summary
@@ -151,14 +152,23 @@ def run_study(
     if dem:
         res.summary += _dem_rows(res)
     n_files = len(res.datasets) + len(res.results) + 1
-    with _timed(res, "archives"), say.stage("archives", n_files, "files",
-                                            done=f"{n_files} files") as bar:
-        _write_archives(res, bar)
-    say(f"wrote {len(res.paths)} archive files to {out}")
+    # the figures are drawn on the worker count's forked processes while this one
+    # writes the archives ("figures" is the wait for them afterwards)
+    figures = _start_figures(res, cfg.workers)
+    try:
+        with _timed(res, "archives"), say.stage("archives", n_files, "files",
+                                                done=f"{n_files} files") as bar:
+            _write_archives(res, bar)
+        say(f"wrote {len(res.paths)} archive files to {out}")
+        with _timed(res, "figures"):
+            res.paths.update({f"figures/{k}": p for k, p in figures.result().items()})
+    except BaseException:
+        figures.cancel()
+        raise
 
     with _timed(res, "report"):
         res.timings["total"] = time.perf_counter() - t_start
-        write_report(res)
+        write_report(res, figures=False)
     res.timings["total"] = time.perf_counter() - t_start
     res.cpu["total"] = sum(v for k, v in res.cpu.items() if " " not in k or k == "flow rate")
     write_report(res, figures=False)  # rewrite the text with the final timings
