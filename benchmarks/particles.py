@@ -2,10 +2,11 @@
 
     python benchmarks/particles.py [--quick] [--experiment-only | --no-experiment]
                                    [--window band|paper] [--duration S] [--warmup S]
-                                   [--one-sweep-too]
+                                   [--one-sweep-too] [--baseline DIR]
 
-Prints, on one core (numba kernels are single-threaded; each timing is the
-best of several repeats, since the machine may be shared):
+Prints, on one core (numba kernels are single-threaded; each kernel timing is
+the CPU time of the thread, best of several repeats, since the machine may be
+shared and wall time then counts the other jobs too):
 
 * compile (or cache-load) time of the kernels, separately;
 * spot moves per second and grain updates per second, without relaxation
@@ -16,6 +17,11 @@ best of several repeats, since the machine may be shared):
   (L = 67 d, W = 5.33 d, filled to 179 d: about 12,000 disks), against the
   published cost of the original 3-D C++ code (Rycroft et al.: 7.15 us per
   spot move, 115 us per relaxation) and the 2-D targets (0.7 us, 10 us);
+* with ``--baseline DIR`` (another checkout, e.g. ``git worktree add DIR HEAD``),
+  the per-move costs (move only, one sweep every 10th move, the 1 % guarantee,
+  and its ratio) of this code and of DIR side by side: each measured in its own
+  process (``PYTHONPATH=DIR:DIR/plugins`` for the baseline), alternating, best
+  of the rounds of each, so both see the same load;
 * the void model's steps per second (both variants);
 * the synthetic paper-silo experiment of issue #5: the Spot Model (default
   parameters, relax=10) in the paper's silo, 3 runs simulated in parallel
@@ -105,12 +111,81 @@ def _run_once(K, s, n_spots: int, relax: int, relax_tol: float = 0.0) -> tuple[f
     st[:] = 0.0
     p = K.SpotParams(d, 1.3 * d, 0.0024, 2.5 * d, 0.1 * d, d, relax, 0.8, relax_tol,
                      s["top"] - 6.5 * d)
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # the kernel runs on this thread: its CPU time, whatever the load
     K.run_spots(s["g"], s["c"], s["geo"], s["work"], s["pairs"], p, s["top"], n_spots, np.inf,
                 s["rng"], 0)
-    dt = time.perf_counter() - t0
+    dt = time.thread_time() - t0
     return (dt, float(st[K.ST_MOVES]), float(st[K.ST_SWEEPS]), float(st[K.ST_RELAXATIONS]),
             float(st[K.ST_CHECKS]), float(st[K.ST_REBUILDS]))
+
+
+def _kernel_costs(K, s, n_spots: int, repeat: int) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    """Per-move CPU costs (s): move only, one sweep every 10th move, the 1 % guarantee.
+
+    The last two alternate (best of ``repeat`` of each), so both see the same
+    load; also the sweeps, checks and list builds per relaxation of the guarantee.
+    """
+    dt0, moves0, *_ = _run(K, s, n_spots, 0, repeat)
+    best10 = bestd = None
+    for _ in range(repeat):
+        a10 = _run(K, s, n_spots, 10, 1)
+        ad = _run(K, s, n_spots, 10, 1, relax_tol=0.01)
+        best10 = a10 if best10 is None or a10[0] / a10[1] < best10[0] / best10[1] else best10
+        bestd = ad if bestd is None or ad[0] / ad[1] < bestd[0] / bestd[1] else bestd
+    assert best10 is not None and bestd is not None
+    dtd, movesd, sweepsd, relaxd, checksd, rebuildsd = bestd
+    return {"move": dt0 / moves0, "sweep10": best10[0] / best10[1], "guarantee": dtd / movesd,
+            "sweeps_per_relax": sweepsd / max(relaxd, 1),
+            "checks_per_relax": checksd / max(relaxd, 1), "rebuilds": rebuildsd,
+            "load": os.getloadavg()[0]}
+
+
+def _kernel_json(args: argparse.Namespace) -> int:
+    """``--kernel-json``: :func:`_kernel_costs` of the code on ``sys.path``, as one JSON line."""
+    import json
+
+    from granflow_spot import _kernels as K
+
+    scene = granflow.scenes.choi2005("silo", observables=("tracks",))
+    s = _setup(K, scene)
+    _run(K, s, 1, 0)
+    _run(K, s, 1, 10)
+    _run(K, s, 1, 10, relax_tol=0.01)
+    print(json.dumps(_kernel_costs(K, s, 20 if args.quick else 50, 3 if args.quick else 5)))
+    return 0
+
+
+def _baseline(args: argparse.Namespace) -> None:
+    """This code against ``--baseline DIR``, per move, each in its own process, alternating."""
+    import json
+    import subprocess
+
+    base = os.path.abspath(args.baseline)
+    cmd = [sys.executable, os.path.abspath(__file__), "--kernel-json"] + (
+        ["--quick"] if args.quick else [])
+    # numba's cache is keyed on each kernel's source path: the two checkouts do not collide
+    env_b = dict(os.environ, PYTHONPATH=os.pathsep.join([base, os.path.join(base, "plugins")]))
+    best: dict[str, dict[str, float]] = {"this": {}, "baseline": {}}
+    for _ in range(args.rounds):
+        for name, env in (("this", None), ("baseline", env_b)):
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            got = json.loads(out.stdout.strip().splitlines()[-1])
+            if not best[name] or got["guarantee"] < best[name]["guarantee"]:
+                best[name] = got
+    a, b = best["this"], best["baseline"]
+    print(f"per move (CPU us, best of {args.rounds} alternating rounds), this code against "
+          f"{base}:")
+    print(f"{'':34s} {'this':>8s} {'baseline':>9s} {'speed-up':>9s}")
+    for key, label in (("move", "spot move (no relaxation)"),
+                       ("sweep10", "move + one sweep every 10th"),
+                       ("guarantee", "move + 1 % guarantee (default)")):
+        print(f"{label:34s} {a[key] * 1e6:8.3f} {b[key] * 1e6:9.3f} {b[key] / a[key]:8.2f}x")
+    ra = a["guarantee"] / a["sweep10"]
+    rb = b["guarantee"] / b["sweep10"]
+    print(f"{'guarantee / one sweep (target 1.5)':34s} {ra:8.2f} {rb:9.2f}")
+    print(f"{'sweeps per relaxation':34s} {a['sweeps_per_relax']:8.2f} "
+          f"{b['sweeps_per_relax']:9.2f}")
+    print(f"load average {os.getloadavg()[0]:.2f} (2 cores)")
 
 
 def _grain_updates(K, s, n_moves: int) -> float:  # type: ignore[no-untyped-def]
@@ -225,7 +300,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--blocks", type=int, default=5, help="time blocks per run (noise)")
     ap.add_argument("--one-sweep-too", action="store_true",
                     help="repeat the experiment with one sweep per relaxation (relax_tol=0)")
+    ap.add_argument("--baseline", metavar="DIR", default=None,
+                    help="also time the per-move costs of the checkout DIR, side by side")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds for --baseline")
+    ap.add_argument("--kernel-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.kernel_json:
+        return _kernel_json(args)
     scene = granflow.scenes.choi2005("silo", observables=("tracks",))
     if args.experiment_only:
         return 0 if _experiment(scene, args) else 1
@@ -243,30 +324,21 @@ def main(argv: list[str] | None = None) -> int:
     n_spots = 20 if args.quick else 50
     repeat = 3 if args.quick else 7
     rows = []
-    dt0, moves0, *_ = _run(K, s, n_spots, 0, repeat)
-    per_move = dt0 / moves0
     dt1, moves1, sweeps1, *_ = _run(K, s, n_spots, 1, repeat)
-    per_relax = (dt1 - moves1 * per_move) / sweeps1
     # item 6 of issue #20, side by side: one sweep per relaxation against the 1 % guarantee
-    # (alternating, best of the repeats of each, so both see the same load)
-    best10 = bestd = None
-    for _ in range(repeat):
-        a10 = _run(K, s, n_spots, 10, 1)
-        ad = _run(K, s, n_spots, 10, 1, relax_tol=0.01)
-        best10 = a10 if best10 is None or a10[0] / a10[1] < best10[0] / best10[1] else best10
-        bestd = ad if bestd is None or ad[0] / ad[1] < bestd[0] / bestd[1] else bestd
-    assert best10 is not None and bestd is not None
-    dt10, moves10, sweeps10, *_ = best10
-    dtd, movesd, sweepsd, relaxd, checksd, rebuildsd = bestd
+    cost = _kernel_costs(K, s, n_spots, repeat)
+    per_move = cost["move"]
+    per_relax = (dt1 - moves1 * per_move) / sweeps1
+    builds = float(s["work"].stats[K.ST_LIST_BUILDS]) if hasattr(K, "ST_LIST_BUILDS") else 0.0
     g = _grain_updates(K, s, 1)
     rows.append(("spot move (no relaxation)", per_move * 1e6, PUBLISHED_MOVE_US, TARGET_MOVE_US,
                  1.0 / per_move, g / per_move))
     rows.append(("relaxation sweep (relax=1)", per_relax * 1e6, PUBLISHED_RELAX_US,
                  TARGET_RELAX_US, sweeps1 / dt1, float("nan")))
-    rows.append(("move + one sweep every 10th", dt10 / moves10 * 1e6, float("nan"), float("nan"),
-                 moves10 / dt10, g * moves10 / dt10))
-    rows.append(("move + 1 % guarantee (default)", dtd / movesd * 1e6, float("nan"),
-                 float("nan"), movesd / dtd, g * movesd / dtd))
+    rows.append(("move + one sweep every 10th", cost["sweep10"] * 1e6, float("nan"),
+                 float("nan"), 1.0 / cost["sweep10"], g / cost["sweep10"]))
+    rows.append(("move + 1 % guarantee (default)", cost["guarantee"] * 1e6, float("nan"),
+                 float("nan"), 1.0 / cost["guarantee"], g / cost["guarantee"]))
     print()
     print(f"{'operation':32s} {'us each':>9s} {'C++ 3-D':>9s} {'target':>8s} {'per s':>12s} "
           f"{'grain upd/s':>12s}")
@@ -276,14 +348,18 @@ def main(argv: list[str] | None = None) -> int:
         ok = "" if not math.isfinite(tgt) else ("  ok" if us < tgt else "  MISSED")
         gu_s = f"{gu:12.3g}" if math.isfinite(gu) else f"{'-':>12s}"
         print(f"{name:32s} {us:9.3f} {pub_s} {tgt_s} {rate:12.3g} {gu_s}{ok}")
-    ratio = (dtd / movesd) / (dt10 / moves10)
+    ratio = cost["guarantee"] / cost["sweep10"]
     print(f"(a spot holds about {g:.0f} grains; grain updates/s = grains moved per second; "
-          f"the 1 % guarantee made {sweepsd / max(relaxd, 1):.2f} sweeps and "
-          f"{checksd / max(relaxd, 1):.2f} checks per relaxation, the later sweeps and the "
-          f"check read the pair lists of the first, made again {rebuildsd:.0f} times)")
+          f"the 1 % guarantee made {cost['sweeps_per_relax']:.2f} sweeps and "
+          f"{cost['checks_per_relax']:.2f} checks per relaxation over the neighbour lists, "
+          f"made again {cost['rebuilds']:.0f} times between the sweeps of a relaxation, "
+          f"{builds:.0f} times in all)")
     print(f"1 % guarantee / one sweep per relaxation, per move, side by side: {ratio:.2f}x "
           f"(target <= 1.5x): {'met' if ratio <= 1.5 else 'NOT met'}; load average "
           f"{os.getloadavg()[0]:.2f}")
+    if args.baseline:
+        print()
+        _baseline(args)
 
     # void kernels
     print()

@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit
 
 from granflow.numerics import walls as _walls
+from granflow.numerics.particles import GEO_COS, GEO_HOPPER, GEO_L2, GEO_SIN, GEO_W2
 
 _W = _walls.jitted()
 wall_clamp = _W.clamp
@@ -32,10 +33,12 @@ Cells = namedtuple("Cells", ["grid", "head", "nxt", "prv", "pcell"])
 #: ``over`` (a grain of the sweep met an overlap).
 Work = namedtuple("Work", ["stats", "exitq", "buf_idx", "buf_dx", "buf_dz", "mark", "list_a",
                            "list_b", "in_list", "over"])
-#: The pair lists of a relaxation: grain ``i``'s neighbours are ``j[at[i]:at[i] + n[i]]``,
-#: listed with ``i`` at ``(x_ref[i], z_ref[i])`` (m). A record of its own, passed only to
-#: the relaxation: five more arrays in :class:`Work` made every spot move twice as slow.
-Pairs = namedtuple("Pairs", ["at", "n", "j", "x_ref", "z_ref"])
+#: The neighbour lists of the relaxation (:mod:`granflow_spot._pairs`), kept across
+#: relaxations: grain ``i``'s neighbours are ``j[at[i]:at[i] + n[i]]``, listed with ``i`` at
+#: ``(x_ref[i], z_ref[i])`` (m); ``state[0]`` is 1 while they are valid. A record of its
+#: own, passed only to the relaxation: five more arrays in :class:`Work` made every spot
+#: move twice as slow.
+Pairs = namedtuple("Pairs", ["at", "n", "j", "x_ref", "z_ref", "state"])
 #: Spot parameters (m unless stated): ``d``; ``b``; ``w`` (1); spot radius ``rs``; step
 #: ``dzs``; wall buffer ``buf``; ``relax`` (steps per relaxation, int); ``alpha`` (1);
 #: ``relax_tol`` (1); measurement height ``z_meas``.
@@ -48,12 +51,15 @@ Region = namedtuple("Region", ["cx", "cz", "radius"])
 
 # Statistics (``Work.stats``). ST_DISP: summed downward displacement of grains below
 # z_meas (m), block moves and relaxation; ST_BLOCK: the block moves' share alone;
-# ST_REBUILDS: pair lists made again within a relaxation (a grain moved more than half
-# the margin).
+# ST_REBUILDS: neighbour lists made again between the sweeps of a relaxation (a grain it
+# moved went more than half the margin from where it was listed); ST_LIST_BUILDS: every
+# making of the lists (those, and when a relaxation or run_spots starts with a grain that
+# moved too far: block moves, re-insertion).
 ST_MOVES, ST_SWEEPS, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST, ST_STALLS = range(7)
-ST_RELAXATIONS, ST_CHECKS, ST_BLOCK, ST_REBUILDS = 7, 8, 9, 10
-N_STATS = 11
-#: Pair-list slots per grain (a grain has at most about 8 neighbours within the margin).
+ST_RELAXATIONS, ST_CHECKS, ST_BLOCK, ST_REBUILDS, ST_LIST_BUILDS = 7, 8, 9, 10, 11
+N_STATS = 12
+#: Neighbour-list slots per grain, all grains together (a grain has about 4.5 neighbours
+#: within the margin 0.2 d in a relaxed packing, measured; at most about 10).
 PAIR_SLOTS = 16
 
 
@@ -65,9 +71,9 @@ def work_arrays(n: int) -> Work:
 
 
 def pair_arrays(n: int) -> Pairs:
-    """Empty pair lists for ``n`` grains (``PAIR_SLOTS`` slots per grain)."""
+    """Empty (not yet made) neighbour lists for ``n`` grains (``PAIR_SLOTS`` slots per grain)."""
     return Pairs(np.zeros(n, np.int64), np.zeros(n, np.int64),
-                 np.zeros(PAIR_SLOTS * n, np.int64), np.zeros(n), np.zeros(n))
+                 np.zeros(PAIR_SLOTS * n, np.int64), np.zeros(n), np.zeros(n), np.zeros(1))
 
 
 @njit(cache=True, nogil=True)
@@ -81,6 +87,42 @@ def cell_of(x: float, z: float, grid: np.ndarray) -> int:
     ix = min(max(ix, 0), ncx - 1)
     iz = min(max(iz, 0), ncz - 1)
     return iz * ncx + ix
+
+
+@njit(cache=True, nogil=True)
+def to_walls(x: float, z: float, geo: np.ndarray, m: float) -> tuple[float, float]:
+    """:func:`granflow.numerics.walls.clamp`, compiled once for every kernel.
+
+    The walls' functions are inlined into their callers (numba ``inline="always"``),
+    so each kernel calling them typed and compiled them again; the kernels call
+    this instead (and only where :func:`clear_of_walls` is False).
+    """
+    return wall_clamp(x, z, geo, m)
+
+
+@njit(cache=True, nogil=True)
+def leaves(x0: float, z0: float, x1: float, z1: float, geo: np.ndarray, r: float) -> bool:
+    """:func:`granflow.numerics.walls.exits`, compiled once for every kernel (:func:`to_walls`)."""
+    return wall_exits(x0, z0, x1, z1, geo, r)
+
+
+@njit(cache=True, nogil=True)
+def clear_of_walls(x: float, z: float, geo: np.ndarray, m: float) -> bool:
+    """A sufficient test that ``(x, z)`` is legal for margin ``m`` (m), without a square root.
+
+    True only where :func:`granflow.numerics.walls.clamp` returns the centre
+    unchanged and no move ending there leaves (``z >= m``): inside the side
+    walls, at least ``m`` above ``z = 0`` (so clear of the orifice corners) and,
+    in a hopper, at least ``m`` inside the near funnel wall's line (the same
+    expression as ``clamp``'s). The kernels skip the wall functions there
+    (most grains, most of the time), with the same results.
+    """
+    half = geo[GEO_L2] - m
+    if x < -half or x > half or z < m:
+        return False
+    if geo[GEO_HOPPER] > 0.5:
+        return (geo[GEO_W2] - abs(x)) * geo[GEO_SIN] + z * geo[GEO_COS] >= m
+    return True
 
 
 @njit(cache=True, nogil=True)

@@ -17,8 +17,9 @@ compiled): a grain leaves only when its move crosses the orifice
 
 The records and the cell list live in :mod:`granflow_spot._cells`, the
 relaxation (:func:`relax_step`, :func:`relax_region`) in
-:mod:`granflow_spot._relax` and its pair lists (:class:`Pairs`) in
-:mod:`granflow_spot._pairs`; this module re-exports them. (Numba's cache of
+:mod:`granflow_spot._relax` and its neighbour lists (:class:`Pairs`, kept
+across relaxations) in :mod:`granflow_spot._pairs`; this module re-exports
+them. (Numba's cache of
 a kernel is keyed on its own file: after editing one of those modules, or
 :mod:`granflow.numerics.walls`, clear this package's ``__pycache__``.)
 :func:`spot_move` is inlined into :func:`run_spots` (numba ``inline="always"``):
@@ -47,6 +48,7 @@ from granflow_spot._cells import (
     ST_CHECKS,
     ST_DISP,
     ST_EXITS,
+    ST_LIST_BUILDS,
     ST_MOVES,
     ST_REBUILDS,
     ST_RELAXATIONS,
@@ -65,20 +67,31 @@ from granflow_spot._cells import (
     _remove,
     build_cells,
     cell_of,
+    clear_of_walls,
+    leaves,
     pair_arrays,
-    wall_clamp,
-    wall_exits,
+    to_walls,
     wall_x_range,
     work_arrays,
 )
-from granflow_spot._relax import MAX_SWEEPS, PAIR_MARGIN, STALL, relax_region, relax_step
+from granflow_spot._pairs import FAR
+from granflow_spot._relax import (
+    MAX_SWEEPS,
+    PAIR_MARGIN,
+    STALL,
+    ensure_pairs,
+    relax_lists,
+    relax_region,
+    relax_step,
+)
 
 __all__ = [
     "MAX_SWEEPS", "N_STATS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "ST_BLOCK", "ST_CHECKS",
-    "ST_DISP", "ST_EXITS", "ST_MOVES", "ST_REBUILDS", "ST_RELAXATIONS", "ST_SPOTS",
-    "ST_STALLS", "ST_SWEEPS", "ST_WORST", "Cells", "Grains", "Move", "Pairs", "Region",
-    "SpotParams", "Work", "build_cells", "cell_of", "max_overlap", "pair_arrays",
-    "relax_region", "relax_step", "run_spots", "spot_move", "spot_x_range", "work_arrays",
+    "ST_DISP", "ST_EXITS", "ST_LIST_BUILDS", "ST_MOVES", "ST_REBUILDS", "ST_RELAXATIONS",
+    "ST_SPOTS", "ST_STALLS", "ST_SWEEPS", "ST_WORST", "Cells", "Grains", "Move", "Pairs",
+    "Region", "SpotParams", "Work", "build_cells", "cell_of", "ensure_pairs", "max_overlap",
+    "pair_arrays", "relax_lists", "relax_region", "relax_step", "run_spots", "spot_move",
+    "spot_x_range", "work_arrays",
 ]
 
 
@@ -146,19 +159,22 @@ def spot_move(g, c, geo, work, p, mv, n_exit):  # type: ignore[no-untyped-def]
         x1 = x0 - mdx
         z1 = z_old - mdz
         # the move leaves if it crosses the orifice, else it is clamped inside the walls
-        # (written out here and in _apply: an inlined helper cost twice the time)
-        if wall_exits(x0, z_old, x1, z1, geo, rad[i]):
-            px[i] = x1
-            pz[i] = z1
-            alive[i] = False
-            _remove(i, c)
-            exitq[n_exit] = i
-            stats[ST_EXITS] += 1.0
-            n_exit += 1
-        else:
-            x, z = wall_clamp(x1, z1, geo, rad[i])
-            px[i] = x
-            pz[i] = z
+        # (written out here and in _apply: an inlined helper cost twice the time); most
+        # moves end clear of every wall, where neither can apply
+        x = x1
+        z = z1
+        if not clear_of_walls(x1, z1, geo, rad[i]):
+            if leaves(x0, z_old, x1, z1, geo, rad[i]):
+                alive[i] = False
+                _remove(i, c)
+                exitq[n_exit] = i
+                stats[ST_EXITS] += 1.0
+                n_exit += 1
+            else:
+                x, z = to_walls(x1, z1, geo, rad[i])
+        px[i] = x
+        pz[i] = z
+        if alive[i]:
             cell = cell_of(x, z, grid)
             if cell != c.pcell[i]:
                 _remove(i, c)
@@ -208,11 +224,15 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
     follows every ``k``-th step, over the region the spot disturbed since
     the last one (within ``rs + d + l/2`` of the midpoint between the spot's
     centres then and now, ``l`` the path length in between), by
-    :func:`relax_region`; the same when the spot leaves, for its steps since
+    :func:`relax_region` (as :func:`relax_lists`: the lists are checked over
+    every grain once, here); the same when the spot leaves, for its steps since
     the last relaxation. The spot is deleted once its centre is above
     ``z_delete``. Stops early once ``stats[ST_DISP]`` reaches
-    ``disp_target`` (m).
+    ``disp_target`` (m). The relaxations read the neighbour lists ``pairs``,
+    checked over every grain when this starts (grains re-inserted since).
     """
+    if p.relax > 0 and not ensure_pairs(g, c, work, pairs, p):
+        raise RuntimeError("spot: the neighbour lists do not fit in pairs.j")
     stats = work.stats
     dzs = p.dzs
     rs = p.rs
@@ -237,8 +257,11 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
             lo, hi = spot_x_range(nz, geo, buf)
             nx = min(max(nx, lo), hi)
             ddx = nx - sx
+            n_before = n_exit
             n_exit = spot_move(g, c, geo, work, p, Move(sx + 0.5 * ddx, sz + 0.5 * dzs, ddx, dzs),
                                n_exit)
+            for q in range(n_before, n_exit):  # gone: listed again if it comes back
+                pairs.x_ref[work.exitq[q]] = FAR
             sx = nx
             sz = nz
             path += math.sqrt(ddx * ddx + dzs * dzs)
@@ -248,7 +271,9 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
                 # every grain moved since the last relaxation lies within rs of the
                 # path, so within rs + path / 2 of the chord's midpoint
                 reg = Region(0.5 * (ax + sx), 0.5 * (az + sz), radius + 0.5 * path)
-                n_exit = relax_region(g, c, geo, work, pairs, p, reg, n_exit)
+                n_exit = relax_lists(g, c, geo, work, pairs, p, reg, n_exit)
+                if n_exit < 0:
+                    raise RuntimeError("spot: the neighbour lists do not fit in pairs.j")
                 ax = sx
                 az = sz
                 path = 0.0

@@ -4,16 +4,11 @@ A relaxation sweep pushes overlapping grains apart (Jacobi: every
 displacement computed from the positions before the sweep, then all applied
 at once). :func:`relax_step` is one sweep; :func:`relax_region` sweeps until
 no pair with a movable grain overlaps by more than ``relax_tol`` times its
-contact distance. Its first sweep looks up neighbours in the cell list and
-records, for every movable grain, a pair list: the live grains within its
-contact distance plus :data:`PAIR_MARGIN` ``d``. Later sweeps, and the check
-that ends the relaxation, read those lists instead of the 3x3 cells. While
-no grain has moved more than half the margin since the lists were made,
-every pair in contact is in them (two centres approach by at most the sum
-of their displacements), so a sweep over the lists gives exactly the
-displacements of a sweep over the cells (up to the order of summation);
-once a grain has moved further, the next sweep makes them again. The
-pair-list kernels are :mod:`granflow_spot._pairs`.
+contact distance. The sweeps, and the check that ends a relaxation, read the
+neighbour lists of :mod:`granflow_spot._pairs`, kept across relaxations and
+made again (every grain, from the cell list) only once a grain has moved
+more than half their margin since they were made: the same displacements as
+a sweep over the 3x3 cells, up to the order of summation.
 """
 
 from __future__ import annotations
@@ -27,6 +22,7 @@ from granflow_spot._cells import (
     ST_CHECKS,
     ST_DISP,
     ST_EXITS,
+    ST_LIST_BUILDS,
     ST_REBUILDS,
     ST_RELAXATIONS,
     ST_STALLS,
@@ -35,26 +31,29 @@ from granflow_spot._cells import (
     _insert,
     _remove,
     cell_of,
-    wall_clamp,
-    wall_exits,
+    clear_of_walls,
+    leaves,
+    to_walls,
 )
 from granflow_spot._pairs import (
-    _drift,
-    _next_items_pairs,
-    _sweep_pairs,
-    _sweep_record,
-    _worst_pairs,
+    FAR,
+    PAIR_MARGIN,
+    _drift_ok,
+    _next_items,
+    _sweep,
+    _worst,
+    build_pairs,
+    pairs_ok,
 )
 
-__all__ = ["MAX_SWEEPS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "relax_region", "relax_step"]
+__all__ = ["MAX_SWEEPS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "ensure_pairs", "relax_region",
+           "relax_step"]
 
 #: Most relaxation sweeps after one spot step (``SpotParams.relax_tol``).
 MAX_SWEEPS = 400
 #: After 5 STALL sweeps, a relaxation gives up once STALL sweeps cut its worst overlap
 #: by less than 10 %.
 STALL = 20
-#: Pair-list margin beyond the contact distance, in grain diameters ``d``.
-PAIR_MARGIN = 0.1
 
 
 @njit(cache=True, nogil=True)
@@ -94,76 +93,16 @@ def _gather(g, c, work, reg):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _sweep(g, c, geo, work, alpha, items, n):  # type: ignore[no-untyped-def]
-    """Displacements of the grains ``items[:n]`` (``buf_dx/buf_dz``); returns the worst overlap.
+def _apply(g, c, geo, work, pairs, p, items, n, n_exit):  # type: ignore[no-untyped-def]
+    """Apply the displacements of a sweep of ``items[:n]`` at once; returns the exit count.
 
-    Each overlapping pair (centres closer than ``rad_i + rad_j``) pushes grain
-    ``i`` by ``alpha`` times the overlap along the line of centres, half of it
-    when the other grain is movable too (``work.mark``); a wall overlap pushes
-    by ``alpha`` times the way back inside. ``work.over[k]``: grain ``k`` met
-    an overlap. The worst overlap is relative to the pair's contact distance.
+    A grain that moves more than half the lists' margin from where it was
+    listed marks the lists invalid (``pairs.state[0] = 0``); one that leaves
+    gets a far reference (listed again when it comes back).
     """
-    grid = c.grid
-    ncx = int(grid[3])
-    ncz = int(grid[4])
-    worst = 0.0
-    px = g.px
-    pz = g.pz
-    rad = g.rad
-    head = c.head
-    nxt = c.nxt
-    pcell = c.pcell
-    mark = work.mark
-    bdx = work.buf_dx
-    bdz = work.buf_dz
-    over = work.over
-    for k in range(n):
-        i = items[k]
-        xi = px[i]
-        zi = pz[i]
-        ri = rad[i]
-        sx = 0.0
-        sz = 0.0
-        hit = False
-        cell = pcell[i]
-        ci = cell % ncx
-        cj = cell // ncx
-        for jz in range(max(cj - 1, 0), min(cj + 2, ncz)):
-            for jx in range(max(ci - 1, 0), min(ci + 2, ncx)):
-                j = head[jz * ncx + jx]
-                while j >= 0:
-                    if j != i:
-                        ddx = xi - px[j]
-                        ddz = zi - pz[j]
-                        r2 = ddx * ddx + ddz * ddz
-                        cij = ri + rad[j]
-                        c2 = cij * cij
-                        if r2 < c2 and r2 > 1e-30 * c2:
-                            r = math.sqrt(r2)
-                            hit = True
-                            if cij - r > worst * cij:
-                                worst = (cij - r) / cij
-                            f = alpha * (cij - r) / r
-                            if mark[j]:
-                                f *= 0.5
-                            sx += f * ddx
-                            sz += f * ddz
-                    j = nxt[j]
-        wx, wz = wall_clamp(xi, zi, geo, ri)
-        if wx != xi or wz != zi:
-            hit = True
-        sx += alpha * (wx - xi)
-        sz += alpha * (wz - zi)
-        bdx[k] = sx
-        bdz[k] = sz
-        over[k] = hit
-    return worst
-
-
-@njit(cache=True, nogil=True)
-def _apply(g, c, geo, work, p, items, n, n_exit):  # type: ignore[no-untyped-def]
-    """Apply the displacements of a sweep of ``items[:n]`` at once; returns the exit count."""
     z_meas = p.z_meas
+    margin = PAIR_MARGIN * p.d
+    limit = 0.25 * margin * margin
     px = g.px
     pz = g.pz
     rad = g.rad
@@ -172,7 +111,10 @@ def _apply(g, c, geo, work, p, items, n, n_exit):  # type: ignore[no-untyped-def
     stats = work.stats
     bdx = work.buf_dx
     bdz = work.buf_dz
+    x_ref = pairs.x_ref
+    z_ref = pairs.z_ref
     disp = 0.0
+    drift = 0.0
     for k in range(n):
         i = items[k]
         if not alive[i]:
@@ -184,79 +126,58 @@ def _apply(g, c, geo, work, p, items, n, n_exit):  # type: ignore[no-untyped-def
         x1 = x0 + bdx[k]
         z1 = z_old + bdz[k]
         # the move leaves if it crosses the orifice, else it is clamped inside the walls
-        # (written out here and in _apply: an inlined helper cost twice the time)
-        if wall_exits(x0, z_old, x1, z1, geo, rad[i]):
-            px[i] = x1
-            pz[i] = z1
-            alive[i] = False
-            _remove(i, c)
-            exitq[n_exit] = i
-            stats[ST_EXITS] += 1.0
-            n_exit += 1
-        else:
-            x, z = wall_clamp(x1, z1, geo, rad[i])
-            px[i] = x
-            pz[i] = z
+        # (written out here and in spot_move: an inlined helper cost twice the time)
+        x = x1
+        z = z1
+        if not clear_of_walls(x1, z1, geo, rad[i]):
+            if leaves(x0, z_old, x1, z1, geo, rad[i]):
+                alive[i] = False
+                _remove(i, c)
+                exitq[n_exit] = i
+                stats[ST_EXITS] += 1.0
+                n_exit += 1
+            else:
+                x, z = to_walls(x1, z1, geo, rad[i])
+        px[i] = x
+        pz[i] = z
+        if alive[i]:
             cell = cell_of(x, z, c.grid)
             if cell != c.pcell[i]:
                 _remove(i, c)
                 _insert(i, cell, c)
+            ex = x - x_ref[i]
+            ez = z - z_ref[i]
+            drift = max(drift, ex * ex + ez * ez)
+        else:
+            x_ref[i] = FAR
+            z_ref[i] = FAR
         if 0.0 <= z_old <= z_meas:
             disp += z_old - pz[i]
+    if drift > limit:
+        pairs.state[0] = 0.0
     stats[ST_DISP] += disp
     stats[ST_SWEEPS] += 1.0
     return n_exit
 
 
 @njit(cache=True, nogil=True)
-def _next_items(g, c, work, items, n, out):  # type: ignore[no-untyped-def]
-    """The grains the next sweep must visit, into ``out``; returns their count.
+def ensure_pairs(g, c, work, pairs, p):  # type: ignore[no-untyped-def]
+    """Make the neighbour lists again unless they are valid for every grain (a full pass).
 
-    Those of ``items[:n]`` that met an overlap, and the movable grains around
-    them (only they can overlap now). A sweep over them gives exactly the
-    displacements a sweep over every movable grain would: the others met no
-    overlap before, and none of their neighbours moved.
+    For a caller that moved grains outside the kernels (re-insertion, tests):
+    :func:`granflow_spot._kernels.run_spots` calls it when it starts, and
+    :func:`relax_region`, :func:`relax_step` when called on their own. Returns
+    False if the lists do not fit in ``pairs.j``.
     """
-    grid = c.grid
-    ncx = int(grid[3])
-    ncz = int(grid[4])
-    over = work.over
-    alive = g.alive
-    in_list = work.in_list
-    mark = work.mark
-    head = c.head
-    nxt = c.nxt
-    pcell = c.pcell
-    m = 0
-    for k in range(n):
-        if not over[k]:
-            continue
-        i = items[k]
-        if not alive[i]:
-            continue
-        if not in_list[i]:
-            in_list[i] = True
-            out[m] = i
-            m += 1
-        cell = pcell[i]
-        ci = cell % ncx
-        cj = cell // ncx
-        for jz in range(max(cj - 1, 0), min(cj + 2, ncz)):
-            for jx in range(max(ci - 1, 0), min(ci + 2, ncx)):
-                j = head[jz * ncx + jx]
-                while j >= 0:
-                    if mark[j] and not in_list[j]:
-                        in_list[j] = True
-                        out[m] = j
-                        m += 1
-                    j = nxt[j]
-    for k in range(m):
-        in_list[out[k]] = False
-    return m
+    margin = PAIR_MARGIN * p.d
+    if pairs_ok(g, pairs, 0.25 * margin * margin):
+        return True
+    work.stats[ST_LIST_BUILDS] += 1.0
+    return build_pairs(g, c, pairs, margin)
 
 
 @njit(cache=True, nogil=True)
-def relax_step(g, c, geo, work, p, reg, n_exit):  # type: ignore[no-untyped-def]
+def relax_step(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyped-def]
     """One relaxation sweep over every grain within ``reg.radius`` of ``(reg.cx, reg.cz)``.
 
     Each overlapping pair is pushed apart along the line of centres by
@@ -268,12 +189,87 @@ def relax_step(g, c, geo, work, p, reg, n_exit):  # type: ignore[no-untyped-def]
     overlap met before the sweep, relative to the pair's contact distance.
     Returns the exit count.
     """
+    if not ensure_pairs(g, c, work, pairs, p):
+        return -1
     n = _gather(g, c, work, reg)
-    work.stats[ST_WORST] = _sweep(g, c, geo, work, p.alpha, work.buf_idx, n)
-    n_exit = _apply(g, c, geo, work, p, work.buf_idx, n, n_exit)
+    work.stats[ST_WORST] = _sweep(g, geo, work, pairs, p.alpha, work.buf_idx, n)
+    n_exit = _apply(g, c, geo, work, pairs, p, work.buf_idx, n, n_exit)
     for k in range(n):
         work.mark[work.buf_idx[k]] = False
     return n_exit
+
+
+@njit(cache=True, nogil=True)
+def relax_lists(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyped-def]
+    """:func:`relax_region` for lists kept valid by the kernels (no full pass first).
+
+    Every grain moved outside a relaxation since the lists were last checked
+    must be movable in this one (block moves: the region covers them).
+    Returns the exit count, or -1 if the lists do not fit in ``pairs.j``.
+    One function that calls the sweeps' kernels directly: numba optimises a
+    kernel together with every kernel it calls, so each level of calls
+    compiled them all again.
+    """
+    stats = work.stats
+    stats[ST_RELAXATIONS] += 1.0
+    n_mov = _gather(g, c, work, reg)
+    items = work.buf_idx
+    alpha = p.alpha
+    tol = p.relax_tol
+    margin = PAIR_MARGIN * p.d
+    ok = True
+    if pairs.state[0] < 0.5 or not _drift_ok(g, pairs, items, n_mov, 0.25 * margin * margin):
+        stats[ST_LIST_BUILDS] += 1.0
+        ok = build_pairs(g, c, pairs, margin)
+    done = not ok
+    if not done:
+        stats[ST_WORST] = _sweep(g, geo, work, pairs, alpha, items, n_mov)
+        n_exit = _apply(g, c, geo, work, pairs, p, items, n_mov, n_exit)
+        done = tol <= 0.0  # one sweep
+    if not done and pairs.state[0] < 0.5:
+        stats[ST_REBUILDS] += 1.0
+        stats[ST_LIST_BUILDS] += 1.0
+        ok = build_pairs(g, c, pairs, margin)
+        done = not ok
+    if not done:
+        # after the first sweep nearly every movable grain still overlaps a little, so the
+        # next sweep would visit them all; most relaxations end here, at a check alone
+        worst = _worst(g, work, pairs, items, n_mov)
+        if worst <= tol:
+            stats[ST_WORST] = worst
+            stats[ST_CHECKS] += 1.0
+            done = True
+    cur = items
+    n = n_mov
+    mark_worst = 1e300  # the worst overlap STALL sweeps ago
+    it = 0
+    while not done and it < MAX_SWEEPS - 1:
+        out = work.list_a if it % 2 == 0 else work.list_b
+        n = _next_items(g, work, pairs, cur, n, out)
+        cur = out
+        worst = _sweep(g, geo, work, pairs, alpha, cur, n)
+        stats[ST_WORST] = worst
+        if worst <= tol:
+            stats[ST_CHECKS] += 1.0
+            break
+        n_exit = _apply(g, c, geo, work, pairs, p, cur, n, n_exit)
+        if pairs.state[0] < 0.5:
+            stats[ST_REBUILDS] += 1.0
+            stats[ST_LIST_BUILDS] += 1.0
+            ok = build_pairs(g, c, pairs, margin)
+            if not ok:
+                break
+        if it >= 5 * STALL and it % STALL == 0:
+            # a region that cannot be relaxed (grains jammed between walls and the fixed
+            # grains around it) stops once STALL sweeps cut its worst overlap by < 10 %
+            if worst > 0.9 * mark_worst:
+                stats[ST_STALLS] += 1.0
+                break
+            mark_worst = worst
+        it += 1
+    for k in range(n_mov):
+        work.mark[items[k]] = False
+    return n_exit if ok else -1
 
 
 @njit(cache=True, nogil=True)
@@ -281,88 +277,21 @@ def relax_region(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-unt
     """Relax the region ``reg`` until no movable grain overlaps by more than ``p.relax_tol``.
 
     One sweep over every movable grain (the grains within ``reg.radius`` of
-    its centre when the relaxation starts), then, with ``relax_tol > 0``, sweeps
-    over only the grains that met an overlap in the sweep before and the
-    movable grains around them (the same displacements as full sweeps, at a
-    fraction of the cost), until a check finds no pair with a movable grain
-    overlapping by more than ``relax_tol`` times its contact distance (at most
-    ``MAX_SWEEPS`` sweeps), or (after ``5 STALL`` sweeps) until ``STALL`` sweeps
-    cut the worst overlap by less than 10 % (a jammed region; counted in
-    ``ST_STALLS``); ``relax_tol = 0``: exactly one sweep. With ``relax_tol > 0``
-    the first sweep makes the pair lists (margin ``PAIR_MARGIN p.d``) that the
-    later sweeps read, and is followed by a check alone, over those lists
-    (each pair once, no displacement): most relaxations end there, since after
-    a block move nearly every movable grain overlaps a little and the next
-    sweep would visit them all. A sweep after a grain has moved more than half the
-    margin since makes them again (over every movable grain: the grains that
-    met no overlap and have no moving neighbour get no displacement, so that
-    is the same sweep; counted in ``ST_REBUILDS``); if the lists do not fit in
-    ``pairs.j``, the later sweeps read the cells. Returns the exit count.
+    its centre when the relaxation starts), then, with ``relax_tol > 0``, a
+    check alone (each pair with a movable grain once, no displacement): most
+    relaxations end there. Otherwise sweeps over only the grains that met an
+    overlap in the sweep before and the movable grains around them (the same
+    displacements as full sweeps, at a fraction of the cost), until a sweep
+    finds no pair with a movable grain overlapping by more than ``relax_tol``
+    times its contact distance (at most ``MAX_SWEEPS`` sweeps), or (after ``5
+    STALL`` sweeps) until ``STALL`` sweeps cut the worst overlap by less than
+    10 % (a jammed region; counted in ``ST_STALLS``); ``relax_tol = 0``:
+    exactly one sweep. Neighbours come from the lists ``pairs``
+    (:mod:`granflow_spot._pairs`), checked over every grain first
+    (:func:`ensure_pairs`) and made again between sweeps once a grain has
+    moved more than half their margin (``ST_REBUILDS``). Returns the exit
+    count, or -1 if the lists do not fit in ``pairs.j`` (the caller raises).
     """
-    stats = work.stats
-    stats[ST_RELAXATIONS] += 1.0
-    n_mov = _gather(g, c, work, reg)
-    alpha = p.alpha
-    tol = p.relax_tol
-    items = work.buf_idx
-    margin = PAIR_MARGIN * p.d
-    limit = 0.25 * margin * margin  # (margin / 2)^2
-    listed = False
-    if tol > 0.0:
-        worst, listed = _sweep_record(g, c, geo, work, pairs, alpha, items, n_mov, margin)
-    else:
-        worst = _sweep(g, c, geo, work, alpha, items, n_mov)
-    stats[ST_WORST] = worst
-    n_exit = _apply(g, c, geo, work, p, items, n_mov, n_exit)
-    drift = 0.0  # the largest squared displacement since the lists were made (m^2)
-    if listed:
-        drift = _drift(g, pairs, items, n_mov)
-    done = tol <= 0.0  # one sweep
-    if listed and not done and drift <= limit:
-        # after the first sweep nearly every movable grain still overlaps a little, so
-        # the next sweep would visit them all; most relaxations end here, at a check
-        # alone, from the pair lists
-        worst = _worst_pairs(g, work, pairs, items, n_mov)
-        if worst <= tol:
-            stats[ST_WORST] = worst
-            stats[ST_CHECKS] += 1.0
-            done = True
-    if not done:
-        cur = items
-        n = n_mov
-        mark_worst = 1e300  # the worst overlap STALL sweeps ago
-        for it in range(MAX_SWEEPS - 1):
-            if listed and drift > limit:
-                stats[ST_REBUILDS] += 1.0
-                cur = items
-                n = n_mov
-                worst, listed = _sweep_record(g, c, geo, work, pairs, alpha, cur, n, margin)
-                drift = 0.0
-            else:
-                out = work.list_a if it % 2 == 0 else work.list_b
-                if listed:
-                    n = _next_items_pairs(g, work, pairs, cur, n, out)
-                    cur = out
-                    worst = _sweep_pairs(g, geo, work, pairs, alpha, cur, n)
-                else:
-                    n = _next_items(g, c, work, cur, n, out)
-                    cur = out
-                    worst = _sweep(g, c, geo, work, alpha, cur, n)
-            stats[ST_WORST] = worst
-            if worst <= tol:
-                stats[ST_CHECKS] += 1.0
-                break
-            n_exit = _apply(g, c, geo, work, p, cur, n, n_exit)
-            if listed:
-                drift = max(drift, _drift(g, pairs, cur, n))
-            if it >= 5 * STALL and it % STALL == 0:
-                # a region that cannot be relaxed (grains jammed between walls and the
-                # fixed grains around it) stops once STALL sweeps cut its worst overlap
-                # by < 10 %
-                if worst > 0.9 * mark_worst:
-                    stats[ST_STALLS] += 1.0
-                    break
-                mark_worst = worst
-    for k in range(n_mov):
-        work.mark[items[k]] = False
-    return n_exit
+    if not ensure_pairs(g, c, work, pairs, p):
+        return -1
+    return relax_lists(g, c, geo, work, pairs, p, reg, n_exit)

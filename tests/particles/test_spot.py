@@ -77,6 +77,7 @@ def test_numba_spot_move_and_relaxation_agree_with_the_numpy_reference(scene, po
                (8.0 * D, 1.0 * D, 1.0), (-13.5 * D, 8 * D, w), (2 * D, 10 * D, w)]
     centres += [(rng.uniform(-12, 12) * D, rng.uniform(0, 18) * D, w) for _ in range(20)]
     moved_any = False
+    pairs = K.pair_arrays(g.px.size)  # the sweeps' neighbour lists, kept across the loop
     for mx, mz, w in centres:
         dx, dz = rng.normal(0, 0.5) * D, (1.0 if w == 1.0 else 0.1) * D
         p = _params(K, w, rs, alpha)
@@ -86,7 +87,7 @@ def test_numba_spot_move_and_relaxation_agree_with_the_numpy_reference(scene, po
         np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-12 * D)
         assert np.array_equal(g.alive, alive)
         before = g.px.copy()
-        n_exit = K.relax_step(g, cells, geo, work, p, K.Region(mx, mz, rs + D), n_exit)
+        n_exit = K.relax_step(g, cells, geo, work, pairs, p, K.Region(mx, mz, rs + D), n_exit)
         x, z, alive = relax_np(x, z, rad, alive, geo, alpha, mx, mz, rs + D)
         moved_any |= bool(np.any(before != g.px))
         np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-12 * D)
@@ -198,13 +199,13 @@ def _compress(K, g, cells, geo, reg, factor: float) -> None:
     K.build_cells(g, cells)
 
 
-@pytest.mark.parametrize(("squeeze", "factor"), [(0.97, 1.0), (1.0, 0.93)],
-                         ids=["squeezed-3%", "region-compressed-7%"])
+@pytest.mark.parametrize(("squeeze", "factor"), [(0.97, 1.0), (1.0, 0.9)],
+                         ids=["squeezed-3%", "region-compressed-10%"])
 def test_restricted_sweeps_relax_as_full_sweeps_do(squeeze: float, factor: float) -> None:
     # relax_region sweeps, after the first, only the grains that met an overlap and the
-    # movable grains around them, reading the pair lists its first sweep made (made
-    # again once a grain has moved more than half their margin: the compressed region,
-    # whose edge grains move back by up to 0.3 d), or ends at a check of those lists:
+    # movable grains around them, reading the neighbour lists (made again once a grain
+    # has moved more than half their margin, 0.1 d: the compressed region, whose edge
+    # grains move back by up to 0.4 d; at 7 % no grain moved 0.1 d), or ends at a check:
     # the same displacements as sweeping every movable grain with brute-force
     # neighbours (the numpy reference), so the two end in the same state
     scene = _silo()
@@ -282,6 +283,45 @@ def test_relaxation_leaves_no_pair_overlapping_above_its_tolerance(factor, poly)
     if factor < 0.95:
         assert work.stats[K.ST_REBUILDS] > 0
     _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
+
+
+def test_neighbour_lists_hold_every_pair_within_the_margin() -> None:
+    # The relaxation's lists (kept across relaxations) against brute force, in a packing
+    # of diameters 0.8-1.2 d: every live pair closer than its contact distance plus the
+    # margin is listed, from both sides, and no other. Two 1.2 d grains 1.3 d apart can
+    # be two 1.25 d cells apart, so a search of the 3x3 cells alone misses them.
+    from granflow.numerics import walls
+
+    K, g, cells, geo, work, rng = _state(_silo(), 13, squeeze=1.0)
+    g.rad[:] = 0.5 * D * (1 + 0.2 * (2 * rng.random(g.rad.size) - 1))
+    g.px[:], g.pz[:] = walls.clamp(g.px + rng.normal(0, 0.05 * D, g.px.size), g.pz, geo, g.rad)
+    g.alive[rng.random(g.alive.size) < 0.05] = False  # some grains have left
+    # two 1.2 d grains 1.3 d apart, in cells two apart (the grid starts at x0, cells of h)
+    x0, h = cells.grid[0], cells.grid[2]
+    i0, i1 = np.flatnonzero(g.alive)[[10, 20]]
+    g.rad[[i0, i1]] = 0.6 * D
+    xa = x0 + 11 * h - 0.02 * D
+    g.px[[i0, i1]] = xa, xa + 1.3 * D
+    g.pz[[i0, i1]] = 10 * D
+    K.build_cells(g, cells)
+    assert cells.pcell[i1] - cells.pcell[i0] == 2
+    pairs = K.pair_arrays(g.px.size)
+    p = _params(K, 0.05, relax_tol=0.01)
+    assert K.ensure_pairs(g, cells, work, pairs, p)
+    margin = K.PAIR_MARGIN * D
+    live = np.flatnonzero(g.alive)
+    tree = cKDTree(np.c_[g.px[live], g.pz[live]])
+    near = tree.query_pairs(1.2 * D + margin, output_type="ndarray")
+    a, b = live[near[:, 0]], live[near[:, 1]]
+    keep = np.hypot(g.px[a] - g.px[b], g.pz[a] - g.pz[b]) < g.rad[a] + g.rad[b] + margin
+    expected = {(int(i), int(j)) for i, j in zip(a[keep], b[keep])}
+    expected |= {(j, i) for i, j in expected}
+    listed = {(int(i), int(j)) for i in live
+              for j in pairs.j[pairs.at[i]:pairs.at[i] + pairs.n[i]]}
+    assert listed == expected
+    far = np.hypot(g.px[a] - g.px[b], g.pz[a] - g.pz[b]) >= 1.25 * D  # beyond one cell
+    assert np.any(keep & far)  # the test has pairs a 3x3 search can miss
+    assert np.all(pairs.n[~g.alive] == 0)
 
 
 def _relax_with_fixed(x, z, rad, alive, geo, alpha, movable):
