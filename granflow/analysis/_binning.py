@@ -29,6 +29,7 @@ from granflow.analysis._meanflow import (
     reference_velocity,
 )
 from granflow.analysis.checks import require_kind
+from granflow.core._validate import check_positive
 from granflow.core.provenance import append_history
 from granflow.core.scene import Scene
 from granflow.core.schema import field_dataset
@@ -64,16 +65,11 @@ def provenance_attrs(
 
 
 def check_cell(cell: float | None, d: float) -> float:
+    """The cell size (m) of a binned field; default ``1.6 d``, else a finite number > 0."""
     if cell is None:
         return 1.6 * d
-    try:
-        c = float(cell)
-    except (TypeError, ValueError):
-        c = math.nan
-    if not math.isfinite(c) or c <= 0.0:
-        msg = f"cell must be a cell size > 0 m (default 1.6 d = {1.6 * d!r} m), got {cell!r}"
-        raise SchemaError(msg)
-    return c
+    return check_positive("cell", cell, error=SchemaError, coerce=True,
+                          allowed=f"a cell size > 0 m (default 1.6 d = {1.6 * d!r} m)")
 
 
 def to_field(tracks: xr.Dataset, cell: float | None = None) -> xr.Dataset:

@@ -11,13 +11,13 @@ invalid rows per reason and either raises a
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from granflow.core._validate import check_positive
 from granflow.core.scene import Scene
 from granflow.exceptions import ParameterError, SchemaError
 
@@ -29,30 +29,19 @@ MAX_SHOWN = 5
 
 
 def positive(name: str, value: Any, units: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        msg = f"{name} must be a positive number in {units}, got {value!r}"
-        raise SchemaError(msg) from None
-    if isinstance(value, bool) or not math.isfinite(out) or out <= 0.0:
-        msg = f"{name} must be a finite number > 0 {units}, got {value!r}"
-        raise SchemaError(msg)
-    return out
+    """A calibration value: a finite number > 0 in ``units``, or a :class:`SchemaError`."""
+    return check_positive(name, value, error=SchemaError, coerce=True,
+                          allowed=f"a finite number > 0 {units}")
 
 
 def check_tolerance(tolerance: Any, d: float) -> float:
     """The distance (m) a position may lie outside the container; default ``d / 2``."""
     if tolerance is None:
         return 0.5 * d
-    try:
-        tol = float(tolerance)
-    except (TypeError, ValueError):
-        tol = math.nan
-    if not math.isfinite(tol) or tol < 0.0:
-        msg = (f"tolerance must be a finite number >= 0 m (the distance a position may lie "
-               f"outside the container; default d/2 = {0.5 * d!r} m), got {tolerance!r}")
-        raise ParameterError(msg)
-    return tol
+    return check_positive(
+        "tolerance", tolerance, error=ParameterError, coerce=True, allow_zero=True,
+        allowed=(f"a finite number >= 0 m (the distance a position may lie outside the "
+                 f"container; default d/2 = {0.5 * d!r} m)"))
 
 
 def float_array(name: str, values: Any) -> np.ndarray:

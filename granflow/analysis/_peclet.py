@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from granflow.core._validate import check_positive, check_real
 from granflow.core.provenance import append_history
 from granflow.exceptions import FitError, GranflowWarning, ParameterError, SchemaError
 
@@ -68,12 +69,11 @@ def regime_exponent(lag_all: np.ndarray, msd: np.ndarray, regime: np.ndarray) ->
 
 
 def _check_band(alpha_band: Any) -> float:
-    try:
-        band = float(alpha_band)
-    except (TypeError, ValueError):
-        band = math.nan
-    if not (math.isfinite(band) and 0.0 < band < 1.0):
-        msg = f"alpha_band must be a number in (0, 1) (default 0.1), got {alpha_band!r}"
+    allowed = "a number in (0, 1) (default 0.1)"
+    band = check_real("alpha_band", alpha_band, error=ParameterError, coerce=True,
+                      allowed=allowed)
+    if not 0.0 < band < 1.0:
+        msg = f"alpha_band must be {allowed}, got {alpha_band!r}"
         raise ParameterError(msg)
     return band
 
@@ -81,14 +81,8 @@ def _check_band(alpha_band: Any) -> float:
 def _check_b(b: Any) -> float | None:
     if b is None:
         return None
-    try:
-        bb = float(b)
-    except (TypeError, ValueError):
-        bb = math.nan
-    if not math.isfinite(bb) or bb <= 0:
-        msg = f"b must be a diffusion length > 0 m, got {b!r}"
-        raise SchemaError(msg)
-    return bb
+    return check_positive("b", b, error=SchemaError, coerce=True,
+                          allowed="a diffusion length > 0 m")
 
 
 def _regime(diff: xr.Dataset, fallen_min: float | None) -> tuple[np.ndarray, float]:
