@@ -10,10 +10,10 @@
 * ``figures/variance.png`` -- figure 9: ``<x^2>_v(z)`` with the
   near-orifice slope;
 * ``figures/msd.png`` -- figure 7: mean squared random displacement
-  against distance fallen, spots beside voids;
-* ``figures/dem.png`` (with ``granflow study --dem``) -- the DEM's kinematic
-  ``b(z)``, its flow rate against ``W`` with the Beverloo fit, and against the
-  hopper angle.
+  against distance fallen, spots beside voids.
+
+(The DEM section's figure, ``figures/dem_claims.png``, is drawn with its text by
+:mod:`granflow.workflows.study.dem_report`.)
 
 Lengths are in grain diameters ``d`` in every plot.
 """
@@ -163,39 +163,6 @@ def _fig_msd(res: StudyResult, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _fig_dem(res: StudyResult, path: Path) -> Path:
-    from granflow.core.presets import CHOI2005
-
-    d = CHOI2005["grain_diameter"]
-    g = res.dem
-    fig, (a, b, c) = _figure(13.0, 4.2, 3)
-    a.errorbar(g["rows"] / d, g["b"] / d, g["b_err"] / d, fmt="o")
-    if "b_const" in g:
-        a.axhline(g["b_const"] / d, color="0.5", ls="--", label="one b for all rows")
-        a.legend(fontsize="small")
-    a.set_xlabel("z / d")
-    a.set_ylabel("fitted kinematic b / d")
-    a.set_title("DEM silo (L = 30d, W = 6d)")
-    ok = g["flowing"]
-    w = g["W"] / d
-    b.errorbar(w[ok], g["Q_W"][ok], g["Q_W_err"][ok], fmt="o", label="DEM")
-    bev = g["beverloo"]
-    if bev is not None:
-        ww = np.linspace(w.min(), w.max(), 50)
-        C, k, n = (float(bev[v]) for v in ("C", "k", "n"))
-        b.plot(ww, C * np.clip(ww - k, 1e-9, None) ** n, "-", label=f"k = {k:.2f}, n = {n:.2f}")
-    b.set_xlabel("W / d")
-    b.set_ylabel("Q [m$^2$ s$^{-1}$]")
-    b.legend(fontsize="small")
-    b.set_title("flow rate against orifice")
-    c.errorbar(g["angles"], g["Q_angle"] / g["Q_angle"][0],
-               g["Q_angle_err"] / g["Q_angle"][0], fmt="o-")
-    c.set_xlabel("hopper angle [deg] (0: flat silo)")
-    c.set_ylabel("Q / Q(flat silo), W = 6d")
-    c.set_title("flow rate against angle")
-    return _save(fig, path)
-
-
 def _jobs(res: StudyResult) -> list[tuple[str, Any, tuple[Any, ...]]]:
     """The figures to draw: ``(name, function, arguments after res)``, costliest first."""
     figdir = res.outdir / "figures"
@@ -206,8 +173,6 @@ def _jobs(res: StudyResult) -> list[tuple[str, Any, tuple[Any, ...]]]:
              ("flow_rate", _fig_flow, (figdir / "flow_rate.png",)),
              ("local_b", _fig_local_b, (figdir / "local_b.png",)),
              ("variance", _fig_variance, (figdir / "variance.png",))]
-    if res.dem and "skipped" not in res.dem:
-        jobs.append(("dem", _fig_dem, (figdir / "dem.png",)))
     return jobs
 
 

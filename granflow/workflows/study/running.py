@@ -331,6 +331,10 @@ def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
     # error) terminate() stops the running simulations at once, where an
     # executor's shutdown would wait for every queued task to finish
     n_proc = min(cfg.workers, len(tasks))
+    if method == "fork":
+        # every task runs numba kernels: imported once here, the forked workers inherit
+        # it instead of each importing it (about 1 s of CPU apiece)
+        import numba  # noqa: F401
     ctx = mp.get_context(method)
     gates = {name: (ctx.Lock(), ctx.Event()) for name in WARM}
     # while the workers simulate, this process compiles (or loads) the kinematic model's
