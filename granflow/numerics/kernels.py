@@ -6,6 +6,16 @@ growing step sequence, finite-difference weights on any grid and the
 monotone cubic Hermite output of ``psi``, ``v = psi_x`` and ``u``.  This
 module imports numba at import time: import it only inside functions.
 
+Compile time (a fresh install compiles every kernel once): the kernels are
+element loops over C-contiguous float64 / int64 arrays.  They avoid what
+makes numba compile far more than the loop itself: ``np.linalg`` (the
+second-derivative weights are in closed form), slice assignment, broadcasting,
+``np.full`` / ``np.searchsorted`` / reductions (each brings an error path
+with a formatted message: ``str(int)``, unicode concatenation), formatted
+messages or ``raise`` with computed text, and builtin ``min`` / ``max`` /
+``int`` on scalars (each a separate compile; written as conditionals that
+evaluate exactly as the builtins do).
+
 Geometry conventions (PHYSICS.md): the stream function is solved in the
 mapped coordinate ``eta = x / Lz(z)`` (dimensionless) on a fixed, possibly
 non-uniform grid; silo ``Lz = L``, hopper ``Lz = min(L, W + 2 z cot(theta))``.
@@ -74,7 +84,8 @@ def thomas2(lo, di, up, rhs, w1, w2, w3, w4, x):  # pragma: no cover
     ap[n - 1] = lo[n - 1] * inv
     ep[n - 1] = rhs[n - 1] * inv
     nb = n - 1 - p  # rows below p eliminated upward: n-1 .. p+1
-    for t in range(1, max(p, nb)):
+    tmax = nb if nb > p else p  # max(p, nb) (no builtin max: one compile fewer)
+    for t in range(1, tmax):
         i = t
         if i < p:
             inv = 1.0 / (di[i] - lo[i] * cp[i - 1])
@@ -87,7 +98,7 @@ def thomas2(lo, di, up, rhs, w1, w2, w3, w4, x):  # pragma: no cover
             ep[k] = (rhs[k] - up[k] * ep[k + 1]) * inv
     x[p] = ((rhs[p] - lo[p] * dp[p - 1] - up[p] * ep[p + 1])
             / (di[p] - lo[p] * cp[p - 1] - up[p] * ap[p + 1]))
-    for t in range(1, max(p, nb) + 1):
+    for t in range(1, tmax + 1):
         i = p - t
         if i >= 0:
             x[i] = dp[i] - cp[i] * x[i + 1]
@@ -117,7 +128,9 @@ def deriv_weights(xn):  # pragma: no cover
     w = np.empty((n, 5))
     start = np.empty(n, dtype=np.int64)
     for j in range(n):
-        s0 = min(max(j - 2, 0), n - 5)
+        s0 = 0 if 0 > j - 2 else j - 2  # min(max(j - 2, 0), n - 5)
+        if n - 5 < s0:
+            s0 = n - 5
         start[j] = s0
         xj = xn[j]
         for k in range(5):
@@ -144,24 +157,36 @@ def deriv_weights(xn):  # pragma: no cover
 def deriv2_weights(xn, start):  # pragma: no cover
     """Five-point second-derivative weights (third order or better).
 
-    On the stencils ``start[j] .. start[j]+4`` of :func:`deriv_weights`.
+    On the stencils ``start[j] .. start[j]+4`` of :func:`deriv_weights`: the
+    second derivative at node j of the Lagrange interpolant through the five
+    stencil nodes, in closed form, ``w2[j, k] = l_k''(x_j)`` with
+    ``l_k'' = (2 / prod_{m != k} (x_k - x_m)) sum_{a < b; a, b != k}
+    prod_{m != k, a, b} (x - x_m)``.
     """
     n = xn.shape[0]
     w2 = np.empty((n, 5))
-    A = np.empty((5, 5))
-    rhs = np.zeros(5)
     for j in range(n):
         s0 = start[j]
-        hs = abs(xn[min(j + 1, n - 1)] - xn[max(j - 1, 0)])
+        xj = xn[j]
         for k in range(5):
-            t = (xn[s0 + k] - xn[j]) / hs
-            p = 1.0
-            for q in range(5):
-                A[q, k] = p
-                p *= t
-        rhs[:] = 0.0
-        rhs[2] = 2.0 / (hs * hs)
-        w2[j, :] = np.linalg.solve(A, rhs)
+            xk = xn[s0 + k]
+            den = 1.0
+            for m in range(5):
+                if m != k:
+                    den *= xk - xn[s0 + m]
+            acc = 0.0
+            for a in range(5):
+                if a == k:
+                    continue
+                for c in range(a + 1, 5):
+                    if c == k:
+                        continue
+                    p = 1.0
+                    for m in range(5):
+                        if m != k and m != a and m != c:
+                            p *= xj - xn[s0 + m]
+                    acc += p
+            w2[j, k] = 2.0 * acc / den
     return w2
 
 
@@ -193,22 +218,27 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
     m = np.empty(N)
     un = np.empty(N)
     du = np.empty(N)
-    flux = np.zeros(R)
-    mind = np.zeros(R)
+    flux = np.empty(R)
+    mind = np.empty(R)
     for r in range(R):
         L = Lz[r]
+        pr = phi[r]  # row views: 1-D indexing types and lowers faster
+        br = b[r]
+        ps = psi[r]
+        vr = v[r]
+        ur = u[r]
         # slopes d phi / d eta
         for j in range(N):
             acc = 0.0
             for k in range(5):
-                acc += w[j, k] * phi[r, start[j] + k]
+                acc += w[j, k] * pr[start[j] + k]
             m[j] = acc if acc > 0.0 else 0.0
         # u nodes: b phi_etaeta / L^2 (five-point), walls from tangency
         for j in range(1, N - 1):
             acc = 0.0
             for k in range(5):
-                acc += w2[j, k] * phi[r, start[j] + k]
-            un[j] = b[r, j] / (L * L) * acc
+                acc += w2[j, k] * pr[start[j] + k]
+            un[j] = br[j] / (L * L) * acc
         un[0] = 0.5 * (m[0] / L) * dLz[r]
         un[N - 1] = -0.5 * (m[N - 1] / L) * dLz[r]
         # slopes of u (for its cubic Hermite interpolant)
@@ -220,7 +250,7 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
         # limiter
         md = 0.0
         for j in range(N - 1):
-            dp = phi[r, j + 1] - phi[r, j]
+            dp = pr[j + 1] - pr[j]
             if dp < md:
                 md = dp
             dl = dp / (eta[j + 1] - eta[j])
@@ -235,7 +265,7 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
         tot = 0.0
         for j in range(N - 1):
             h = eta[j + 1] - eta[j]
-            dl = (phi[r, j + 1] - phi[r, j]) / h
+            dl = (pr[j + 1] - pr[j]) / h
             dmid = 1.5 * dl - 0.25 * (m[j] + m[j + 1])
             tot += h / 6.0 * (m[j] + 4.0 * dmid + m[j + 1])
         flux[r] = abs(tot - Q) / Q
@@ -246,9 +276,9 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
         for i in range(M):
             x = xq[i]
             if x < xl or x > xr:
-                psi[r, i] = np.nan
-                v[r, i] = np.nan
-                u[r, i] = np.nan
+                ps[i] = np.nan
+                vr[i] = np.nan
+                ur[i] = np.nan
                 continue
             e = x / L
             while j < N - 2 and eta[j + 1] <= e:
@@ -259,23 +289,23 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
                 t = 0.0
             if t > 1.0:
                 t = 1.0
-            p0 = phi[r, j]
-            p1 = phi[r, j + 1]
+            p0 = pr[j]
+            p1 = pr[j + 1]
             m0 = m[j]
             m1 = m[j + 1]
             t2 = t * t
             t3 = t2 * t
-            psi[r, i] = ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * h * m0
+            ps[i] = ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * h * m0
                          + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * h * m1)
             dl = (p1 - p0) / h
             d = 6 * t * (1 - t) * dl + (1 - 4 * t + 3 * t2) * m0 + (3 * t2 - 2 * t) * m1
-            v[r, i] = (d if d > 0.0 else 0.0) / L
-            u[r, i] = ((2 * t3 - 3 * t2 + 1) * un[j] + (t3 - 2 * t2 + t) * h * du[j]
+            vr[i] = (d if d > 0.0 else 0.0) / L
+            ur[i] = ((2 * t3 - 3 * t2 + 1) * un[j] + (t3 - 2 * t2 + t) * h * du[j]
                        + (-2 * t3 + 3 * t2) * un[j + 1] + (t3 - t2) * h * du[j + 1])
             if x == xl:
-                psi[r, i] = phi[r, 0]
+                ps[i] = pr[0]
             elif x == xr:
-                psi[r, i] = phi[r, N - 1]
+                ps[i] = pr[N - 1]
     return flux, mind
 
 
@@ -283,7 +313,8 @@ def postprocess(eta, phi, w, start, w2, Lz, dLz, b, Q, xq, psi, v, u):  # pragma
 def _sig(z, zs, kappa, kind, W, cot, L):
     s = math.log1p(z / zs)
     if kind == 1 and kappa > 0.0:
-        s += kappa * math.log(min(L, W + 2.0 * z * cot) / W)
+        lz = W + 2.0 * z * cot
+        s += kappa * math.log((lz if lz < L else L) / W)  # min(L, lz)
     return s
 
 
@@ -311,13 +342,15 @@ def build_steps(brk, level, r0, zs, kappa, kind, W, cot, L, zt, n_be):  # pragma
     for i in range(nb - 1):
         ds = (_sig(brk[i + 1], zs, kappa, kind, W, cot, L)
               - _sig(brk[i], zs, kappa, kind, W, cot, L))
-        m = int(math.ceil(ds / r0 - 1e-9))
+        m = math.ceil(ds / r0 - 1e-9)  # an int64
         if m < 1:
             m = 1
         counts[i] = m * level
         tot += m * level
     zsteps = np.empty(tot + n_be)
-    isend = np.zeros(tot + n_be, dtype=np.bool_)
+    isend = np.empty(tot + n_be, dtype=np.bool_)
+    for q in range(tot + n_be):
+        isend[q] = False
     k = 0
     zsteps[0] = 0.0
     for i in range(nb - 1):
@@ -406,20 +439,27 @@ def step_plan(zout, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
         za = zsteps[kk]
         zb = zsteps[kk + 1]
         zn = np.empty(ns + kink_be)
-        zn[:kk + 1] = zsteps[:kk + 1]
+        for q in range(kk + 1):
+            zn[q] = zsteps[q]
         for q in range(1, kink_be):
             zn[kk + q] = za + (zb - za) * q / kink_be
-        zn[kk + kink_be:] = zsteps[kk + 1:]
+        for q in range(kk + 1, ns + 1):
+            zn[q + kink_be - 1] = zsteps[q]
         zsteps = zn
         ns = zsteps.shape[0] - 1
-    be = np.zeros(ns, dtype=np.bool_)
-    be[:n_be] = True
-    if kk >= 0:
-        be[kk:kk + kink_be] = True
-    out_at = np.full(ns, -1, dtype=np.int64)
-    idx = np.searchsorted(zsteps, zout)
+    # element loops throughout (no slice assignment, np.full or searchsorted:
+    # each pulls a formatted-message error path into the compile)
+    be = np.empty(ns, dtype=np.bool_)
+    out_at = np.empty(ns, dtype=np.int64)
+    for q in range(ns):
+        be[q] = q < n_be or (kk >= 0 and kk <= q < kk + kink_be)
+        out_at[q] = -1
+    # searchsorted(zsteps, zout) - 1: the step ending at or just below zout[i]
+    q = 0
     for i in range(nz):
-        out_at[idx[i] - 1] = i
+        while q < ns and zsteps[q + 1] < zout[i]:
+            q += 1
+        out_at[q] = i
     return zsteps, be, out_at
 
 
@@ -438,7 +478,8 @@ def row_widths(z, kind, L, W, cot, zt):  # pragma: no cover
             Lz[i] = L
             dLz[i] = 0.0
         else:
-            Lz[i] = min(L, W + 2.0 * z[i] * cot)
+            lz = W + 2.0 * z[i] * cot
+            Lz[i] = lz if lz < L else L  # min(L, lz)
             dLz[i] = 2.0 * cot if z[i] <= zt else 0.0
     return Lz, dLz
 
@@ -481,7 +522,8 @@ def monotone_rows(psi, Q):  # pragma: no cover
                 continue
             if a > run:
                 run = a
-            out[r, i] = min(max(run, -0.5 * Q), 0.5 * Q)
+            c = -0.5 * Q if -0.5 * Q > run else run  # min(max(run, -Q/2), Q/2)
+            out[r, i] = 0.5 * Q if 0.5 * Q < c else c
     return out
 
 

@@ -146,8 +146,10 @@ def march(eta, phi0, zsteps, be, out_at, n_out, kind, b, L, W, cot, zt):  # prag
         thomas2(lo, di, up, rhs, cp, w2, w3, w4, sol)
         for j in range(m):
             phi[j + 1] = sol[j]
-        if out_at[k] >= 0:
-            out[out_at[k], :] = phi
+        r = out_at[k]
+        if r >= 0:
+            for j in range(n + 1):
+                out[r, j] = phi[j]
     return out
 
 
@@ -284,7 +286,11 @@ def cosine_tail_nb(N, a, L, W):  # pragma: no cover
         return math.inf
     if math.isinf(a):
         return 0.0
-    fac = 1.0 if W == 0 else min(1.0, 2.0 * L / (math.pi * W * (N + 1)))
+    fac = 1.0
+    if W != 0:
+        f = 2.0 * L / (math.pi * W * (N + 1))
+        if f < 1.0:
+            fac = f  # min(1, f)
     tail = math.erfc(N * math.sqrt(a)) if N > 0 else 1.0
     return 2.0 * fac * 0.5 * math.sqrt(math.pi / a) * tail
 
@@ -301,7 +307,12 @@ def cosine_terms_nb(eps, z, L, b, W, n_max):  # pragma: no cover
         return n_max, math.inf
     sa = math.sqrt(a)
     pref = math.sqrt(math.pi / a)
-    N = int(min(math.sqrt(max(math.log(max(pref / eps, 1.0)), 0.0)) / sa, float(n_max)))
+    # int(min(sqrt(max(log(max(pref / eps, 1)), 0)) / sa, n_max)), written out as
+    # the builtins evaluate it (no builtin min, max or int: fewer compiles)
+    r = pref / eps
+    lg = math.log(1.0 if 1.0 > r else r)
+    nf = math.sqrt(0.0 if 0.0 > lg else lg) / sa
+    N = n_max if n_max < nf else math.floor(nf)  # nf >= 0: floor is int()
     t = cosine_tail_nb(N, a, L, W)
     if t <= eps:
         while N > 0:
@@ -313,7 +324,7 @@ def cosine_terms_nb(eps, z, L, b, W, n_max):  # pragma: no cover
         return N, t
     step = 1
     while t > eps and N < n_max:
-        N = min(N + step, n_max)
+        N = N + step if N + step < n_max else n_max
         step *= 2
         t = cosine_tail_nb(N, a, L, W)
     lo = N - step // 2
@@ -339,7 +350,9 @@ def image_count_nb(eps, z, L, b, max_images):  # pragma: no cover
     start = 5.8 * sd / (2.0 * L)
     if not start <= max_images + 2:
         return max_images + 1
-    M = max(0, math.floor(start) - 1)
+    M = math.floor(start) - 1
+    if M < 0:
+        M = 0
     rs = 1.0 / math.sqrt(math.pi)
     while M <= max_images:
         if M > 0:
@@ -419,44 +432,40 @@ def silo_rows(x, z, Q, b, L, W, xc, eps, n_max, max_images, psi, v, u, form, ter
 
 
 @numba.njit(cache=True)
-def march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt, symmetric, eta_f,
-                 w, start, w2, Lz, dLz, Q, xq, psi, v, u):  # pragma: no cover
-    """:func:`march` to every requested height (all > 0), then the output.
-
-    ``symmetric``: ``eta`` is the half channel [0, 1/2] and psi is odd, so
-    the full-channel nodes ``eta_f`` get the mirrored values.  The rest as
-    :func:`postprocess` (constant ``b``), whose ``(flux, mind)`` is returned.
-    """
-    nz = psi.shape[0]
-    sol = march(eta, phi0, zsteps, be, out_at, nz, kind, b, L, W, cot, zt)
-    m = eta.shape[0]
-    if symmetric:
-        phi_f = np.empty((nz, 2 * m - 1))
-        for r in range(nz):
-            for j in range(m):
-                phi_f[r, m - 1 + j] = sol[r, j]
-            for j in range(1, m):
-                phi_f[r, m - 1 - j] = -sol[r, j]
-    else:
-        phi_f = sol
-    bn = np.full(phi_f.shape, b)
-    return postprocess(eta_f, phi_f, w, start, w2, Lz, dLz, bn, Q, xq, psi, v, u)
-
-
-@numba.njit(cache=True)
 def level_run(zreq, level, r0, zs, kappa, n_be, eta, phi0, kind, b, L, W, cot, zt,
               symmetric, eta_f, w, start, w2, Q, xq, psi, v, u):  # pragma: no cover
     """One whole resolution level for distinct positive heights ``zreq`` (m).
 
     :func:`step_plan` (Rannacher sub-steps at the start and above a hopper's
-    kink), :func:`march_output` and the row widths in one call.
-    Returns ``(n_steps, max flux error, min psi increment per row, Lz, dLz)``.
+    kink), :func:`march` to every requested height, the row widths and
+    :func:`postprocess` (constant ``b``) in one call.  ``symmetric``: ``eta``
+    is the half channel [0, 1/2] and psi is odd, so the full-channel nodes
+    ``eta_f`` get the mirrored values.  Returns ``(n_steps, max flux error,
+    min psi increment per row, Lz, dLz)``.
     """
     zsteps, be, out_at = step_plan(zreq, level, r0, zs, kappa, kind, W, cot, L, zt, n_be,
                                    n_be)
     Lz, dLz = row_widths(zreq, kind, L, W, cot, zt)
-    flux, mind = march_output(eta, phi0, zsteps, be, out_at, kind, b, L, W, cot, zt,
-                              symmetric, eta_f, w, start, w2, Lz, dLz, Q, xq, psi, v, u)
-    return zsteps.shape[0] - 1, flux.max(), mind, Lz, dLz
-
-
+    nz = psi.shape[0]
+    sol = march(eta, phi0, zsteps, be, out_at, nz, kind, b, L, W, cot, zt)
+    m = eta.shape[0]
+    nf = eta_f.shape[0]
+    phi_f = np.empty((nz, nf))
+    bn = np.empty((nz, nf))
+    for r in range(nz):
+        for j in range(nf):
+            bn[r, j] = b
+        if symmetric:
+            for j in range(m):
+                phi_f[r, m - 1 + j] = sol[r, j]
+            for j in range(1, m):
+                phi_f[r, m - 1 - j] = -sol[r, j]
+        else:
+            for j in range(m):
+                phi_f[r, j] = sol[r, j]
+    flux, mind = postprocess(eta_f, phi_f, w, start, w2, Lz, dLz, bn, Q, xq, psi, v, u)
+    fmax = flux[0]  # flux.max(), NaN-propagating, without numpy's reduction machinery
+    for r in range(1, nz):
+        if flux[r] > fmax or flux[r] != flux[r]:
+            fmax = flux[r]
+    return zsteps.shape[0] - 1, fmax, mind, Lz, dLz

@@ -2,7 +2,7 @@
 
 With an empty numba cache every worker process would compile the same
 kernels on its first task: the deposition (a few seconds of CPU), the spot
-kernels (about 20 s) and the kinematic fits (about 25 s), each on both cores.
+kernels (about 14 s) and the kinematic fits (about 12 s), each on both cores.
 Instead the first process that needs a set claims it and compiles it on a
 small problem (so numba writes its cache); the others wait, and then load
 the cache (about 1 s), while the claimant's core compiles and the other
@@ -83,7 +83,7 @@ def compile_once(name: str) -> None:
     (``WARM[name]``, a small problem, so that numba writes its cache); the
     others wait until that is done and then load the cache (about 1 s) instead
     of compiling the same kernels again on the other core (a fresh install:
-    the spot kernels are about 20 s of CPU, the kinematic fits' about 25 s; the
+    the spot kernels are about 14 s of CPU, the kinematic fits' about 12 s; the
     parent claims those). Outside the workers (one process), nothing.
     """
     gate = _GATES.get(name)
