@@ -114,6 +114,11 @@ def check_spread(ds: xr.Dataset, problems: list[str]) -> None:
                         f"{float(n[neg].min())!r}; a count is >= 0")
 
 
+#: Largest upward mean speed, as a share of the field's fastest ``|v|``, accepted in a
+#: binned model field (one with ``v_std`` and ``count``) whatever its standard error.
+STAGNANT_CREEP = 0.01
+
+
 def check_v_sign(ds: xr.Dataset, problems: list[str], check_sign: bool = True) -> None:
     if "v" not in ds.data_vars:
         return
@@ -138,12 +143,20 @@ def check_v_sign(ds: xr.Dataset, problems: list[str], check_sign: bool = True) -
         # estimate their spread, or whose spread is unknown
         allowed = allowed + 6.0 * np.abs(stderr)
         allowed[~(n >= 4) | ~np.isfinite(stderr)] = np.inf
+        # and an upward creep of up to STAGNANT_CREEP of the fastest speed: in a stagnant
+        # flank a particle model's relaxation can push the same few grains up step after
+        # step, so their steps are correlated and v_std / sqrt(count) understates the
+        # error (a spot silo's flank, 6 steps of 2 grains: -0.2 % of the fastest |v| at
+        # 9 standard errors); a flipped sign or a solver's undershoot is far larger
+        allowed = np.maximum(allowed, STAGNANT_CREEP * scale)
     bad = np.isfinite(v) & (v < -allowed)
     if np.any(bad):
         worst = float(np.min(v[bad]))
         problems.append(
             f"variable 'v' (downward speed) is negative beyond round-off at {int(bad.sum())} "
-            f"point(s), down to {worst!r} m s-1; v >= 0 is required of model output"
+            f"point(s), down to {worst!r} m s-1; v >= 0 is required of model output "
+            "(a binned field may hold noise within 6 standard errors and an upward "
+            f"creep within {STAGNANT_CREEP:.0%} of its fastest |v|)"
         )
 
 

@@ -30,6 +30,8 @@ _CELL_IN_D = 1.25
 _WALL_LAYER_IN_D = 1.5
 #: Plug fall (in d) a warm-up needs before the flow is steady (see ``simulate``).
 STEADY_FALL_IN_D = 15.0
+#: Height (in d) of the band above the orifice whose grain flux drives the clock.
+CLOCK_BAND_IN_D = 20.0
 
 
 def _lowest_column(
@@ -189,22 +191,40 @@ def simulate(
     work = K.work_arrays(n)
     pairs = K.pair_arrays(n)
     stats = work.stats
+    # The clock: t = (grain flux carried so far) / J, the grain flux measured as the
+    # summed downward displacement of the grains in the band 0 <= z <= z_clock above
+    # the orifice divided by z_clock, and J = Q phi / (pi d_eff^2 / 4) with phi the
+    # bulk packing fraction below z_meas (wall layers left out: the plug's, whose
+    # integral v dx is the bulk flux Q), re-measured at every frame (and every
+    # 0.02 s of warm-up) as the packing compacts. In a steady flow every height
+    # carries the same grain flux; while the random start compacts (0.80 -> 0.82),
+    # the column above the converging flow carries more than the orifice, by its
+    # compaction, so a clock averaged over the whole column (before 2026-12-21) let
+    # the discharge lag the imposed Q: by 8 % over the first 0.6 s of a 70 d column,
+    # by 5-12 % over 0.8 s of the paper's 173 d one. Below 20 d it is flat.
     z_meas = max(top - cfg["r_s"] - 4.0 * d, 0.5 * top)
+    z_clock = min(CLOCK_BAND_IN_D * d, z_meas)
     p = K.SpotParams(float(d), float(cfg["b"]), float(cfg["w"]), float(cfg["r_s"]),
                      float(cfg["dz_s"]), float(cfg["buffer"]), int(cfg["relax"]),
-                     float(cfg["alpha"]), float(cfg["relax_tol"]), float(z_meas))
-    phi = bulk_fraction(px, pz, rad, alive, container, z_meas, d)
+                     float(cfg["alpha"]), float(cfg["relax_tol"]), float(z_clock))
     d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
-    J = gp.particle_rate(scene.flow_rate, phi, d_eff)
-    # The clock: t = (grain flux carried so far) / J, the grain flux measured as the
-    # summed downward displacement of grains below z_meas divided by z_meas. J is
-    # re-measured after the warm-up from the bulk packing fraction then (below
-    # z_meas, wall layers left out), so that the bulk flux integral v dx is Q for the
-    # packing recorded.
-    clock = {"t0": 0.0, "disp0": 0.0, "rate": J * z_meas}
 
-    # downward grain displacement (m) that one spot's block moves carry below z_meas
-    spot_disp = cfg["w"] * phi * cfg["r_s"] ** 2 / (0.25 * d * d) * z_meas
+    def grain_rate() -> tuple[float, float]:
+        f = bulk_fraction(px, pz, rad, alive, container, z_meas, d)
+        return f, gp.particle_rate(scene.flow_rate, f, d_eff)
+
+    phi, J = grain_rate()
+    clock = {"t0": 0.0, "disp0": 0.0, "rate": J * z_clock}
+
+    def retime(t_now: float) -> None:
+        """Re-measure phi and J at ``t_now`` (s); the clock runs on from there."""
+        nonlocal phi, J
+        disp_now = clock["disp0"] + (t_now - clock["t0"]) * clock["rate"]
+        phi, J = grain_rate()
+        clock.update(t0=t_now, disp0=disp_now, rate=J * z_clock)
+
+    # downward grain displacement (m) that one spot's block moves carry below z_clock
+    spot_disp = cfg["w"] * phi * cfg["r_s"] ** 2 / (0.25 * d * d) * z_clock
     jam = {"spots": 0.0, "disp": 0.0, "stalls": 0.0}
 
     def advance(t_target: float) -> None:
@@ -247,26 +267,31 @@ def simulate(
 
     t_warm = cfg["warmup"]
     t = 0.0
+    phi_initial = phi
     while t < t_warm:
         t = min(t + 0.02, t_warm)
         advance(t)
+        retime(t)
         progress.update_part(part, t)
-    phi_initial = phi
-    if t_warm > 0.0:
-        phi = bulk_fraction(px, pz, rad, alive, container, z_meas, d)
-        J = gp.particle_rate(scene.flow_rate, phi, d_eff)
-        clock.update(t0=t_warm, disp0=clock["disp0"] + t_warm * clock["rate"], rate=J * z_meas)
     spots_warm = stats[K.ST_SPOTS]
     before = stats.copy()
     ids_before = next_id
     # recording: only the grains inside the window, in chunks
     n_frames = cfg["n_frames"]
     rec = gp.FrameRecorder(window)
+    phis, rates = [], []
     for k in range(n_frames):
-        advance(t_warm + k / cfg["frame_rate"])
+        t_k = t_warm + k / cfg["frame_rate"]
+        advance(t_k)
         rec.add(px, pz, tid, alive)
-        progress.update_part(part, t_warm + k / cfg["frame_rate"])
+        if k < n_frames - 1:
+            retime(t_k)
+            phis.append(phi)
+            rates.append(J)
+        progress.update_part(part, t_k)
     t_rec = (n_frames - 1) / cfg["frame_rate"]
+    # the record's mean packing fraction and grain rate (J held over each frame)
+    phi, J = float(np.mean(phis)), float(np.mean(rates))
     spots_rec = stats[K.ST_SPOTS] - spots_warm
     per_spot = t_rec / spots_rec if spots_rec > 0 else float("nan")
     exits = stats[K.ST_EXITS] - before[K.ST_EXITS]

@@ -56,6 +56,20 @@ rising to its plateau after about 3 d of fall. With the former lattice start
 and one sweep per relaxation, ``p = 0.1`` gave 0.37 and ``p = 0`` 0.53 in a
 shorter protocol that measured the lattice's break-up (not re-measured since).
 
+Near the orifice the field is not the Kinematic Model's with the same ``b``
+(the paper's silo, W = 5.3 d, runs of 0.1 s warm-up + 0.7 s, 2026-12-21): a
+spot centre is held over the opening until it is one wall buffer up, so it
+diffuses freely only from z = 0.9 d, and a spot moves every grain within
+``r_s`` (adding a disk's ``r_s^2/4`` to the profile's variance); block moves
+alone (``relax=0``, 8 runs) give a fitted b of 1.274 +- 0.007 d at 9.1 d and
+1.308 +- 0.006 d at 29.1 d, and 1.307 +- 0.006 d from the slope of ``<x^2>_v``
+(z <= 30 d), as that geometry predicts (1.28, 1.29, 1.30 d:
+``granflow.workflows.study.summary.block_b``). The default relaxation widens
+the field, the more the higher: 1.32, 1.39 and 1.42 d (5 runs, standard
+deviations 0.03, 0.03, 0.013 d). It gives back a share of each block move that
+grows with the packing's resistance (single straight spots: 25 % at 3-8 d,
+40 % at 8-20 d, 66 % at 20-40 d above the orifice).
+
 Spots are simulated one after the other (their transit through the packing
 is instantaneous on the 8 ms frame scale). Independent runs can be simulated
 on ``workers`` threads; the result does not depend on ``workers``. Only the
@@ -68,27 +82,38 @@ the surface level, so the flow is steady.
 
 Time: the scene's bulk flux ``Q`` means a grain flux
 ``J = Q phi / (pi d^2/4)`` (``phi`` the area fraction of the simulated
-packing, :func:`granflow.numerics.particles.particle_rate`; measured on the initial
-packing for the warm-up, then again at the end of the warm-up below ``z_m``,
-since under relaxation the packing compacts from its initial 0.80 to about
-0.82 within about 1 s; both are reported,
-``spot_initial_packing_fraction`` and ``spot_packing_fraction``). The
-simulation clock is
-driven by the measured grain flux: time advances by the grain flux each spot
-carries (the summed downward displacement of the grains below a measurement
-height ``z_m`` -- 4 d + r_s under the fill height -- divided by ``z_m``,
-which averages the flux over all heights and is much less noisy than counting
-exits) divided by ``J``. In steady state this equals the exit flux; the
-exits counted while recording are reported as ``spot_flux_check`` (ideally
-1; lower while the packing still compacts from its initial state, so use a
-warm-up).
+packing, :func:`granflow.numerics.particles.particle_rate`). The simulation
+clock is driven by the measured grain flux through the band ``0 <= z <= z_c``
+above the orifice (``z_c = 20 d``, less in a shallower fill): time advances by
+the summed downward displacement of the grains in the band (block moves and
+relaxation) divided by ``z_c`` and by ``J``, with ``phi`` the bulk packing
+fraction below ``z_m`` (4 d + r_s under the fill height; wall layers left out:
+the plug's, whose ``integral v dx`` is the bulk flux), re-measured at every
+frame (and every 0.02 s of warm-up) as the packing compacts
+(``spot_initial_packing_fraction`` at the start, ``spot_packing_fraction`` the
+record's mean). So the discharge through
+the orifice is ``Q`` over any record: the exits counted while recording
+(``spot_flux_check``) are ``J t`` within their Poisson noise, also while the
+packing still compacts. The band's displacement is far less noisy than
+counting exits. Until 2026-12-21 the band was the whole column below
+``4 d + r_s`` under the fill height: while the random start compacts
+(0.80 -> 0.82, about 15 d of plug fall) a column carries more flux the higher
+it is, by its compaction, so that clock let the discharge lag ``Q``
+(measured: by 8 % over the first 0.6 s of a 70 d column with W = 4 d of
+L = 67 d, by 5-12 % over 0.8 s of the paper's 180 d column; the study's 0.7 s
+records read Q/Q_imposed = 0.91-0.94). The compaction remains: before the plug
+has fallen about 15 d (``spot_steady_state``), the flux ``integral v dx`` of
+the rows above the converging flow exceeds ``Q`` (in the paper's silo after
+0.1 s of warm-up it rises from 0.97-1.01 of ``Q`` below 50 d to 1.18 at
+116-167 d), while the rows of the converging flow carry ``Q``.
 
 Bookkeeping (issue #20): the packing fraction that sets ``J`` is the flowing
 bulk's, the 1.5 d wall layers left out (``spot_packing_fraction``; with the
-whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, now 0.984-0.990 at
-10 d and 20 d in a 30 d silo). ``spot_relaxation_giveback`` is the share of the
-block moves' downward displacement that relaxation gives back (0.14 with the
-defaults); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and
+whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, then 0.984-0.990 at
+10 d and 20 d in a 30 d silo, with the former whole-column clock).
+``spot_relaxation_giveback`` is the share of the block moves' downward
+displacement in the clock's band that relaxation gives back (0.14 with the
+defaults over a 30 d silo's column); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and
 ``spot_reinserted`` count the grains that left during the recording and their
 re-insertions; ``spot_relaxations`` counts relaxations, ``spot_sweeps`` their
 sweeps and ``spot_checks`` the final checks; ``spot_seconds_per_spot`` is the
@@ -282,8 +307,10 @@ class SpotModel(ModelBackend):
         warmup : float
             Physical time (s) simulated before the first frame (default 0.02 s).
             With relaxation the random start compacts from an area fraction of
-            about 0.80 to 0.82 within about 1 s of flow: use ``warmup >= 1`` when
-            the clock must match the exit flux to better than about 3 %.
+            about 0.80 to 0.82 over about 15 d of plug fall; the discharge is
+            ``Q`` throughout (the clock follows the flux above the orifice), but
+            until then the rows above the converging flow carry more
+            (``spot_steady_state``).
         runs : int
             Independent runs along the ``run`` dimension (present when ``runs > 1``).
         seed : int, optional

@@ -126,6 +126,26 @@ def test_negative_v_within_noise_is_accepted(scene):
     validate(as_model_output(field_dataset(X, Z, v, scene=scene)))
 
 
+def test_binned_model_field_may_creep_upward_in_a_stagnant_cell(scene):
+    """A stagnant cell of a particle model: a few correlated grain-steps creeping up.
+
+    The spot model's tiny study wrote such a cell (-0.2 % of the fastest |v|, 9 of
+    its naive standard errors); up to 1 % of the fastest |v| is accepted in a binned
+    field, a larger upward mean beyond its noise is still refused.
+    """
+    v = np.full((3, 11), 0.1)
+    std, count = np.full((3, 11), 0.05), np.full((3, 11), 25)
+    v[0, 0], std[0, 0], count[0, 0] = -1.7e-4, 4.4e-5, 6  # 9.5 standard errors below 0
+    validate(as_model_output(field_dataset(X, Z, v, scene=scene, v_std=std, count=count)))
+    v[0, 0] = -2e-3  # 2 % of the fastest |v|: refused
+    with pytest.raises(SchemaError, match="negative beyond round-off .* 1% of its fastest"):
+        validate(as_model_output(field_dataset(X, Z, v, scene=scene, v_std=std, count=count)))
+    # a continuum field (no v_std / count) keeps the round-off tolerance only
+    v[0, 0] = -1.7e-4
+    with pytest.raises(SchemaError, match="negative beyond round-off"):
+        validate(as_model_output(field_dataset(X, Z, v, scene=scene)))
+
+
 def test_measured_v_may_be_negative(scene):
     """Issue 17: a measured field with noise or backflow is data, not an error."""
     v = np.ones((3, 11))

@@ -135,3 +135,38 @@ def test_compare_branches() -> None:
     c = compare(1.3, 0.05, 1.0, 0.05, k=2.0)
     assert c.sigma == pytest.approx(0.3 / math.hypot(0.05, 0.05))
     assert "combined standard errors" in c.criterion
+
+
+# ------------------------------------------------- the spot model's b near the orifice
+def test_block_moves_b_expectation_matches_the_relax0_runs() -> None:
+    # block moves alone (relax=0) in the paper's silo, 8 runs of 0.1 s + 0.7 s (seeds
+    # 101-108): fitted b 1.274 +- 0.007 d at z1 = 9.1 d, 1.308 +- 0.006 d at z2 = 29.1 d.
+    # The variance argument of block_b leaves out the cells' averaging and the fit's
+    # shape: allowed 3 standard errors + 0.01 d. The former expectation b + r_s^2/(8 z)
+    # (1.386 d at z1) missed that a spot diffuses only above the wall buffer.
+    from granflow.workflows.study.summary import block_b, spot_source
+
+    W = 16.0 / 3.0
+    z0, var0 = spot_source(W, 1.3, 2.5)
+    assert z0 == pytest.approx(0.9, abs=1e-9)  # the last step clamped to the opening
+    assert W**2 / 12 < var0 < W**2 / 4  # uniform, plus the clamped walkers at the edges
+    for z, measured, err in ((9.1, 1.274, 0.007), (29.1, 1.308, 0.006)):
+        assert abs(block_b(z, 1.3, 2.5, W) - measured) <= 3 * err + 0.01
+    assert abs((1.3 + 2.5**2 / (8 * 9.1)) - 1.274) > 0.1
+    # deterministic (fixed seed), and b_fit -> b far above the orifice
+    assert spot_source(W, 1.3, 2.5) == (z0, var0)
+    assert block_b(1e6, 1.3, 2.5, W) == pytest.approx(1.3, abs=1e-6)
+
+
+def test_spot_b_checks_pass_the_default_model_and_fail_a_wrong_b() -> None:
+    from granflow.workflows.study.summary import SPOT_RELAX_SHIFT, spot_b_expected
+
+    W = 16.0 / 3.0
+    for which, z in (("z1", 9.1), ("z2", 29.1), ("var", math.nan)):
+        target, band = spot_b_expected(which, 1.3, 2.5, W, z)
+        shift, err = SPOT_RELAX_SHIFT[which]
+        assert band == pytest.approx(3 * err) and err > 0
+        # a run of the default model (its calibration) passes with a study-sized error
+        assert check_value(which, target, 0.02, target, band=band, reason="r").passed
+        # b imposed 1.3 d but recovered 1.6 d (the issue's silo row) fails
+        assert not check_value(which, 1.60, 0.05, target, band=band, reason="r").passed

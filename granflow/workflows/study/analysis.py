@@ -45,6 +45,24 @@ def _f(ds: xr.Dataset, name: str) -> float:
     return float(np.asarray(ds[name].values).mean())
 
 
+#: Rows above the funnel (or the plate) read for the discharge Q (in d): the steady
+#: rows are found among those from the funnel's top to ``DISCHARGE_ROWS_IN_D`` above it
+#: (at least up to ``DISCHARGE_TOP_IN_D``). Higher, a spot column after a short warm-up
+#: is still compacting and carries more than the discharge (the paper silo after 0.1 s:
+#: 0.97-1.01 Q below 50 d, up to 1.18 Q at 116-167 d; ``spot_steady_state``).
+DISCHARGE_ROWS_IN_D = 16.0
+DISCHARGE_TOP_IN_D = 48.0
+
+
+def _discharge_rows(ens: xr.Dataset, d: float) -> xr.Dataset:
+    """The rows of ``ens`` from which the study reads the discharge (see above)."""
+    from granflow.core.scene import Scene
+
+    z_t = float(getattr(Scene.from_attrs(ens.attrs).geometry, "kink_height", 0.0))
+    top = max(z_t + DISCHARGE_ROWS_IN_D * d, DISCHARGE_TOP_IN_D * d)
+    return ens.sel(z=slice(None, top))
+
+
 def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float,
                       z2: float) -> dict[str, Any]:
     """Fits, ``b`` from the variance, local ``b`` and Q of one geometry's field.
@@ -72,7 +90,7 @@ def _analyse_geometry(name: str, fld: xr.Dataset, d: float, z1: float,
         table = metrics.phi_estimate(ens, bins=10)
     except GranflowError:
         table = None
-    flow = metrics.flow_rate(ens)
+    flow = metrics.flow_rate(_discharge_rows(ens, d))
     datasets = {f"{name}_field": fld, f"{name}_profiles": prof, f"{name}_prediction": pred}
     results = {f"{name}_fit_b": fit, f"{name}_b_from_variance": var_fit.assign(x2_v=x2),
                f"{name}_flow_rate": flow}
@@ -95,7 +113,8 @@ def _analyse_flow(name: str, fld: xr.Dataset) -> dict[str, Any]:
     from granflow.analysis import metrics
     from granflow.analysis import tracks as gt
 
-    flow = metrics.flow_rate(gt.ensemble_mean(fld))  # the steady rows, found from the data
+    ens = gt.ensemble_mean(fld)
+    flow = metrics.flow_rate(_discharge_rows(ens, float(ens.attrs["scene_grain_diameter"])))
     return {"Q": _f(flow, "Q"), "Q_err": _f(flow, "Q_err"),
             "datasets": {f"{name}_field": fld}, "results": {f"{name}_flow_rate": flow}}
 

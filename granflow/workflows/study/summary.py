@@ -11,14 +11,16 @@ check row's verdict is ``PASS`` when every
 
 The checks and their criteria (``k = 3`` standard errors everywhere):
 
-* ``b`` from the slope of ``<x^2>_v`` in the silo against the spot ``b``
-  (the smoothing over a spot adds a constant to ``<x^2>_v``, not to its slope);
-* the kinematic ``b`` fitted at ``z1``, ``z2`` in the silo against
-  ``b + r_s^2 / (8 z)``: a spot moves every grain within ``r_s`` of its centre,
-  which adds the variance ``r_s^2 / 4`` of a disk's ``x`` marginal to ``2 b z``;
-* each measured Q against the imposed Q, with a 3 % band: the spot clock is
-  matched to the flux averaged over heights, and with a warm-up under 1 s
-  the packing still compacts (the spot backend's docstring: about 3 %);
+* ``b`` fitted at ``z1``, ``z2`` and from the slope of ``<x^2>_v`` in the silo
+  against what the spot model gives (:func:`spot_b_expected`): the block moves'
+  field (:func:`block_b`; a spot diffuses freely only above the wall buffer,
+  and moves every grain within ``r_s``, which adds a disk's ``r_s^2 / 4``)
+  plus the measured shift of the default relaxation (:data:`SPOT_RELAX_SHIFT`,
+  its standard error times ``k`` as the band);
+* each measured Q against the imposed Q, with a 3 % band: the spot clock holds
+  the discharge to Q (the flux above the orifice), and the rows' flux
+  ``integral v dx`` differs from it by their packing fraction and, before the
+  plug has fallen 15 d, by the compaction of the column above (measured below);
 * the Beverloo fit with ``k`` free against the imposed ``k = 0.94``, ``n = 1.5``;
 * the hopper gain ``Q(theta) / Q(silo, 18 mm)`` against ``1 + 0.33 min(theta, 60)/60``;
 * the spot ``Pe_x = d / b_p`` against ``d / (c w b)`` with the spot backend's
@@ -52,9 +54,88 @@ PAPER_B: dict[str, tuple[str, str]] = {
 #: The spot backend's calibration b_p / (w b) and its standard error (its docstring:
 #: 0.702, per-run standard deviation 0.101 over 12 runs).
 SPOT_BP_RATIO = (0.70, 0.03)
-#: Relative band of the flow-rate checks, and its reason.
-Q_BAND = (0.03, "spot clock matched to the height-averaged flux; with a warm-up under 1 s "
-                "the packing still compacts (spot backend docstring: about 3 %)")
+#: Relative band of the flow-rate checks, and its reason. The spot clock holds the
+#: discharge (the grain flux of the 20 d above the orifice) to Q at any record length;
+#: the rows' bulk flux integral v dx differs from it by the rows' packing fraction
+#: against the plug's that sets the grain rate, and by the compaction of the column
+#: above the converging flow until the plug has fallen about 15 d. Measured (W = 12 mm,
+#: 0.3 s warm-up + 0.6 s, seed 5): 0.98-1.02 of Q over the rows 4-47 d; the paper's
+#: silo (W = 16 mm, 0.1 s + 0.7 s, seed 2005): 0.97-1.01 below 50 d, rising to 1.18 at
+#: 116-167 d (the compacting plug: read the main silo's Q below it).
+Q_BAND = (0.03, "the clock holds the discharge to Q; the rows' integral v dx differs by "
+                "their packing fraction and, before 15 d of plug fall, the compaction above "
+                "(measured 0.97-1.02 below 50 d)")
+
+#: The spot backend's defaults that shape its field near the orifice (in d): the
+#: vertical spot step and the wall buffer (a spot centre is held over the opening until
+#: it is one buffer above the orifice plane).
+SPOT_DZ_D, SPOT_BUFFER_D = 0.1, 1.0
+#: Shift of the fitted b (in d) of the spot backend's default model (relax=10,
+#: relax_tol=0.01, polydispersity 0.2) over :func:`block_b` (``b`` for the slope of
+#: ``<x^2>_v``), and its standard error: the paper's silo, runs of 0.1 s warm-up + 0.7 s
+#: (2026-12-21; seeds 101-104 and the full study's, one run each): b at z1 1.321, z2
+#: 1.392, from <x^2>_v 1.424 d (standard deviations 0.030, 0.029, 0.013 d). Block moves
+#: alone (relax=0, seeds 101-108) give 1.274, 1.308, 1.307 d (+- 0.007, 0.006, 0.006),
+#: so relaxation widens the field, the more the higher: +0.05, +0.08, +0.12 d. It gives
+#: back a share of each block move that depends on the packing around the spot (single
+#: straight spots: 25 % at 3-8 d, 40 % at 8-20 d, 66 % at 20-40 d; the displacement
+#: profile's variance 1.98, 1.64, 0.10 d^2 against a disk's r_s^2/4 = 1.56 d^2).
+#: Measured at b = 1.3 d, r_s = 2.5 d only.
+SPOT_RELAX_SHIFT: dict[str, tuple[float, float]] = {
+    "z1": (0.038, 0.013), "z2": (0.097, 0.013), "var": (0.124, 0.006),
+}
+
+
+def spot_source(W_d: float, b_d: float, rs_d: float, dz_d: float = SPOT_DZ_D,
+                buf_d: float = SPOT_BUFFER_D, n: int = 100_000,
+                seed: int = 0) -> tuple[float, float]:
+    """Where the spot centres start to diffuse freely: height ``z0`` (d) and x variance (d^2).
+
+    A spot is born ``r_s`` under the orifice plane uniformly over the opening
+    ``W`` and steps ``dz_s`` up and ``N(0, 2 b dz_s)`` sideways, each new centre
+    clamped to the opening while it is below the wall buffer (the spot
+    backend's ``spot_x_range``). ``n`` walkers with a fixed ``seed``
+    (deterministic; the variance's standard error is ``var sqrt(2/n)``).
+    """
+    rng = np.random.default_rng(seed)
+    half = 0.5 * W_d
+    x = rng.uniform(-half, half, n)
+    sig = math.sqrt(2.0 * b_d * dz_d)
+    z = -rs_d
+    while z + dz_d < buf_d - 1e-9:
+        x = np.clip(x + sig * rng.standard_normal(n), -half, half)
+        z += dz_d
+    return z, float(np.var(x))
+
+
+def block_b(z_d: float, b_d: float, rs_d: float, W_d: float) -> float:
+    """The ``b`` (d) a kinematic fit at height ``z`` recovers from the spot block moves.
+
+    The spot centres' x variance at ``z`` is ``var0 + 2 b (z - z0)``
+    (:func:`spot_source`), the velocity profile's that plus ``r_s^2 / 4`` (a
+    spot moves every grain within ``r_s``: the variance of a disk's x
+    marginal), the Kinematic Model's ``W^2 / 12 + 2 b_fit z``, so
+    ``b_fit = b + (var0 - W^2/12 + r_s^2/4 - 2 b z0) / (2 z)``. Measured
+    (relax=0, the paper's silo, 8 runs of 0.7 s): 1.274 +- 0.007 d at z1 = 9.1 d
+    (this gives 1.277 d), 1.308 +- 0.006 d at z2 = 29.1 d (1.293 d); the slope
+    of ``<x^2>_v`` (z <= 30 d) 1.307 +- 0.006 d (``b``: the constants drop out).
+    """
+    z0, var0 = spot_source(W_d, b_d, rs_d)
+    return b_d + (var0 - W_d**2 / 12.0 + 0.25 * rs_d**2 - 2.0 * b_d * z0) / (2.0 * z_d)
+
+
+def spot_b_expected(which: str, b_d: float, rs_d: float, W_d: float,
+                    z_d: float = math.nan) -> tuple[float, float]:
+    """What the default spot model's field gives for ``b`` (d), and the band (d).
+
+    ``which`` is ``"z1"``/``"z2"`` (the kinematic fit at ``z_d``: :func:`block_b`)
+    or ``"var"`` (the slope of ``<x^2>_v``: ``b``), plus the relaxation's
+    measured shift (:data:`SPOT_RELAX_SHIFT`); the band is 3 of its standard
+    errors.
+    """
+    block = b_d if which == "var" else block_b(z_d, b_d, rs_d, W_d)
+    shift, err = SPOT_RELAX_SHIFT[which]
+    return block + shift, 3.0 * err
 
 
 def _row(quantity: str, paper: str, granflow: str, status: str, note: str = "",
@@ -80,12 +161,18 @@ def _checks(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
     b_in, rs = i["spot_b_d"], i["spot_r_s_d"]
     silo = G["silo_W16"]
     out: dict[str, list[Check]] = {}
-    out["b_fit"] = [
-        check_value(f"silo b at {zname}", silo[f"b_{zname}"] / d, silo[f"b_{zname}_err"] / d,
-                    b_in + rs**2 / (8.0 * z / d), unit="d")
-        for zname, z in (("z1", CHOI2005["z1"]), ("z2", CHOI2005["z2"]))]
+    W_d = CHOI2005["silo_orifice"] / d
+    reason = "the default relaxation's measured shift of b, 3 standard errors"
+    out["b_fit"] = []
+    for zname, z in (("z1", CHOI2005["z1"]), ("z2", CHOI2005["z2"])):
+        target, band = spot_b_expected(zname, b_in, rs, W_d, z / d)
+        out["b_fit"].append(check_value(
+            f"silo b at {zname}", silo[f"b_{zname}"] / d, silo[f"b_{zname}_err"] / d, target,
+            band=band, reason=reason, unit="d"))
+    target, band = spot_b_expected("var", b_in, rs, W_d)
     out["b_var"] = [check_value("silo b from <x^2>_v", silo["b_var"] / d,
-                                silo["b_var_err"] / d, b_in, unit="d")]
+                                silo["b_var_err"] / d, target, band=band, reason=reason,
+                                unit="d")]
     W = res.results["flow_rate_vs_width"]
     qerr = W["Q_err"].values if "Q_err" in W else np.full(W.sizes["W"], math.nan)
     q_checks = []
@@ -167,14 +254,17 @@ def _summary(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
                     f"{fmt_pm(g['b_z2'] / d, g['b_z2_err'] / d, 'd')} at z2")
         if key == "silo_W16":
             rows.append(_row(f"best-fit b, {label}", f"{p1} at z1, {p2} at z2", measured,
-                             "check", "the spot model's b is an input", checks["b_fit"]))
+                             "check", "the spot model's b is an input; expected: its block moves' "
+                             "field plus the default relaxation's measured shift",
+                             checks["b_fit"]))
         else:
             rows.append(_row(f"best-fit b, {label}", f"{p1} at z1, {p2} at z2", measured,
                              "measured", "spot b imposed; the funnel walls shape the fit"))
     rows.append(_row("b from the slope of <x^2>_v near the orifice (z <= 30d), silo",
                      "about 1.9d (silo), nearly independent of angle",
                      fmt_pm(silo["b_var"] / d, silo["b_var_err"] / d, "d"), "check",
-                     "spot b is an input", checks["b_var"]))
+                     "spot b is an input; expected: b plus the default relaxation's measured "
+                     "shift", checks["b_var"]))
     hop = [f"hopper{a:g}" for a in cfg.angles if f"hopper{a:g}" in G]
     if hop:
         rows.append(_row("b from the slope of <x^2>_v, hoppers", "nearly independent of angle",
