@@ -165,8 +165,11 @@ def test_spot_b_checks_pass_the_default_model_and_fail_a_wrong_b() -> None:
     for which, z in (("z1", 9.1), ("z2", 29.1), ("var", math.nan)):
         target, band = spot_b_expected(which, 1.3, 2.5, W, z)
         shift, err = SPOT_RELAX_SHIFT[which]
-        assert band == pytest.approx(3 * err) and err > 0
-        # a run of the default model (its calibration) passes with a study-sized error
-        assert check_value(which, target, 0.02, target, band=band, reason="r").passed
+        assert band == pytest.approx(0.5 * shift + 3 * err) and err > 0
+        block = target - 0.5 * shift
+        # the block moves' field and the relaxed one after 0.8 s (its calibration) both
+        # pass with a study-sized error
+        for b in (block, block + shift):
+            assert check_value(which, b, 0.02, target, band=band, reason="r").passed
         # b imposed 1.3 d but recovered 1.6 d (the issue's silo row) fails
         assert not check_value(which, 1.60, 0.05, target, band=band, reason="r").passed

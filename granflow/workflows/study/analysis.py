@@ -45,13 +45,16 @@ def _f(ds: xr.Dataset, name: str) -> float:
     return float(np.asarray(ds[name].values).mean())
 
 
-#: Rows above the funnel (or the plate) read for the discharge Q (in d): the steady
-#: rows are found among those from the funnel's top to ``DISCHARGE_ROWS_IN_D`` above it
-#: (at least up to ``DISCHARGE_TOP_IN_D``). Higher, a spot column after a short warm-up
-#: is still compacting and carries more than the discharge (the paper silo after 0.1 s:
-#: 0.97-1.01 Q below 50 d, up to 1.18 Q at 116-167 d; ``spot_steady_state``).
+#: Rows read for the discharge Q (in d): the steady rows are found among those from
+#: the funnel's top (the plate in a silo) to ``DISCHARGE_ROWS_IN_D`` above it, at least
+#: up to ``DISCHARGE_TOP_IN_D`` -- inside the 20 d above the orifice whose grain flux
+#: drives the spot clock. Higher, a spot column after a short warm-up is still
+#: compacting and carries more than the discharge (the paper silo after 0.1 s: up to
+#: 1.18 Q at 116-167 d; ``spot_steady_state``). A quick study (0.02 s + 0.05 s) read
+#: 1.235 +- 0.020 Q from the rows 21.6-47.2 d of the 12 mm silo, 0.975 +- 0.035 Q
+#: from those below 16 d.
 DISCHARGE_ROWS_IN_D = 16.0
-DISCHARGE_TOP_IN_D = 48.0
+DISCHARGE_TOP_IN_D = 16.0
 
 
 def _discharge_rows(ens: xr.Dataset, d: float) -> xr.Dataset:

@@ -126,16 +126,20 @@ def block_b(z_d: float, b_d: float, rs_d: float, W_d: float) -> float:
 
 def spot_b_expected(which: str, b_d: float, rs_d: float, W_d: float,
                     z_d: float = math.nan) -> tuple[float, float]:
-    """What the default spot model's field gives for ``b`` (d), and the band (d).
+    """What the default spot model's field gives for ``b`` (d): the centre and half-width.
 
     ``which`` is ``"z1"``/``"z2"`` (the kinematic fit at ``z_d``: :func:`block_b`)
-    or ``"var"`` (the slope of ``<x^2>_v``: ``b``), plus the relaxation's
-    measured shift (:data:`SPOT_RELAX_SHIFT`); the band is 3 of its standard
-    errors.
+    or ``"var"`` (the slope of ``<x^2>_v``: ``b``). The relaxation's shift
+    (:data:`SPOT_RELAX_SHIFT`) is not a fixed property of the model: it was
+    measured after 0.1 s + 0.7 s of flow, and a quick study (0.02 s + 0.1 s, seed
+    2005) gave the block moves' values (1.19 +- 0.024, 1.22 +- 0.030, 1.29 +- 0.013
+    d), so the expectation is the range from the block moves' field to it plus 3
+    of its standard errors: centre ``block + shift / 2``, half-width
+    ``shift / 2 + 3 err``.
     """
     block = b_d if which == "var" else block_b(z_d, b_d, rs_d, W_d)
     shift, err = SPOT_RELAX_SHIFT[which]
-    return block + shift, 3.0 * err
+    return block + 0.5 * shift, 0.5 * shift + 3.0 * err
 
 
 def _row(quantity: str, paper: str, granflow: str, status: str, note: str = "",
@@ -162,7 +166,8 @@ def _checks(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
     silo = G["silo_W16"]
     out: dict[str, list[Check]] = {}
     W_d = CHOI2005["silo_orifice"] / d
-    reason = "the default relaxation's measured shift of b, 3 standard errors"
+    reason = ("from the block moves' field to it plus the default relaxation's shift "
+              "after 0.8 s of flow, and 3 of that shift's standard errors")
     out["b_fit"] = []
     for zname, z in (("z1", CHOI2005["z1"]), ("z2", CHOI2005["z2"])):
         target, band = spot_b_expected(zname, b_in, rs, W_d, z / d)
@@ -254,8 +259,8 @@ def _summary(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
                     f"{fmt_pm(g['b_z2'] / d, g['b_z2_err'] / d, 'd')} at z2")
         if key == "silo_W16":
             rows.append(_row(f"best-fit b, {label}", f"{p1} at z1, {p2} at z2", measured,
-                             "check", "the spot model's b is an input; expected: its block moves' "
-                             "field plus the default relaxation's measured shift",
+                             "check", "the spot model's b is an input; expected: from its block "
+                             "moves' field to it plus the relaxation's shift after 0.8 s",
                              checks["b_fit"]))
         else:
             rows.append(_row(f"best-fit b, {label}", f"{p1} at z1, {p2} at z2", measured,
@@ -263,8 +268,8 @@ def _summary(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
     rows.append(_row("b from the slope of <x^2>_v near the orifice (z <= 30d), silo",
                      "about 1.9d (silo), nearly independent of angle",
                      fmt_pm(silo["b_var"] / d, silo["b_var_err"] / d, "d"), "check",
-                     "spot b is an input; expected: b plus the default relaxation's measured "
-                     "shift", checks["b_var"]))
+                     "spot b is an input; expected: from b to b plus the relaxation's shift "
+                     "after 0.8 s", checks["b_var"]))
     hop = [f"hopper{a:g}" for a in cfg.angles if f"hopper{a:g}" in G]
     if hop:
         rows.append(_row("b from the slope of <x^2>_v, hoppers", "nearly independent of angle",
