@@ -48,16 +48,20 @@ SpotParams = namedtuple("SpotParams", ["d", "b", "w", "rs", "dzs", "buf", "relax
 Move = namedtuple("Move", ["mx", "mz", "dx", "dz"])
 #: A relaxation region: grains within ``radius`` of ``(cx, cz)`` are movable.
 Region = namedtuple("Region", ["cx", "cz", "radius"])
+#: A relaxation region that follows a spot's path: the grains within ``mr[t]`` of
+#: ``(mx[t], mz[t])`` for some ``t < n`` are movable (arrays in m; ``n`` points used).
+Path = namedtuple("Path", ["mx", "mz", "mr", "n"])
 
 # Statistics (``Work.stats``). ST_DISP: summed downward displacement of grains below
 # z_meas (m), block moves and relaxation; ST_BLOCK: the block moves' share alone;
 # ST_REBUILDS: neighbour lists made again between the sweeps of a relaxation (a grain it
 # moved went more than half the margin from where it was listed); ST_LIST_BUILDS: every
 # making of the lists (those, and when a relaxation or run_spots starts with a grain that
-# moved too far: block moves, re-insertion).
+# moved too far: block moves, re-insertion); ST_MOVABLE: movable grains, summed over
+# the relaxations.
 ST_MOVES, ST_SWEEPS, ST_DISP, ST_EXITS, ST_SPOTS, ST_WORST, ST_STALLS = range(7)
-ST_RELAXATIONS, ST_CHECKS, ST_BLOCK, ST_REBUILDS, ST_LIST_BUILDS = 7, 8, 9, 10, 11
-N_STATS = 12
+ST_RELAXATIONS, ST_CHECKS, ST_BLOCK, ST_REBUILDS, ST_LIST_BUILDS, ST_MOVABLE = range(7, 13)
+N_STATS = 13
 #: Neighbour-list slots per grain, all grains together (a grain has about 4.5 neighbours
 #: within the margin 0.2 d in a relaxed packing, measured; at most about 10).
 PAIR_SLOTS = 16

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from granflow.numerics.particles import GEO_HOPPER, GEO_L2, GEO_W2, GEO_XC
@@ -49,6 +50,7 @@ from granflow_spot._cells import (
     ST_DISP,
     ST_EXITS,
     ST_LIST_BUILDS,
+    ST_MOVABLE,
     ST_MOVES,
     ST_REBUILDS,
     ST_RELAXATIONS,
@@ -60,6 +62,7 @@ from granflow_spot._cells import (
     Grains,
     Move,
     Pairs,
+    Path,
     Region,
     SpotParams,
     Work,
@@ -81,18 +84,33 @@ from granflow_spot._relax import (
     STALL,
     ensure_pairs,
     relax_lists,
+    relax_path,
     relax_region,
     relax_step,
 )
 
 __all__ = [
-    "MAX_SWEEPS", "N_STATS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "ST_BLOCK", "ST_CHECKS",
-    "ST_DISP", "ST_EXITS", "ST_LIST_BUILDS", "ST_MOVES", "ST_REBUILDS", "ST_RELAXATIONS",
-    "ST_SPOTS", "ST_STALLS", "ST_SWEEPS", "ST_WORST", "Cells", "Grains", "Move", "Pairs",
-    "Region", "SpotParams", "Work", "build_cells", "cell_of", "ensure_pairs", "max_overlap",
-    "pair_arrays", "relax_lists", "relax_region", "relax_step", "run_spots", "spot_move",
-    "spot_x_range", "work_arrays",
+    "MAX_SWEEPS", "N_STATS", "PAIR_MARGIN", "PAIR_SLOTS", "PATH_REGION", "REGION_MARGIN",
+    "STALL", "ST_BLOCK", "ST_CHECKS", "ST_DISP", "ST_EXITS", "ST_LIST_BUILDS", "ST_MOVABLE",
+    "ST_MOVES", "ST_REBUILDS", "ST_RELAXATIONS", "ST_SPOTS", "ST_STALLS", "ST_SWEEPS",
+    "ST_WORST", "Cells", "Grains", "Move", "Pairs", "Path", "Region", "SpotParams", "Work",
+    "build_cells", "cell_of", "ensure_pairs", "max_overlap", "pair_arrays", "relax_lists",
+    "relax_path", "relax_region", "relax_step", "run_spots", "spot_move", "spot_x_range",
+    "work_arrays",
 ]
+
+
+#: The relaxation region after block moves (see :func:`run_spots`): ``False`` (the model as
+#: calibrated), the grains within ``rs + REGION_MARGIN d + l/2`` of the midpoint of the
+#: chord of the spot's path since the last relaxation (``l`` its length); ``True``, the
+#: grains within ``rs + REGION_MARGIN d`` of at least one of its steps' midpoints (about
+#: 53 movable grains instead of 100 in the paper silo). The path region is a different
+#: model: in whole runs of the paper silo (4 seeds, 0.3 s) it gave back 0.189 of the block
+#: moves against 0.175, the centre speed fell 6 %, and 3.6 times as many relaxations
+#: stalled (1.6 sweeps per relaxation -> 2.5); so it is off. Numba freezes both
+#: constants when it compiles: clear the ``__pycache__`` after changing them.
+PATH_REGION = False
+REGION_MARGIN = 1.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -222,14 +240,18 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
     height; each step moves the grains within ``rs`` of its midpoint by
     ``-w`` times the (truncated) step; with ``relax = k > 0`` a relaxation
     follows every ``k``-th step, over the region the spot disturbed since
-    the last one (within ``rs + d + l/2`` of the midpoint between the spot's
-    centres then and now, ``l`` the path length in between), by
-    :func:`relax_region` (as :func:`relax_lists`: the lists are checked over
-    every grain once, here); the same when the spot leaves, for its steps since
-    the last relaxation. The spot is deleted once its centre is above
-    ``z_delete``. Stops early once ``stats[ST_DISP]`` reaches
-    ``disp_target`` (m). The relaxations read the neighbour lists ``pairs``,
-    checked over every grain when this starts (grains re-inserted since).
+    the last one: with :data:`PATH_REGION` off (the default), the grains within
+    ``rs + d + l/2`` of the midpoint between the spot's centres then and now
+    (``l`` the path length in between); on, the grains within ``rs + max(d, 2
+    w s)`` of at least one of those steps' midpoints (``s`` the step's length;
+    a grain a step moved ends within ``rs + w s`` of its midpoint, ``rs + 2 w
+    s`` if the walls clamped it); by :func:`relax_path` (as
+    :func:`relax_lists`: the lists are checked over every grain once, here);
+    the same when the spot leaves, for its steps since the last relaxation.
+    The spot is deleted once its centre is above ``z_delete``. Stops early
+    once ``stats[ST_DISP]`` reaches ``disp_target`` (m). The relaxations read
+    the neighbour lists ``pairs``, checked over every grain when this starts
+    (grains re-inserted since).
     """
     if p.relax > 0 and not ensure_pairs(g, c, work, pairs, p):
         raise RuntimeError("spot: the neighbour lists do not fit in pairs.j")
@@ -239,7 +261,13 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
     buf = p.buf
     relax = p.relax
     sig = math.sqrt(2.0 * p.b * dzs)
-    radius = rs + p.d
+    margin = REGION_MARGIN * p.d
+    w2 = 2.0 * p.w
+    # the midpoints of the steps since the last relaxation, and their regions' radii
+    n_path = max(relax, 1)
+    path_x = np.empty(n_path)
+    path_z = np.empty(n_path)
+    path_r = np.empty(n_path)
     for _ in range(n_spots):
         if stats[ST_DISP] >= disp_target:
             break
@@ -248,9 +276,10 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
         lo, hi = spot_x_range(sz, geo, buf)
         sx = lo + (hi - lo) * rng.random()
         k = 0
-        ax = sx  # centre at the last relaxation, and the path length since
+        m = 0  # steps since the last relaxation, their path length, the centre then
+        length = 0.0
+        ax = sx
         az = sz
-        path = 0.0
         while sz <= z_delete:
             nz = sz + dzs
             nx = sx + sig * rng.normal()
@@ -262,21 +291,34 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
                                n_exit)
             for q in range(n_before, n_exit):  # gone: listed again if it comes back
                 pairs.x_ref[work.exitq[q]] = FAR
+            if relax > 0:
+                path_x[m] = sx + 0.5 * ddx
+                path_z[m] = sz + 0.5 * dzs
+                path_r[m] = rs + max(margin, w2 * math.sqrt(ddx * ddx + dzs * dzs))
+                m += 1
+            length += math.sqrt(ddx * ddx + dzs * dzs)
             sx = nx
             sz = nz
-            path += math.sqrt(ddx * ddx + dzs * dzs)
             k += 1
             last = sz > z_delete  # the spot leaves: relax what it moved since the last time
             if relax > 0 and (k % relax == 0 or (last and k % relax != 0)):
-                # every grain moved since the last relaxation lies within rs of the
-                # path, so within rs + path / 2 of the chord's midpoint
-                reg = Region(0.5 * (ax + sx), 0.5 * (az + sz), radius + 0.5 * path)
-                n_exit = relax_lists(g, c, geo, work, pairs, p, reg, n_exit)
+                # a grain a block move shifted lies within rs + w s of its step's midpoint
+                # (+ w s more if clamped at a wall), so within rs + l/2 + 2 w s of the
+                # chord's; one it did not shift can overlap only a grain that moved, so
+                # every pair that can overlap has a movable grain
+                if not PATH_REGION:
+                    path_x[0] = 0.5 * (ax + sx)
+                    path_z[0] = 0.5 * (az + sz)
+                    path_r[0] = rs + margin + 0.5 * length
+                    m = 1
+                n_exit = relax_lists(g, c, geo, work, pairs, p, Path(path_x, path_z, path_r, m),
+                                     n_exit)
                 if n_exit < 0:
                     raise RuntimeError("spot: the neighbour lists do not fit in pairs.j")
+                m = 0
+                length = 0.0
                 ax = sx
                 az = sz
-                path = 0.0
     return n_exit
 
 

@@ -22,9 +22,11 @@ grain with the margin 0.2 d, against about 14 in the 3x3 cells) from one
 contiguous slice instead of the cells' linked lists, and the lists are made
 about once per :func:`~granflow_spot._kernels.run_spots` call (re-inserted
 grains) and when a grain has drifted, not at every relaxation. Measured on
-the benchmark's paper silo (12,000 grains): a sweep of a default relaxation
-region (about 105 grains, 450 list entries) 7.1 us, the check 2.8 us; the
-lists of every grain 1.5-1.9 ms.
+the benchmark's paper silo (12,000 grains): a sweep of a relaxation region
+of the former kind (a disk around the whole path, about 100 grains, 450 list
+entries) 7.1 us, the check 2.8 us; the lists of every grain 1.5-1.9 ms. The
+region along the path (:func:`~granflow_spot._kernels.run_spots`) holds
+about 53 grains.
 """
 
 from __future__ import annotations

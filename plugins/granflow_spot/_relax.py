@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from granflow_spot._cells import (
@@ -23,11 +24,13 @@ from granflow_spot._cells import (
     ST_DISP,
     ST_EXITS,
     ST_LIST_BUILDS,
+    ST_MOVABLE,
     ST_REBUILDS,
     ST_RELAXATIONS,
     ST_STALLS,
     ST_SWEEPS,
     ST_WORST,
+    Path,
     _insert,
     _remove,
     cell_of,
@@ -46,8 +49,8 @@ from granflow_spot._pairs import (
     pairs_ok,
 )
 
-__all__ = ["MAX_SWEEPS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "ensure_pairs", "relax_region",
-           "relax_step"]
+__all__ = ["MAX_SWEEPS", "PAIR_MARGIN", "PAIR_SLOTS", "STALL", "ensure_pairs", "relax_path",
+           "relax_region", "relax_step"]
 
 #: Most relaxation sweeps after one spot step (``SpotParams.relax_tol``).
 MAX_SWEEPS = 400
@@ -57,20 +60,41 @@ STALL = 20
 
 
 @njit(cache=True, nogil=True)
-def _gather(g, c, work, reg):  # type: ignore[no-untyped-def]
-    """The movable grains (within ``reg.radius`` of its centre) into ``work.buf_idx``, marked."""
+def _disk(reg):  # type: ignore[no-untyped-def]
+    """The region ``reg`` (a disk) as a :class:`~granflow_spot._cells.Path` of one point."""
+    return Path(np.full(1, reg.cx), np.full(1, reg.cz), np.full(1, reg.radius), 1)
+
+
+@njit(cache=True, nogil=True)
+def _gather(g, c, work, path):  # type: ignore[no-untyped-def]
+    """The movable grains of ``path`` into ``work.buf_idx``, marked; returns their number.
+
+    A grain is movable when it lies within ``path.mr[t]`` of ``(path.mx[t],
+    path.mz[t])`` for some ``t < path.n``: the cells of the bounding box of
+    those disks are searched once, and each grain in them is tested against
+    the points until one holds it.
+    """
     grid = c.grid
     h = grid[2]
     ncx = int(grid[3])
     ncz = int(grid[4])
-    cx = reg.cx
-    cz = reg.cz
-    radius = reg.radius
-    ix0 = min(max(int(math.floor((cx - radius - grid[0]) / h)), 0), ncx - 1)
-    ix1 = min(max(int(math.floor((cx + radius - grid[0]) / h)), 0), ncx - 1)
-    iz0 = min(max(int(math.floor((cz - radius - grid[1]) / h)), 0), ncz - 1)
-    iz1 = min(max(int(math.floor((cz + radius - grid[1]) / h)), 0), ncz - 1)
-    r2max = radius * radius
+    mx = path.mx
+    mz = path.mz
+    mr = path.mr
+    m = path.n
+    x_lo = 1e300
+    x_hi = -1e300
+    z_lo = 1e300
+    z_hi = -1e300
+    for t in range(m):
+        x_lo = min(x_lo, mx[t] - mr[t])
+        x_hi = max(x_hi, mx[t] + mr[t])
+        z_lo = min(z_lo, mz[t] - mr[t])
+        z_hi = max(z_hi, mz[t] + mr[t])
+    ix0 = min(max(int(math.floor((x_lo - grid[0]) / h)), 0), ncx - 1)
+    ix1 = min(max(int(math.floor((x_hi - grid[0]) / h)), 0), ncx - 1)
+    iz0 = min(max(int(math.floor((z_lo - grid[1]) / h)), 0), ncz - 1)
+    iz1 = min(max(int(math.floor((z_hi - grid[1]) / h)), 0), ncz - 1)
     px = g.px
     pz = g.pz
     head = c.head
@@ -82,12 +106,16 @@ def _gather(g, c, work, reg):  # type: ignore[no-untyped-def]
         for ix in range(ix0, ix1 + 1):
             j = head[iz * ncx + ix]
             while j >= 0:
-                ddx = px[j] - cx
-                ddz = pz[j] - cz
-                if ddx * ddx + ddz * ddz < r2max:
-                    buf_idx[n] = j
-                    mark[j] = True
-                    n += 1
+                x = px[j]
+                z = pz[j]
+                for t in range(m):
+                    ddx = x - mx[t]
+                    ddz = z - mz[t]
+                    if ddx * ddx + ddz * ddz < mr[t] * mr[t]:
+                        buf_idx[n] = j
+                        mark[j] = True
+                        n += 1
+                        break
                 j = nxt[j]
     return n
 
@@ -191,7 +219,7 @@ def relax_step(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyp
     """
     if not ensure_pairs(g, c, work, pairs, p):
         return -1
-    n = _gather(g, c, work, reg)
+    n = _gather(g, c, work, _disk(reg))
     work.stats[ST_WORST] = _sweep(g, geo, work, pairs, p.alpha, work.buf_idx, n)
     n_exit = _apply(g, c, geo, work, pairs, p, work.buf_idx, n, n_exit)
     for k in range(n):
@@ -200,11 +228,11 @@ def relax_step(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyp
 
 
 @njit(cache=True, nogil=True)
-def relax_lists(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyped-def]
-    """:func:`relax_region` for lists kept valid by the kernels (no full pass first).
+def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-untyped-def]
+    """:func:`relax_path` for lists kept valid by the kernels (no full pass first).
 
     Every grain moved outside a relaxation since the lists were last checked
-    must be movable in this one (block moves: the region covers them).
+    must be movable in this one (block moves: the path covers them).
     Returns the exit count, or -1 if the lists do not fit in ``pairs.j``.
     One function that calls the sweeps' kernels directly: numba optimises a
     kernel together with every kernel it calls, so each level of calls
@@ -212,7 +240,8 @@ def relax_lists(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-unty
     """
     stats = work.stats
     stats[ST_RELAXATIONS] += 1.0
-    n_mov = _gather(g, c, work, reg)
+    n_mov = _gather(g, c, work, path)
+    stats[ST_MOVABLE] += n_mov
     items = work.buf_idx
     alpha = p.alpha
     tol = p.relax_tol
@@ -294,4 +323,17 @@ def relax_region(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-unt
     """
     if not ensure_pairs(g, c, work, pairs, p):
         return -1
-    return relax_lists(g, c, geo, work, pairs, p, reg, n_exit)
+    return relax_lists(g, c, geo, work, pairs, p, _disk(reg), n_exit)
+
+
+@njit(cache=True, nogil=True)
+def relax_path(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-untyped-def]
+    """:func:`relax_region` over the region of a spot's path ``path`` (a ``Path`` record).
+
+    The movable grains are those within ``path.mr[t]`` of ``(path.mx[t],
+    path.mz[t])`` for some ``t < path.n`` (the union of those disks), when
+    the relaxation starts; otherwise as :func:`relax_region`.
+    """
+    if not ensure_pairs(g, c, work, pairs, p):
+        return -1
+    return relax_lists(g, c, geo, work, pairs, p, path, n_exit)

@@ -285,6 +285,44 @@ def test_relaxation_leaves_no_pair_overlapping_above_its_tolerance(factor, poly)
     _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
 
 
+def test_the_relaxation_region_follows_the_spot_path() -> None:
+    # run_spots relaxes the union of the disks of radius rs + d around the midpoints of the
+    # steps since the last relaxation (relax_path), not a disk around the whole path: ten
+    # zigzag steps of block moves (w = 0.05, so that they overlap), then the relaxation.
+    # A grain outside every disk never moves; grains inside one, outside every spot
+    # (no block move shifted them), do; and the 1 % guarantee holds pair by pair.
+    K, g, cells, geo, work, rng = _state(_silo(), 17, squeeze=1.0)
+    rs = 2.5 * D
+    p = _params(K, 0.05, rs=rs, relax=10, relax_tol=0.01)
+    pairs = K.pair_arrays(g.px.size)
+    assert K.ensure_pairs(g, cells, work, pairs, p)
+    sx, sz, mids = 0.5 * D, 6.0 * D, []
+    for _ in range(10):
+        dx = float(np.clip(rng.normal(0.0, 0.5), -1.0, 1.0)) * D
+        mids.append((sx + 0.5 * dx, sz + 0.05 * D))
+        K.spot_move(g, cells, geo, work, p, K.Move(*mids[-1], dx, 0.1 * D), 0)
+        sx, sz = sx + dx, sz + 0.1 * D
+    mx, mz = np.array(mids).T
+    x, z, alive = g.px.copy(), g.pz.copy(), g.alive.copy()
+    dist = np.hypot(x[:, None] - mx[None, :], z[:, None] - mz[None, :]).min(axis=1)
+    movable = alive & (dist < rs + D)
+    assert _worst_pair_with(x, z, g.rad, alive, movable) > 0.012  # the moves overlap
+    path = K.Path(mx, mz, np.full(mx.size, rs + D), mx.size)
+    K.relax_path(g, cells, geo, work, pairs, p, path, 0)
+    assert work.stats[K.ST_MOVABLE] == np.count_nonzero(movable)
+    # the old region, rs + d + l/2 around the chord's midpoint, held about 1.9 times more
+    chord = 0.5 * (mx[0] + mx[-1]), 0.5 * (mz[0] + mz[-1])
+    length = np.hypot(np.diff(mx), np.diff(mz)).sum() + 0.1 * D
+    in_disk = np.hypot(x - chord[0], z - chord[1]) < rs + D + 0.5 * length
+    assert np.count_nonzero(in_disk & alive & ~movable) > 0.2 * np.count_nonzero(movable)
+    moved = (g.px != x) | (g.pz != z)
+    assert not np.any(moved & ~movable)
+    assert np.any(moved & movable & (dist > rs))  # a grain no block move shifted
+    assert _worst_pair_with(g.px, g.pz, g.rad, g.alive, movable) <= 0.01 + 1e-12
+    assert work.stats[K.ST_STALLS] == 0
+    _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
+
+
 def test_neighbour_lists_hold_every_pair_within_the_margin() -> None:
     # The relaxation's lists (kept across relaxations) against brute force, in a packing
     # of diameters 0.8-1.2 d: every live pair closer than its contact distance plus the
