@@ -58,11 +58,12 @@ class StudyConfig:
         tracks are thinned to every k-th particle (recorded in the file).
     short_windows : bool
         Record the hoppers and the flow-rate silos only up to the rows the
-        study reads (``max(64 d, z_t + 32 d)``, ``z_t`` the funnel top), so
-        the spot backend packs and drains a column 12.5 d above that instead
-        of 179 d; the main silo keeps the paper's 50 cm window (its plug
-        region, 100-160 d, gives the particle diffusion). ``False``: every
-        scene records the 50 cm window.
+        study reads (``max(64 d, z_t + 16 d)``, ``z_t`` the funnel top; the
+        flow-rate silos, read for Q only, ``32 d``), so the spot backend packs
+        and drains a column 12.5 d above that instead of 179 d; the main spot
+        silo records up to 161.6 d, one row above its plug region (100-160 d,
+        the particle diffusion), the void silo the paper's 50 cm (166.7 d).
+        ``False``: every scene records the 50 cm window.
     """
 
     name: str = "full"

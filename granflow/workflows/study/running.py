@@ -111,6 +111,17 @@ def _plug_window(d: float) -> tuple[float, float, float, float]:
     return (-15.0 * d, 15.0 * d, 100.0 * d, 160.0 * d)
 
 
+def _silo_top(d: float) -> float:
+    """Top of the main spot silo's recorded window (m): one 1.6 d row above the plug region.
+
+    Nothing the study reads lies higher (fits and variance below 30 d, the
+    field map the bottom 60 d, Q below 16 d, the particle diffusion in
+    100-160 d); the paper's camera window reaches 166.7 d (50 cm), and the
+    spot backend packs and drains 12.5 d above the window.
+    """
+    return _plug_window(d)[3] + 1.6 * d
+
+
 def _scene(kind: str, orifice: float | None, angle: float, top: float | None = None) -> Any:
     """The paper's apparatus; with ``top`` (m) a window of the rows ``z <= top`` only."""
     from granflow.core.presets import choi2005
@@ -122,23 +133,27 @@ def _scene(kind: str, orifice: float | None, angle: float, top: float | None = N
     return scene
 
 
-def _window_top(kind: str, angle: float, d: float) -> float:
+def _window_top(kind: str, angle: float, d: float, analyse: str = "geometry") -> float:
     """Top of the recorded rows of a hopper or flow-rate scene (m): what the study reads.
 
     The fits read ``z <= 29.1 d``, the variance ``z <= 30 d``, the field map
-    the bottom 60 d and the flow rate the steady rows above the funnel
-    (:func:`granflow.metrics.flow_rate`): so ``max(64 d, z_t + 32 d)`` with
-    ``z_t`` the funnel's top (52.5 d at 60 degrees). The spot backend fills
-    the container to 12.5 d above the window, so a lower window means fewer
-    grains to pack and shorter spot paths.
+    the bottom 60 d and the flow rate the steady rows from the funnel's top
+    ``z_t`` (52.5 d at 60 degrees; the plate in a silo) to 16 d above it
+    (:data:`~granflow.workflows.study.analysis.DISCHARGE_ROWS_IN_D`): so
+    ``max(64 d, z_t + 16 d)``; a flow-rate scene (``analyse="flow"``: Q only)
+    needs only those rows, and its window ends at ``max(32 d, z_t + 16 d)``.
+    The spot backend fills the container to 12.5 d above the window, so a lower
+    window means fewer grains to pack and shorter spot paths.
     """
     from granflow.core.presets import CHOI2005
+    from granflow.workflows.study.analysis import DISCHARGE_ROWS_IN_D
 
     z_t = 0.0
     if kind == "hopper":
         z_t = 0.5 * (CHOI2005["width"] - CHOI2005["hopper_orifice"]) * math.tan(
             math.radians(angle))
-    return max(64.0 * d, z_t + 32.0 * d)
+    floor = 32.0 if analyse == "flow" else 64.0
+    return max(floor * d, z_t + DISCHARGE_ROWS_IN_D * d)
 
 
 #: CPU seconds per unit of :func:`_cost`'s two terms on the development machine
@@ -147,6 +162,26 @@ def _window_top(kind: str, angle: float, d: float) -> float:
 #: and per spot step. Only their ratio to :data:`_VOID_S_PER_SIM_S` matters (the order).
 _PACK_S_PER_GRAIN = 2.9e-4
 _SPOT_S_PER_STEP = 4.1e-6
+
+
+#: Measured CPU seconds per run and simulated second of the study's own spot tasks
+#: (``granflow study``, 2026-12-21, the idle 2-core development machine, load 1.2-1.7:
+#: silo 183.2 s, hoppers 111.1 / 105.8 / 102.6 s for 3 x 0.8 s; flow-rate silos 20.6 /
+#: 16.0 / 11.9 s for 0.6 s). The model below ranks the hoppers the wrong way round
+#: (the 60 degree hopper's spot steps are cheaper than it assumes), and the workers
+#: are balanced only when the cheapest hopper runs last beside the silo.
+_MEASURED_S_PER_SIM_S: dict[str, float] = {
+    "silo_W16": 76.3, "hopper30": 46.3, "hopper45": 44.1, "hopper60": 42.8,
+    "silo_W24": 34.3, "silo_W20": 26.7, "silo_W12": 19.8,
+}
+
+
+def _task_cost(key: str, kind: str, W: float, angle: float, top: float, runs: int,
+               t_sim: float) -> float:
+    """Estimated CPU seconds of a spot task: measured for the study's own, else :func:`_cost`."""
+    if key in _MEASURED_S_PER_SIM_S:
+        return runs * t_sim * _MEASURED_S_PER_SIM_S[key]
+    return _cost(kind, W, angle, top, runs, t_sim)
 
 
 def _cost(kind: str, W: float, angle: float, top: float, runs: int, t_sim: float) -> float:
@@ -252,21 +287,27 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
     common = {"frame_rate": cfg.frame_rate, "warmup": cfg.warmup}
     main = {**common, "duration": cfg.duration, "runs": cfg.runs}
     t_main = cfg.duration + cfg.warmup
+    silo_top = _silo_top(d) if cfg.short_windows else None
     tasks = [_Task("silo_W16", "silo", None, 0.0, "spot", main, True,
-                   _cost("silo", CHOI2005["silo_orifice"], 0.0, H, cfg.runs, t_main))]
+                   _task_cost("silo_W16", "silo", CHOI2005["silo_orifice"], 0.0,
+                              silo_top or H, cfg.runs, t_main), silo_top)]
     for angle in cfg.angles:
         top = _window_top("hopper", angle, d) if cfg.short_windows else None
-        tasks.append(_Task(f"hopper{angle:g}", "hopper", None, float(angle), "spot", main,
-                           False, _cost("hopper", CHOI2005["hopper_orifice"], angle,
-                                        top or H, cfg.runs, t_main), top))
+        key = f"hopper{angle:g}"
+        tasks.append(_Task(key, "hopper", None, float(angle), "spot", main,
+                           False, _task_cost(key if cfg.short_windows else "", "hopper",
+                                             CHOI2005["hopper_orifice"], angle, top or H,
+                                             cfg.runs, t_main), top))
     for W in cfg.flow_orifices:
         if abs(W - CHOI2005["silo_orifice"]) < 1e-9:
             continue
-        top = _window_top("silo", 0.0, d) if cfg.short_windows else None
-        tasks.append(_Task(f"silo_W{W * 1e3:g}", "silo", float(W), 0.0, "spot",
+        top = _window_top("silo", 0.0, d, "flow") if cfg.short_windows else None
+        key = f"silo_W{W * 1e3:g}"
+        tasks.append(_Task(key, "silo", float(W), 0.0, "spot",
                            {**common, "duration": cfg.flow_duration, "runs": cfg.flow_runs},
-                           False, _cost("silo", W, 0.0, top or H, cfg.flow_runs,
-                                        cfg.flow_duration + cfg.warmup), top, "flow"))
+                           False, _task_cost(key if cfg.short_windows else "", "silo", W, 0.0,
+                                             top or H, cfg.flow_runs,
+                                             cfg.flow_duration + cfg.warmup), top, "flow"))
     tasks.append(_Task("void_silo_W16", "silo", None, 0.0, "void",
                        {"variant": "offlattice", "frame_rate": cfg.frame_rate,
                         "duration": cfg.void_duration, "warmup": cfg.void_warmup, "runs": 1},
@@ -278,8 +319,8 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
 
 
 #: CPU seconds per simulated second of the void silo, its fits and diffusion included
-#: (benchmarks/study.py, the same run as the spot constants: 5.5 s for 1.1 s).
-_VOID_S_PER_SIM_S = 5.0
+#: (``granflow study``, the same run as :data:`_MEASURED_S_PER_SIM_S`: 8.4 s for 4.5 s).
+_VOID_S_PER_SIM_S = 1.9
 
 
 def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],

@@ -142,6 +142,12 @@ def spot_b_expected(which: str, b_d: float, rs_d: float, W_d: float,
     return block + 0.5 * shift, 0.5 * shift + 3.0 * err
 
 
+def _window_cm(geometry: dict[str, Any]) -> str:
+    """The height of a geometry's recorded window (cm, from its field's scene)."""
+    top = float(np.ravel(geometry["ens"].attrs["scene_window"])[3])
+    return f"{100.0 * top:.3g}"
+
+
 def _row(quantity: str, paper: str, granflow: str, status: str, note: str = "",
          checks: list[Check] | None = None) -> dict[str, str]:
     crit = verdict = ""
@@ -235,7 +241,8 @@ def _summary(res: StudyResult, cfg: StudyConfig, bev_free: xr.Dataset | None,
         _row("silo", "L = 67d, H = 300d, D = 8.3d", "L = 66.7d, H = 300d, D = 8.3d", "input",
              "the simulation is 2-D; D only enters the scene attributes"),
         _row("window", "20 x 50 cm, 125 frames/s, 2048 frames (16.4 s)",
-             f"20 x 50 cm (silo), {cfg.frame_rate:g} frames/s, {n_frames} frames "
+             f"20 x {_window_cm(silo)} cm (spot silo), {cfg.frame_rate:g} frames/s, "
+             f"{n_frames} frames "
              f"({cfg.duration:g} s) per run", "input",
              "much shorter records; the hopper and flow-rate scenes record only the rows the "
              "study reads (see the configuration)"),
