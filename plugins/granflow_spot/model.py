@@ -110,7 +110,8 @@ the rows above the converging flow exceeds ``Q`` (in the paper's silo after
 Bookkeeping (issue #20): the packing fraction that sets ``J`` is the flowing
 bulk's, the 1.5 d wall layers left out (``spot_packing_fraction``; with the
 whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, then 0.984-0.990 at
-10 d and 20 d in a 30 d silo, with the former whole-column clock).
+10 d and 20 d in a 30 d silo, with the former whole-column clock; with this clock
+0.992 and 0.996, seed 2005).
 ``spot_relaxation_giveback`` is the share of the block moves' downward
 displacement in the clock's band that relaxation gives back (0.14 with the
 defaults over a 30 d silo's column); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and

@@ -777,6 +777,8 @@ def test_mean_flow_matches_the_kinematic_model_at_two_heights() -> None:
     # fraction left the wall layers out). After spot centres were allowed over the whole
     # orifice (seed 2005): 0.033 (10 d), 0.071 (20 d) against b; 0.113 / 0.149 against
     # 0.8 b; 0.069 / 0.087 against 1.25 b; integral v dx / Q 0.984, 0.990.
+    # After the clock followed the flux above the orifice (seed 2005): 0.034, 0.060
+    # against b; 0.114 / 0.136 against 0.8 b; 0.071 / 0.093 against 1.25 b; flux 0.992, 0.996.
     err = _mean_flow_errors(1.5, 2, 15, heights=(10.0, 20.0), factors=(0.8, 1.0, 1.25),
                             workers=2)
     assert err[10.0, 1.0] < 0.05
