@@ -23,7 +23,7 @@ from granflow.numerics.packing import GEO_L2
 if TYPE_CHECKING:
     from granflow import Scene
 
-__all__ = ["bulk_fraction", "cell_lists", "simulate"]
+__all__ = ["bulk_area", "bulk_fraction", "cell_lists", "simulate"]
 
 _CELL_IN_D = 1.25
 #: Wall layers left out of the packing fraction that sets the grain rate (in d).
@@ -134,24 +134,32 @@ def cell_lists(K: Any, g: Any, geo: np.ndarray, d: float, top: float) -> Any:
     return c
 
 
+def bulk_area(container: gp.Container, z_top: float, d: float) -> float:
+    """Area (m2) of the flowing bulk below ``z_top``: the container less its 1.5 d wall layers."""
+    m = _WALL_LAYER_IN_D * d
+    z = np.linspace(0.0, z_top, 2001)
+    lo, hi = container.x_bounds(z, m)
+    width = np.maximum(hi - lo, 0.0)
+    return float(np.sum(0.5 * (width[1:] + width[:-1]) * np.diff(z)))
+
+
 def bulk_fraction(
     px: np.ndarray, pz: np.ndarray, rad: np.ndarray, alive: np.ndarray,
-    container: gp.Container, z_top: float, d: float,
+    container: gp.Container, z_top: float, d: float, area: float | None = None,
 ) -> float:
     """Area fraction of the flowing bulk below ``z_top``, the wall layers left out (1).
 
     Grains whose centre keeps ``1.5 d`` from every wall (walls, plate or
     funnel, orifice corners: :meth:`granflow.numerics.packing.Container.inside`)
     and lies below ``z_top``, counted with their whole area, over the area of
-    that region (unbiased for a homogeneous packing). The thin layers along
+    that region (:func:`bulk_area`; pass it as ``area`` when measuring again and
+    again; unbiased for a homogeneous packing). The thin layers along
     the walls are looser; counting them lowered the grain rate, so that
     ``integral v dx`` came out at 0.97-0.98 of ``Q``.
     """
     m = _WALL_LAYER_IN_D * d
-    z = np.linspace(0.0, z_top, 2001)
-    lo, hi = container.x_bounds(z, m)
-    width = np.maximum(hi - lo, 0.0)
-    area = float(np.sum(0.5 * (width[1:] + width[:-1]) * np.diff(z)))
+    if area is None:
+        area = bulk_area(container, z_top, d)
     sel = alive & (pz <= z_top) & container.inside(px, pz, m, tol=0.0)
     if area <= 0.0 or not np.any(sel):  # a container too narrow for a bulk: all of it
         return float(np.sum(np.pi * rad[alive & (pz <= z_top)] ** 2)) / container.area(z_top)
@@ -209,8 +217,10 @@ def simulate(
                      float(cfg["alpha"]), float(cfg["relax_tol"]), float(z_clock))
     d_eff = 2.0 * math.sqrt(float(np.mean(rad * rad)))  # mean grain area pi d_eff^2 / 4
 
+    area = bulk_area(container, z_meas, d)  # measured again at every frame: computed once
+
     def grain_rate() -> tuple[float, float]:
-        f = bulk_fraction(px, pz, rad, alive, container, z_meas, d)
+        f = bulk_fraction(px, pz, rad, alive, container, z_meas, d, area)
         return f, gp.particle_rate(scene.flow_rate, f, d_eff)
 
     phi, J = grain_rate()

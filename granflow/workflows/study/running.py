@@ -177,9 +177,12 @@ _MEASURED_S_PER_SIM_S: dict[str, float] = {
 
 
 def _task_cost(key: str, kind: str, W: float, angle: float, top: float, runs: int,
-               t_sim: float) -> float:
-    """Estimated CPU seconds of a spot task: measured for the study's own, else :func:`_cost`."""
-    if key in _MEASURED_S_PER_SIM_S:
+               t_sim: float, measured: bool = True) -> float:
+    """Estimated CPU seconds of a spot task: measured for the study's own, else :func:`_cost`.
+
+    ``measured=False`` (windows other than the study's short ones): always the model.
+    """
+    if measured and key in _MEASURED_S_PER_SIM_S:
         return runs * t_sim * _MEASURED_S_PER_SIM_S[key]
     return _cost(kind, W, angle, top, runs, t_sim)
 
@@ -290,14 +293,14 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
     silo_top = _silo_top(d) if cfg.short_windows else None
     tasks = [_Task("silo_W16", "silo", None, 0.0, "spot", main, True,
                    _task_cost("silo_W16", "silo", CHOI2005["silo_orifice"], 0.0,
-                              silo_top or H, cfg.runs, t_main), silo_top)]
+                              silo_top or H, cfg.runs, t_main, cfg.short_windows), silo_top)]
     for angle in cfg.angles:
         top = _window_top("hopper", angle, d) if cfg.short_windows else None
         key = f"hopper{angle:g}"
         tasks.append(_Task(key, "hopper", None, float(angle), "spot", main,
-                           False, _task_cost(key if cfg.short_windows else "", "hopper",
-                                             CHOI2005["hopper_orifice"], angle, top or H,
-                                             cfg.runs, t_main), top))
+                           False, _task_cost(key, "hopper", CHOI2005["hopper_orifice"], angle,
+                                             top or H, cfg.runs, t_main, cfg.short_windows),
+                           top))
     for W in cfg.flow_orifices:
         if abs(W - CHOI2005["silo_orifice"]) < 1e-9:
             continue
@@ -305,9 +308,9 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
         key = f"silo_W{W * 1e3:g}"
         tasks.append(_Task(key, "silo", float(W), 0.0, "spot",
                            {**common, "duration": cfg.flow_duration, "runs": cfg.flow_runs},
-                           False, _task_cost(key if cfg.short_windows else "", "silo", W, 0.0,
-                                             top or H, cfg.flow_runs,
-                                             cfg.flow_duration + cfg.warmup), top, "flow"))
+                           False, _task_cost(key, "silo", W, 0.0, top or H, cfg.flow_runs,
+                                             cfg.flow_duration + cfg.warmup, cfg.short_windows),
+                           top, "flow"))
     tasks.append(_Task("void_silo_W16", "silo", None, 0.0, "void",
                        {"variant": "offlattice", "frame_rate": cfg.frame_rate,
                         "duration": cfg.void_duration, "warmup": cfg.void_warmup, "runs": 1},

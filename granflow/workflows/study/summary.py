@@ -30,6 +30,7 @@ The checks and their criteria (``k = 3`` standard errors everywhere):
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from typing import Any
 
@@ -86,6 +87,7 @@ SPOT_RELAX_SHIFT: dict[str, tuple[float, float]] = {
 }
 
 
+@functools.lru_cache(maxsize=8)  # deterministic, and asked again for each height
 def spot_source(W_d: float, b_d: float, rs_d: float, dz_d: float = SPOT_DZ_D,
                 buf_d: float = SPOT_BUFFER_D, n: int = 100_000,
                 seed: int = 0) -> tuple[float, float]:
