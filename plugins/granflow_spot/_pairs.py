@@ -142,14 +142,17 @@ def _drift_ok(g, pairs, items, n, limit):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, nogil=True)
-def _sweep(g, geo, work, pairs, alpha, items, n):  # type: ignore[no-untyped-def]
+def _sweep(g, geo, work, pairs, alpha, items, n, above):  # type: ignore[no-untyped-def]
     """Displacements of the grains ``items[:n]`` (``buf_dx/buf_dz``); returns the worst overlap.
 
-    Each overlapping pair (centres closer than ``rad_i + rad_j``) pushes grain
-    ``i`` by ``alpha`` times the overlap along the line of centres, half of it
-    when the other grain is movable too (``work.mark``); a wall overlap pushes
-    by ``alpha`` times the way back inside. ``work.over[k]``: grain ``k`` met
-    an overlap. The worst overlap is relative to the pair's contact distance.
+    Each pair overlapping by more than ``above`` times its contact distance
+    (centres closer than ``rad_i + rad_j``: ``above = 0``; a repair sweep of
+    the relaxation: ``relax_tol``) pushes grain ``i`` by ``alpha`` times the
+    overlap along the line of centres, half of it when the other grain is
+    movable too (``work.mark``); a wall overlap pushes by ``alpha`` times the
+    way back inside. ``work.over[k]``: grain ``k`` met such an overlap. The
+    worst overlap (of any overlapping pair, pushed or not) is relative to the
+    pair's contact distance.
     The neighbours are read from the (valid) lists. Each pair is computed
     from both sides: computing a pair of two swept grains once and pushing
     the other by the opposite amount halves the square roots, but its
@@ -191,9 +194,11 @@ def _sweep(g, geo, work, pairs, alpha, items, n):  # type: ignore[no-untyped-def
                 c2 = cij * cij
                 if r2 < c2 and r2 > 1e-30 * c2:
                     r = math.sqrt(r2)
-                    hit = True
                     if cij - r > worst * cij:
                         worst = (cij - r) / cij
+                    if cij - r <= above * cij:
+                        continue
+                    hit = True
                     f = alpha * (cij - r) / r
                     if mark[j]:
                         f *= 0.5
@@ -212,22 +217,27 @@ def _sweep(g, geo, work, pairs, alpha, items, n):  # type: ignore[no-untyped-def
 
 
 @njit(cache=True, nogil=True)
-def _worst(g, work, pairs, items, n):  # type: ignore[no-untyped-def]
+def _worst(g, work, pairs, items, n, tol, out):  # type: ignore[no-untyped-def]
     """Worst overlap (relative to the contact distance) of a pair with a grain of ``items[:n]``.
 
     The check alone, over the lists: each pair once (a pair of two movable
     grains from the lower index), no displacement, no square root but the
-    last. ``items[:n]`` must be every movable grain (``work.mark``).
+    last. ``items[:n]`` must be every movable grain (``work.mark``). Returns
+    ``(worst, m)``: the movable grains of the pairs overlapping by more than
+    ``tol`` times their contact distance are ``out[:m]`` (each once).
     """
     px = g.px
     pz = g.pz
     rad = g.rad
     alive = g.alive
     mark = work.mark
+    in_list = work.in_list
     pair_at = pairs.at
     pair_n = pairs.n
     pair_j = pairs.j
+    q_tol = (1.0 - tol) * (1.0 - tol)  # pairs closer than this (in contact distances^2)
     q_min = 1.0  # the smallest (distance / contact distance)^2 of an overlapping pair
+    m = 0
     for k in range(n):
         i = items[k]
         if not alive[i]:
@@ -247,7 +257,18 @@ def _worst(g, work, pairs, items, n):  # type: ignore[no-untyped-def]
             c2 = cij * cij
             if r2 < q_min * c2 and r2 > 1e-30 * c2:
                 q_min = r2 / c2
-    return 1.0 - math.sqrt(q_min)
+            if r2 < q_tol * c2 and r2 > 1e-30 * c2:
+                if not in_list[i]:
+                    in_list[i] = True
+                    out[m] = i
+                    m += 1
+                if mark[j] and not in_list[j]:
+                    in_list[j] = True
+                    out[m] = j
+                    m += 1
+    for k in range(m):
+        in_list[out[k]] = False
+    return 1.0 - math.sqrt(q_min), m
 
 
 @njit(cache=True, nogil=True)

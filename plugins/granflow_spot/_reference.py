@@ -63,9 +63,13 @@ def relax_np(
 
 def relax_set_np(
     x: np.ndarray, z: np.ndarray, rad: np.ndarray, alive: np.ndarray, geo: np.ndarray,
-    alpha: float, movable: np.ndarray,
+    alpha: float, movable: np.ndarray, above: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One relaxation sweep of the grains ``movable & alive`` (the rest stay fixed)."""
+    """One relaxation sweep of the grains ``movable & alive`` (the rest stay fixed).
+
+    Only pairs overlapping by more than ``above`` times their contact distance
+    push (``above > 0``: a repair sweep of :func:`granflow_spot._relax.relax_region`).
+    """
     movable = movable & alive
     idx = np.flatnonzero(movable)
     others = np.flatnonzero(alive)
@@ -73,7 +77,7 @@ def relax_set_np(
     ddz = z[idx, None] - z[None, others]
     r = np.hypot(ddx, ddz)
     c = rad[idx, None] + rad[None, others]
-    over = (r < c) & (r > 1e-15 * c) & (idx[:, None] != others[None, :])
+    over = (r < c) & (r > 1e-15 * c) & (idx[:, None] != others[None, :]) & (c - r > above * c)
     weight = np.where(movable[others][None, :], 0.5, 1.0)
     f = np.where(over, alpha * weight * (c - r) / np.where(r > 0, r, 1.0), 0.0)
     sx = np.sum(f * ddx, axis=1)

@@ -2,13 +2,26 @@
 
 A relaxation sweep pushes overlapping grains apart (Jacobi: every
 displacement computed from the positions before the sweep, then all applied
-at once). :func:`relax_step` is one sweep; :func:`relax_region` sweeps until
-no pair with a movable grain overlaps by more than ``relax_tol`` times its
-contact distance. The sweeps, and the check that ends a relaxation, read the
-neighbour lists of :mod:`granflow_spot._pairs`, kept across relaxations and
-made again (every grain, from the cell list) only once a grain has moved
-more than half their margin since they were made: the same displacements as
-a sweep over the 3x3 cells, up to the order of summation.
+at once). :func:`relax_step` is one sweep; :func:`relax_region` makes one
+sweep and then, until no pair with a movable grain overlaps by more than
+``relax_tol`` times its contact distance, repair sweeps in which only the
+pairs above ``relax_tol`` push (issue #20, item 6). The sweeps, and the
+checks, read the neighbour lists of :mod:`granflow_spot._pairs`, kept across
+relaxations and made again (every grain, from the cell list) only once a
+grain has moved more than half their margin since they were made: the same
+displacements as a sweep over the 3x3 cells, up to the order of summation.
+
+Repair sweeps instead of further full sweeps (measured on the benchmark's
+paper silo, one run of 0.5 s + 1.5 s, seed 2005, against the code before):
+further full sweeps pushed every small overlap again in the 18 % of
+relaxations whose check failed, visited nearly every movable grain each
+time, and stalled in 0.24 % of relaxations (a region whose worst pair, in
+99.5 % of the stalls between two movable grains, stayed at 1.0-1.7 % after
+120 sweeps); repair sweeps visit the grains of the pairs above ``relax_tol``
+and their movable neighbours only, and stall in 0.011 %. CPU per run 34.0 s
+against 40.4 s (the two side by side), the share of the block moves that
+relaxation gives back 0.149 against 0.168 (one sweep per relaxation: 0.165),
+every pair with a movable grain within 1 % in both.
 """
 
 from __future__ import annotations
@@ -220,7 +233,7 @@ def relax_step(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-untyp
     if not ensure_pairs(g, c, work, pairs, p):
         return -1
     n = _gather(g, c, work, _disk(reg))
-    work.stats[ST_WORST] = _sweep(g, geo, work, pairs, p.alpha, work.buf_idx, n)
+    work.stats[ST_WORST] = _sweep(g, geo, work, pairs, p.alpha, work.buf_idx, n, 0.0)
     n_exit = _apply(g, c, geo, work, pairs, p, work.buf_idx, n, n_exit)
     for k in range(n):
         work.mark[work.buf_idx[k]] = False
@@ -252,7 +265,7 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
         ok = build_pairs(g, c, pairs, margin)
     done = not ok
     if not done:
-        stats[ST_WORST] = _sweep(g, geo, work, pairs, alpha, items, n_mov)
+        stats[ST_WORST] = _sweep(g, geo, work, pairs, alpha, items, n_mov, 0.0)
         n_exit = _apply(g, c, geo, work, pairs, p, items, n_mov, n_exit)
         done = tol <= 0.0  # one sweep
     if not done and pairs.state[0] < 0.5:
@@ -260,27 +273,44 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
         stats[ST_LIST_BUILDS] += 1.0
         ok = build_pairs(g, c, pairs, margin)
         done = not ok
-    if not done:
-        # after the first sweep nearly every movable grain still overlaps a little, so the
-        # next sweep would visit them all; most relaxations end here, at a check alone
-        worst = _worst(g, work, pairs, items, n_mov)
-        if worst <= tol:
-            stats[ST_WORST] = worst
-            stats[ST_CHECKS] += 1.0
-            done = True
     cur = items
     n = n_mov
+    if not done:
+        # after the first sweep nearly every movable grain still overlaps a little; most
+        # relaxations end here, at a check alone, which lists the grains of the pairs
+        # above tol: the first repair sweep visits them and their movable neighbours
+        worst, n = _worst(g, work, pairs, items, n_mov, tol, work.list_b)
+        stats[ST_WORST] = worst
+        if worst <= tol:
+            stats[ST_CHECKS] += 1.0
+            done = True
+        cur = work.list_b
+        for k in range(n):
+            work.over[k] = True
     mark_worst = 1e300  # the worst overlap STALL sweeps ago
     it = 0
     while not done and it < MAX_SWEEPS - 1:
         out = work.list_a if it % 2 == 0 else work.list_b
         n = _next_items(g, work, pairs, cur, n, out)
         cur = out
-        worst = _sweep(g, geo, work, pairs, alpha, cur, n)
+        # repair sweeps: only the pairs overlapping by more than tol push (work.over: the
+        # grains they pushed), so the next sweep visits those and their movable neighbours
+        worst = _sweep(g, geo, work, pairs, alpha, cur, n, tol)
         stats[ST_WORST] = worst
         if worst <= tol:
-            stats[ST_CHECKS] += 1.0
-            break
+            # the sweeps visited only the grains whose pairs changed; the check over every
+            # movable grain ends the relaxation (it cannot fail: a pair whose grains no
+            # repair sweep moved kept the overlap it had at the check that began them)
+            worst, n = _worst(g, work, pairs, items, n_mov, tol, out)  # cur (= out) is spent
+            stats[ST_WORST] = worst
+            if worst <= tol:
+                stats[ST_CHECKS] += 1.0
+                break
+            cur = out
+            for k in range(n):
+                work.over[k] = True
+            it += 1
+            continue
         n_exit = _apply(g, c, geo, work, pairs, p, cur, n, n_exit)
         if pairs.state[0] < 0.5:
             stats[ST_REBUILDS] += 1.0
@@ -289,8 +319,8 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
             if not ok:
                 break
         if it >= 5 * STALL and it % STALL == 0:
-            # a region that cannot be relaxed (grains jammed between walls and the fixed
-            # grains around it) stops once STALL sweeps cut its worst overlap by < 10 %
+            # a region that cannot be relaxed (its grains squeezed by the fixed grains
+            # around it) stops once STALL sweeps cut its worst overlap by < 10 %
             if worst > 0.9 * mark_worst:
                 stats[ST_STALLS] += 1.0
                 break
@@ -308,15 +338,16 @@ def relax_region(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-unt
     One sweep over every movable grain (the grains within ``reg.radius`` of
     its centre when the relaxation starts), then, with ``relax_tol > 0``, a
     check alone (each pair with a movable grain once, no displacement): most
-    relaxations end there. Otherwise sweeps over only the grains that met an
-    overlap in the sweep before and the movable grains around them (the same
-    displacements as full sweeps, at a fraction of the cost), until a sweep
-    finds no pair with a movable grain overlapping by more than ``relax_tol``
-    times its contact distance (at most ``MAX_SWEEPS`` sweeps), or (after ``5
-    STALL`` sweeps) until ``STALL`` sweeps cut the worst overlap by less than
-    10 % (a jammed region; counted in ``ST_STALLS``); ``relax_tol = 0``:
-    exactly one sweep. Neighbours come from the lists ``pairs``
-    (:mod:`granflow_spot._pairs`), checked over every grain first
+    relaxations end there. Otherwise repair sweeps, in which only the pairs
+    overlapping by more than ``relax_tol`` times their contact distance push,
+    over only the grains of those pairs (the first; then the grains the sweep
+    before pushed) and the movable grains around them (the same displacements
+    as repair sweeps of every movable grain, at a fraction of the cost), until
+    a sweep finds no such pair and a check over every movable grain confirms
+    it (at most ``MAX_SWEEPS`` sweeps), or (after ``5 STALL`` sweeps) until
+    ``STALL`` sweeps cut the worst overlap by less than 10 % (a jammed region;
+    counted in ``ST_STALLS``); ``relax_tol = 0``: exactly one sweep. Neighbours
+    come from the lists ``pairs`` (:mod:`granflow_spot._pairs`), checked over every grain first
     (:func:`ensure_pairs`) and made again between sweeps once a grain has
     moved more than half their margin (``ST_REBUILDS``). Returns the exit
     count, or -1 if the lists do not fit in ``pairs.j`` (the caller raises).

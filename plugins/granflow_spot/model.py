@@ -11,14 +11,15 @@ every grain within ``r_s`` of the step's midpoint by ``-w (dx_s, dz_s)`` as a
 block; with ``relax = k > 0`` every ``k``-th step is followed by a
 relaxation of the region the spot disturbed since the last one (grains within
 ``r_s + d + l/2`` of the midpoint of the spot's path since then, ``l`` its
-length, movable): sweeps push overlapping pairs apart by ``alpha`` times the
+length, movable): a sweep pushes overlapping pairs apart by ``alpha`` times the
 overlap, half each when both are movable and all on the movable one against a
-fixed grain, walls likewise, all displacements applied at once, and repeat
-until no pair in the region overlaps by more than ``relax_tol`` (default 1 %)
-of its contact distance (at most 400 sweeps; ``relax_tol = 0``: one sweep), or,
-after 100 sweeps, until 20 sweeps cut the worst overlap by less than 10 % (a
-region jammed between walls and the fixed grains around it; counted in
-``spot_relax_stalls``). A leaving spot relaxes its last steps too, so no
+fixed grain, walls likewise, all displacements applied at once; then, until
+no pair in the region overlaps by more than ``relax_tol`` (default 1 %) of its
+contact distance, repair sweeps in which only the pairs above ``relax_tol``
+push (at most 400 sweeps; ``relax_tol = 0``: one sweep), or, after 100
+sweeps, until 20 sweeps cut the worst overlap by less than 10 % (a region
+squeezed by the fixed grains around it; counted in ``spot_relax_stalls``:
+0.011 % of the relaxations in the paper's silo). A leaving spot relaxes its last steps too, so no
 recorded frame of an unjammed flow holds a larger overlap. A packing that jams
 (relaxation gives back nearly all of the block moves, as in a silo 3 d wide)
 raises a ConvergenceError rather than running on. Walls are hard: no move
@@ -111,18 +112,21 @@ Bookkeeping (issue #20): the packing fraction that sets ``J`` is the flowing
 bulk's, the 1.5 d wall layers left out (``spot_packing_fraction``; with the
 whole container's, ``integral v dx`` was 0.97-0.98 of ``Q``, then 0.984-0.990 at
 10 d and 20 d in a 30 d silo, with the former whole-column clock; with this clock
-0.992 and 0.996, seed 2005).
+0.992 and 0.996, seed 2005; with the repair sweeps of the 1 % relaxation
+0.993, 0.995, and 0.988, 0.990 with seed 1).
 ``spot_relaxation_giveback`` is the share of the block moves' downward
-displacement in the clock's band that relaxation gives back (0.14 with the
-defaults over a 30 d silo's column); :meth:`SpotModel.estimate` counts it. ``spot_exits`` and
-``spot_reinserted`` count the grains that left during the recording and their
-re-insertions; ``spot_relaxations`` counts relaxations, ``spot_sweeps`` their
-sweeps and ``spot_checks`` the final checks; ``spot_seconds_per_spot`` is the
-simulated time per spot (s). ``spot_steady_state`` is 1 once the warm-up has let
-the plug fall ``15 d`` (``spot_warmup_fall``, in d; measured: a 20 d silo after
-1 s of warm-up, a 16.7 d fall, has a flux check of 0.993, after 0.05 s 0.95),
-else 0 with a :class:`granflow.GranflowWarning`: the default warm-up (0.02 s)
-is too short for that in the scenes of the tests.
+displacement in the clock's band that relaxation gives back (0.16 with the
+defaults in a 30 d silo after 0.1 s + 1.5 s; 0.15 in the paper's silo after 0.5
+s + 1.5 s, where the packing has compacted); :meth:`SpotModel.estimate` counts
+it. ``spot_exits`` and ``spot_reinserted`` count the grains that left during the
+recording and their re-insertions; ``spot_relaxations`` counts relaxations,
+``spot_sweeps`` their sweeps and ``spot_checks`` the final checks;
+``spot_seconds_per_spot`` is the simulated time per spot (s).
+``spot_steady_state`` is 1 once the warm-up has let the plug fall ``15 d``
+(``spot_warmup_fall``, in d; measured: a 20 d silo after 1 s of warm-up, a 16.7
+d fall, has a flux check of 0.993, after 0.05 s 0.95), else 0 with a
+:class:`granflow.GranflowWarning`: the default warm-up (0.02 s) is too short for
+that in the scenes of the tests.
 
 Defaults are the 2-D values of PHYSICS.md: ``b = 1.3 d``, ``w = 0.0024``,
 ``r_s = 2.5 d`` (spot diameter 5 d), ``dz_s = 0.1 d``; ``None`` means "that
@@ -160,19 +164,20 @@ _DZS_IN_D = 0.1
 _BUFFER_IN_D = 1.0
 _MARGIN_IN_D = 10.0
 #: Measured cost on one core of the development machine (s), for :meth:`estimate`: whole
-#: runs of the paper's silo (cell rows near z = 29 d), everything included: 3.56 us per move
-#: with the default relaxation (every 10th move, until no overlap above 1 %; 1.4 sweeps and
-#: one check per relaxation on average), so about 1.0 us per move and 26 us per relaxation.
-#: One sweep per relaxation (relax_tol = 0) costs about a fifth of that (benchmark kernels:
-#: 3.8 us per sweep of a relax=1 region; a relax=10 region is about 2.6 times larger).
+#: runs of the paper's silo (cell rows near z = 29 d; ``benchmarks/particles.py
+#: --experiment-only --one-sweep-too``, 2026-12-21, idle), everything included: 2.73 us per
+#: move with the default relaxation (every 10th move, until no overlap above 1 %: one sweep,
+#: a check, and repair sweeps where it fails), 1.97 us with one sweep per relaxation
+#: (relax_tol = 0); so about 1.0 us per move, 17 us per relaxation and 10 us per sweep.
 _SECONDS_PER_MOVE = 1.0e-6
-_SECONDS_PER_RELAX = 26e-6
-_SECONDS_PER_SWEEP = 5e-6
+_SECONDS_PER_RELAX = 17e-6
+_SECONDS_PER_SWEEP = 10e-6
 #: Share of the block moves' downward displacement that relaxation gives back
-#: (``spot_relaxation_giveback``), measured with relax=10 in a 30 d silo, 2 runs of 1.5 s:
-#: 0.145, 0.142 (seeds 2005, 1) with relax_tol=0.01, 0.142 with relax_tol=0.
-_GIVEBACK = 0.14
-_GIVEBACK_ONE_SWEEP = 0.14
+#: (``spot_relaxation_giveback``), measured with relax=10 in a 30 d silo (80 d tall, window
+#: to 25 d, 0.1 s warm-up), 2 runs of 1.5 s, 2026-12-21: 0.162, 0.158 (seeds 2005, 1) with
+#: relax_tol=0.01, 0.162, 0.167 with relax_tol=0.
+_GIVEBACK = 0.16
+_GIVEBACK_ONE_SWEEP = 0.16
 
 
 class SpotModel(ModelBackend):
@@ -204,9 +209,10 @@ class SpotModel(ModelBackend):
         ParameterSpec(name="alpha", units="1", default=0.8, positive=True, bounds=(None, 1.0),
                       description="fraction of each overlap removed by a relaxation sweep"),
         ParameterSpec(name="relax_tol", units="1", default=0.01, bounds=(0.0, 1.0),
-                      description="each relaxation sweeps until no pair in its region "
-                                  "overlaps by more than relax_tol times its contact "
-                                  "distance (at most 400 sweeps); 0: exactly one sweep"),
+                      description="each relaxation sweeps once, then repairs until no "
+                                  "pair in its region overlaps by more than relax_tol "
+                                  "times its contact distance (at most 400 sweeps); 0: "
+                                  "exactly one sweep"),
         ParameterSpec(name="polydispersity", units="1", default=0.2, bounds=(0.0, 0.2),
                       description="grain diameters uniform in d (1 +- polydispersity); 0: all "
                                   "d. Default 0.2: monodisperse 2-D disks crystallise under "
@@ -287,8 +293,9 @@ class SpotModel(ModelBackend):
         alpha : float
             Fraction of an overlap removed per sweep, in ``(0, 1]``; default 0.8.
         relax_tol : float
-            Each relaxation sweeps until a check finds no pair in its region
-            overlapping by more than ``relax_tol`` times its contact distance (at
+            Each relaxation sweeps once and then, until a check finds no pair in
+            its region overlapping by more than ``relax_tol`` times its contact
+            distance, makes repair sweeps in which only such pairs push (at
             most 400 sweeps); default 0.01, so recorded frames hold no overlap above
             1 %; 0 for exactly one sweep (overlaps then reach about 1.5 % with
             ``relax=10``).

@@ -202,11 +202,13 @@ def _compress(K, g, cells, geo, reg, factor: float) -> None:
 @pytest.mark.parametrize(("squeeze", "factor"), [(0.97, 1.0), (1.0, 0.9)],
                          ids=["squeezed-3%", "region-compressed-10%"])
 def test_restricted_sweeps_relax_as_full_sweeps_do(squeeze: float, factor: float) -> None:
-    # relax_region sweeps, after the first, only the grains that met an overlap and the
-    # movable grains around them, reading the neighbour lists (made again once a grain
-    # has moved more than half their margin, 0.1 d: the compressed region, whose edge
-    # grains move back by up to 0.4 d; at 7 % no grain moved 0.1 d), or ends at a check:
-    # the same displacements as sweeping every movable grain with brute-force
+    # relax_region sweeps every movable grain once, then, unless a check finds no pair
+    # above relax_tol, makes repair sweeps in which only the pairs overlapping by more
+    # than relax_tol push, over only the grains the sweep before pushed and the movable
+    # grains around them, reading the neighbour lists (made again once a grain has moved
+    # more than half their margin, 0.1 d: the compressed region, whose edge grains move
+    # back by up to 0.4 d; at 7 % no grain moved 0.1 d): the same displacements as one
+    # full sweep and then repair sweeps of every movable grain with brute-force
     # neighbours (the numpy reference), so the two end in the same state
     scene = _silo()
     K, g, cells, geo, work, _ = _state(scene, 6, squeeze=squeeze)
@@ -220,9 +222,10 @@ def test_restricted_sweeps_relax_as_full_sweeps_do(squeeze: float, factor: float
     assert sweeps > 3
     if factor < 1.0:
         assert work.stats[K.ST_REBUILDS] > 0  # the lists were made again
-    # the same number of full sweeps of the movable set (fixed when the relaxation starts)
-    for _ in range(sweeps):
-        x, z, alive = _relax_with_fixed(x, z, g.rad, alive, geo, 0.8, movable)
+    # the same number of sweeps of the movable set (fixed when the relaxation starts)
+    for k in range(sweeps):
+        x, z, alive = _relax_with_fixed(x, z, g.rad, alive, geo, 0.8, movable,
+                                        0.0 if k == 0 else 1e-4)
     np.testing.assert_allclose(g.px, x, rtol=0, atol=1e-10 * D)
     np.testing.assert_allclose(g.pz, z, rtol=0, atol=1e-10 * D)
     assert work.stats[K.ST_WORST] <= 1e-4
@@ -362,11 +365,11 @@ def test_neighbour_lists_hold_every_pair_within_the_margin() -> None:
     assert np.all(pairs.n[~g.alive] == 0)
 
 
-def _relax_with_fixed(x, z, rad, alive, geo, alpha, movable):
-    """One full numpy sweep (``_reference.relax_set_np``) of a given movable set."""
+def _relax_with_fixed(x, z, rad, alive, geo, alpha, movable, above=0.0):
+    """One numpy sweep (``_reference.relax_set_np``) of a given movable set."""
     from granflow_spot._reference import relax_set_np
 
-    return relax_set_np(x, z, rad, alive, geo, alpha, movable)
+    return relax_set_np(x, z, rad, alive, geo, alpha, movable, above)
 
 
 # -- model runs -----------------------------------------------------------------------------
@@ -475,10 +478,12 @@ def test_default_relaxation_leaves_no_overlap_above_one_percent_in_any_frame() -
 
 
 def test_a_jammed_packing_says_so_and_one_sweep_per_relaxation_runs() -> None:
-    # A silo 3 d wide with a 1.2 d orifice: relaxing to 1 % gives back all of the
-    # block moves (measured 1.9 % progress over 2,155 spots), so the clock would
-    # never advance; a clear error names the way out. One sweep per relaxation runs.
-    scene = granflow.Scene(granflow.Silo(3 * D, 1.2 * D, 20 * D), D, 1e-3,
+    # A silo 3 d wide with a 1.15 d orifice: relaxing to 1 % gives back all of the
+    # block moves (measured: 0.0 % progress over 2,048 spots, 2,870 relaxations
+    # stalled; with a 1.2 d orifice it drains, slowly: giveback 0.87), so the clock
+    # would never advance; a clear error names the way out. One sweep per relaxation
+    # runs (it jams at 1.1 d).
+    scene = granflow.Scene(granflow.Silo(3 * D, 1.15 * D, 20 * D), D, 1e-3,
                            observables=("tracks",))
     with pytest.raises(granflow.ConvergenceError, match="jams.*relax_tol=0"):
         granflow.solve(scene, model="spot", duration=0.05, warmup=0.01, seed=1)
@@ -740,7 +745,8 @@ def _mean_flow_errors(duration: float, runs: int, n_bins: int, seed: int = 2005,
 
     30 d silo, 0.1 s warm-up; ``model``: spot parameters (default: the default
     model). Keys ``(z in d, b factor)``: the error against the exact series with
-    ``factor * b`` at ``z``; keys ``(z, "flux")``: ``integral v dx / Q`` there.
+    ``factor * b`` at ``z``; keys ``(z, "flux")``: ``integral v dx / Q`` there; key
+    ``"stalls"``: the share of the relaxations that stalled.
     """
     L = 30 * D
     scene = _silo(L, 80 * D, window=(-L / 2, L / 2, 0.0, 25 * D))
@@ -748,7 +754,7 @@ def _mean_flow_errors(duration: float, runs: int, n_bins: int, seed: int = 2005,
                         runs=runs, **model)
     edges = np.linspace(-L / 2, L / 2, n_bins + 1)
     xc = 0.5 * (edges[1:] + edges[:-1])
-    out: dict = {}
+    out: dict = {"stalls": ds.attrs["spot_relax_stalls"] / max(ds.attrs["spot_relaxations"], 1)}
     for zd in heights:
         v = _binned_speed(ds, zd * D, 2 * D, edges)
         out[zd, "flux"] = float(np.sum(v) * (edges[1] - edges[0]) / Q)
@@ -779,6 +785,12 @@ def test_mean_flow_matches_the_kinematic_model_at_two_heights() -> None:
     # 0.8 b; 0.069 / 0.087 against 1.25 b; integral v dx / Q 0.984, 0.990.
     # After the clock followed the flux above the orifice (seed 2005): 0.034, 0.060
     # against b; 0.114 / 0.136 against 0.8 b; 0.071 / 0.093 against 1.25 b; flux 0.992, 0.996.
+    # After the repair sweeps of the 1 % relaxation (seeds 2005, 1): 0.019, 0.028 (10 d)
+    # and 0.060, 0.058 (20 d) against b; 0.100, 0.108 / 0.137, 0.139 against 0.8 b; 0.080,
+    # 0.074 / 0.091, 0.083 against 1.25 b; flux 0.993, 0.988 (10 d), 0.995, 0.990 (20 d).
+    # Stalled relaxations (issue #20, item 6): 95 and 89 of about 1.19 million (8e-5)
+    # with repair sweeps, 995 and 1,202 (8.4e-4, 1.0e-3) with the full sweeps before them;
+    # the bound 3e-4 separates the two.
     err = _mean_flow_errors(1.5, 2, 15, heights=(10.0, 20.0), factors=(0.8, 1.0, 1.25),
                             workers=2)
     assert err[10.0, 1.0] < 0.05
@@ -786,6 +798,7 @@ def test_mean_flow_matches_the_kinematic_model_at_two_heights() -> None:
     for zd in (10.0, 20.0):
         assert err[zd, 1.0] < min(err[zd, 0.8], err[zd, 1.25])
         assert 0.98 < err[zd, "flux"] < 1.02
+    assert err["stalls"] < 3e-4
 
 
 @pytest.mark.slow

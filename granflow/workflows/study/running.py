@@ -165,14 +165,14 @@ _SPOT_S_PER_STEP = 4.1e-6
 
 
 #: Measured CPU seconds per run and simulated second of the study's own spot tasks
-#: (``granflow study``, 2026-12-21, the idle 2-core development machine, load 1.2-1.7:
-#: silo 183.2 s, hoppers 111.1 / 105.8 / 102.6 s for 3 x 0.8 s; flow-rate silos 20.6 /
-#: 16.0 / 11.9 s for 0.6 s). The model below ranks the hoppers the wrong way round
-#: (the 60 degree hopper's spot steps are cheaper than it assumes), and the workers
-#: are balanced only when the cheapest hopper runs last beside the silo.
+#: (``granflow study``, 2026-12-21 23:45 UTC, after the relaxation's repair sweeps, the
+#: idle 2-core development machine, load 1.0-1.7: silo 152.9 s, hoppers 96.1 / 89.6 /
+#: 96.6 s (30 / 45 / 60 degrees) for 3 x 0.8 s; flow-rate silos 18.5 / 13.1 / 7.5 s
+#: (W = 24 / 20 / 12 mm) for 0.6 s). The model below ranks the tasks by grains and spot
+#: steps only, and ranked the hoppers the wrong way round before.
 _MEASURED_S_PER_SIM_S: dict[str, float] = {
-    "silo_W16": 76.3, "hopper30": 46.3, "hopper45": 44.1, "hopper60": 42.8,
-    "silo_W24": 34.3, "silo_W20": 26.7, "silo_W12": 19.8,
+    "silo_W16": 63.7, "hopper30": 40.0, "hopper45": 37.3, "hopper60": 40.3,
+    "silo_W24": 30.8, "silo_W20": 21.8, "silo_W12": 12.5,
 }
 
 

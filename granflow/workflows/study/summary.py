@@ -74,16 +74,17 @@ SPOT_DZ_D, SPOT_BUFFER_D = 0.1, 1.0
 #: Shift of the fitted b (in d) of the spot backend's default model (relax=10,
 #: relax_tol=0.01, polydispersity 0.2) over :func:`block_b` (``b`` for the slope of
 #: ``<x^2>_v``), and its standard error: the paper's silo, runs of 0.1 s warm-up + 0.7 s
-#: (2026-12-21; seeds 101-104 and the full study's, one run each): b at z1 1.321, z2
-#: 1.392, from <x^2>_v 1.424 d (standard deviations 0.030, 0.029, 0.013 d). Block moves
-#: alone (relax=0, seeds 101-108) give 1.274, 1.308, 1.307 d (+- 0.007, 0.006, 0.006),
-#: so relaxation widens the field, the more the higher: +0.05, +0.08, +0.12 d. It gives
+#: (2026-12-21, after the relaxation's repair sweeps; seeds 101-104 one run each and the
+#: full study's three): b at z1 1.302, z2 1.357, from <x^2>_v 1.381 d (standard
+#: deviations 0.029, 0.024, 0.007 d; before the repair sweeps 1.321, 1.392, 1.424 d).
+#: Block moves alone (relax=0, seeds 101-108) give 1.274, 1.308, 1.307 d (+- 0.007, 0.006,
+#: 0.006), so relaxation widens the field, the more the higher: +0.03, +0.05, +0.07 d. It gives
 #: back a share of each block move that depends on the packing around the spot (single
 #: straight spots: 25 % at 3-8 d, 40 % at 8-20 d, 66 % at 20-40 d; the displacement
 #: profile's variance 1.98, 1.64, 0.10 d^2 against a disk's r_s^2/4 = 1.56 d^2).
 #: Measured at b = 1.3 d, r_s = 2.5 d only.
 SPOT_RELAX_SHIFT: dict[str, tuple[float, float]] = {
-    "z1": (0.038, 0.013), "z2": (0.097, 0.013), "var": (0.124, 0.006),
+    "z1": (0.018, 0.013), "z2": (0.062, 0.011), "var": (0.081, 0.003),
 }
 
 
