@@ -134,11 +134,13 @@ def spot_b_expected(which: str, b_d: float, rs_d: float, W_d: float,
     ``which`` is ``"z1"``/``"z2"`` (the kinematic fit at ``z_d``: :func:`block_b`)
     or ``"var"`` (the slope of ``<x^2>_v``: ``b``). The relaxation's shift
     (:data:`SPOT_RELAX_SHIFT`) is not a fixed property of the model: it was
-    measured after 0.1 s + 0.7 s of flow, and a quick study (0.02 s + 0.1 s, seed
-    2005) gave the block moves' values (1.19 +- 0.024, 1.22 +- 0.030, 1.29 +- 0.013
-    d), so the expectation is the range from the block moves' field to it plus 3
-    of its standard errors: centre ``block + shift / 2``, half-width
-    ``shift / 2 + 3 err``.
+    measured after 0.1 s + 0.7 s of flow, and the quick study's silo (0.02 s + 0.1
+    s; 8 runs, seeds 11-18, after the relaxation's repair sweeps) gives 1.275 +-
+    0.021, 1.306 +- 0.018, 1.368 +- 0.010 d: the block moves' values at z1 and z2,
+    about the 0.8 s shift for ``<x^2>_v`` (before the repair sweeps one quick run
+    gave 1.19 +- 0.024, 1.22 +- 0.030, 1.29 +- 0.013 d); so the expectation is the
+    range from the block moves' field to it plus 3 of its standard errors: centre
+    ``block + shift / 2``, half-width ``shift / 2 + 3 err``.
     """
     block = b_d if which == "var" else block_b(z_d, b_d, rs_d, W_d)
     shift, err = SPOT_RELAX_SHIFT[which]
