@@ -224,7 +224,7 @@ def test_check_verdicts_flip_with_the_numbers(tiny: tuple[StudyResult, str]) -> 
         return next(x for x in rows if x["quantity"].startswith("b from the slope") and
                     x["quantity"].endswith("silo"))
 
-    from granflow.workflows.study.summary import spot_b_expected
+    from granflow.workflows.study.spot_field import spot_b_expected
 
     expected, _ = spot_b_expected("var", 1.3, 2.5, 16.0 / 3.0)  # what the spot model gives
     good = _with(res, silo_W16={"b_var": expected * d, "b_var_err": 0.02 * d})

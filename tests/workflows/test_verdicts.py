@@ -144,7 +144,7 @@ def test_block_moves_b_expectation_matches_the_relax0_runs() -> None:
     # The variance argument of block_b leaves out the cells' averaging and the fit's
     # shape: allowed 3 standard errors + 0.01 d. The former expectation b + r_s^2/(8 z)
     # (1.386 d at z1) missed that a spot diffuses only above the wall buffer.
-    from granflow.workflows.study.summary import block_b, spot_source
+    from granflow.workflows.study.spot_field import block_b, spot_source
 
     W = 16.0 / 3.0
     z0, var0 = spot_source(W, 1.3, 2.5)
@@ -159,7 +159,7 @@ def test_block_moves_b_expectation_matches_the_relax0_runs() -> None:
 
 
 def test_spot_b_checks_pass_the_default_model_and_fail_a_wrong_b() -> None:
-    from granflow.workflows.study.summary import SPOT_RELAX_SHIFT, spot_b_expected
+    from granflow.workflows.study.spot_field import SPOT_RELAX_SHIFT, spot_b_expected
 
     W = 16.0 / 3.0
     for which, z in (("z1", 9.1), ("z2", 29.1), ("var", math.nan)):
