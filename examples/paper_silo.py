@@ -11,16 +11,16 @@ Usage::
     python examples/paper_silo.py [--quick] [-o OUTDIR]
 
 Not executed when the documentation is built (it runs the whole study).
-``--quick`` took 15 minutes of wall time on the 2-core development machine
-under a load average of 6-16 (2026-12-21; the docstring of
-:func:`~granflow.workflows.study.run_study` quotes under a minute on a free
-machine). From that run (paper, then granflow):
+``--quick`` (the same as ``granflow study --quick``, seed 2005) took 20.0 s
+with a warm numba cache and 38.5 s on a fresh one on the idle 2-core
+development machine (2026-12-21, load average 1.4-1.8). From that run
+(paper, then granflow):
 
 * best-fit b, silo W = 16 mm: 1.3 d at z1, 2.3 d at z2; granflow
-  1.14 +- 0.05 d at z1, 1.24 +- 0.06 d at z2 (the spot model's b = 1.3 d is an
-  input, so this checks the pipeline);
+  1.331 +- 0.032 d at z1, 1.372 +- 0.049 d at z2 (the spot model's b = 1.3 d is
+  an input, so this checks the pipeline);
 * Peclet numbers (spots): Pe_x -> 320, Pe_z -> 150; granflow
-  Pe_x = 754 +- 73, Pe_z = 571 +- 107 (quick records are short).
+  Pe_x = 743 +- 180, Pe_z = 458 +- 210 (quick records are short).
 
 The study's report and summary are explained in the user guide
 (:doc:`/user-guide/study`).

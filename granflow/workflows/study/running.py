@@ -9,6 +9,9 @@ stage lines and makes the live reporter (:class:`~granflow.core.progress.Progres
 of each long stage. On a fresh install each numba kernel set (the packing,
 the spot kernels, the kinematic fits) is compiled by one process only while the
 others wait for numba's cache (:mod:`~granflow.workflows.study.compiling`).
+The tasks' estimated costs (their order) are in
+:mod:`~granflow.workflows.study.costs`, their scenes and recorded windows in
+:mod:`~granflow.workflows.study.windows`.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ from granflow.core.progress import Progress, format_seconds
 from granflow.exceptions import GranflowError
 from granflow.workflows.study.compiling import WARM, compile_once, install_gates, warm_and_open
 from granflow.workflows.study.config import StudyConfig
+from granflow.workflows.study.costs import _VOID_S_PER_SIM_S, _task_cost
+from granflow.workflows.study.windows import _plug_window, _scene, _silo_top, _window_top
 
 __all__: list[str] = []
 
@@ -91,7 +96,8 @@ class _Task:
     ``top`` is the height of the recorded window (m; ``None``: the paper's
     50 cm camera window); ``analyse`` is ``"geometry"`` (fits, variance,
     local b, Q: :func:`~granflow.workflows.study.analysis._analyse_geometry`)
-    or ``"flow"`` (Q only); ``cost`` the estimated CPU seconds (:func:`_cost`).
+    or ``"flow"`` (Q only); ``cost`` the estimated CPU seconds
+    (:func:`~granflow.workflows.study.costs._task_cost`).
     """
 
     key: str
@@ -104,104 +110,6 @@ class _Task:
     cost: float
     top: float | None = None
     analyse: str = "geometry"
-
-
-def _plug_window(d: float) -> tuple[float, float, float, float]:
-    """The plug region where particle diffusion is measured (m)."""
-    return (-15.0 * d, 15.0 * d, 100.0 * d, 160.0 * d)
-
-
-def _silo_top(d: float) -> float:
-    """Top of the main spot silo's recorded window (m): one 1.6 d row above the plug region.
-
-    Nothing the study reads lies higher (fits and variance below 30 d, the
-    field map the bottom 60 d, Q below 16 d, the particle diffusion in
-    100-160 d); the paper's camera window reaches 166.7 d (50 cm), and the
-    spot backend packs and drains 12.5 d above the window.
-    """
-    return _plug_window(d)[3] + 1.6 * d
-
-
-def _scene(kind: str, orifice: float | None, angle: float, top: float | None = None) -> Any:
-    """The paper's apparatus; with ``top`` (m) a window of the rows ``z <= top`` only."""
-    from granflow.core.presets import choi2005
-
-    scene = choi2005(kind, orifice=orifice, angle=angle, observables=("tracks",))
-    if top is not None:
-        x0, x1, z0, _ = scene.window_or_container
-        scene = scene.replace(window=(x0, x1, z0, top))
-    return scene
-
-
-def _window_top(kind: str, angle: float, d: float, analyse: str = "geometry") -> float:
-    """Top of the recorded rows of a hopper or flow-rate scene (m): what the study reads.
-
-    The fits read ``z <= 29.1 d``, the variance ``z <= 30 d``, the field map
-    the bottom 60 d and the flow rate the steady rows from the funnel's top
-    ``z_t`` (52.5 d at 60 degrees; the plate in a silo) to 16 d above it
-    (:data:`~granflow.workflows.study.analysis.DISCHARGE_ROWS_IN_D`): so
-    ``max(64 d, z_t + 16 d)``; a flow-rate scene (``analyse="flow"``: Q only)
-    needs only those rows, and its window ends at ``max(32 d, z_t + 16 d)``.
-    The spot backend fills the container to 12.5 d above the window, so a lower
-    window means fewer grains to pack and shorter spot paths.
-    """
-    from granflow.core.presets import CHOI2005
-    from granflow.workflows.study.analysis import DISCHARGE_ROWS_IN_D
-
-    z_t = 0.0
-    if kind == "hopper":
-        z_t = 0.5 * (CHOI2005["width"] - CHOI2005["hopper_orifice"]) * math.tan(
-            math.radians(angle))
-    floor = 32.0 if analyse == "flow" else 64.0
-    return max(floor * d, z_t + DISCHARGE_ROWS_IN_D * d)
-
-
-#: CPU seconds per unit of :func:`_cost`'s two terms on the development machine
-#: (spot; fitted to the quick study's seven spot tasks by benchmarks/study.py, load 4-6,
-#: within 1.1 s of each): per grain in the container (packing, cell lists, recording),
-#: and per spot step. Only their ratio to :data:`_VOID_S_PER_SIM_S` matters (the order).
-_PACK_S_PER_GRAIN = 2.9e-4
-_SPOT_S_PER_STEP = 4.1e-6
-
-
-#: Measured CPU seconds per run and simulated second of the study's own spot tasks
-#: (``granflow study``, 2026-12-21 23:45 UTC, after the relaxation's repair sweeps, the
-#: idle 2-core development machine, load 1.0-1.7: silo 152.9 s, hoppers 96.1 / 89.6 /
-#: 96.6 s (30 / 45 / 60 degrees) for 3 x 0.8 s; flow-rate silos 18.5 / 13.1 / 7.5 s
-#: (W = 24 / 20 / 12 mm) for 0.6 s). The model below ranks the tasks by grains and spot
-#: steps only, and ranked the hoppers the wrong way round before.
-_MEASURED_S_PER_SIM_S: dict[str, float] = {
-    "silo_W16": 63.7, "hopper30": 40.0, "hopper45": 37.3, "hopper60": 40.3,
-    "silo_W24": 30.8, "silo_W20": 21.8, "silo_W12": 12.5,
-}
-
-
-def _task_cost(key: str, kind: str, W: float, angle: float, top: float, runs: int,
-               t_sim: float, measured: bool = True) -> float:
-    """Estimated CPU seconds of a spot task: measured for the study's own, else :func:`_cost`.
-
-    ``measured=False`` (windows other than the study's short ones): always the model.
-    """
-    if measured and key in _MEASURED_S_PER_SIM_S:
-        return runs * t_sim * _MEASURED_S_PER_SIM_S[key]
-    return _cost(kind, W, angle, top, runs, t_sim)
-
-
-def _cost(kind: str, W: float, angle: float, top: float, runs: int, t_sim: float) -> float:
-    """Estimated CPU seconds of a spot task: per grain plus per spot step (longest first)."""
-    from granflow.core.presets import CHOI2005, beverloo_flow_rate
-
-    d = CHOI2005["grain_diameter"]
-    fill = top + 12.5 * d
-    area = CHOI2005["width"] * fill
-    if kind == "hopper":
-        z_t = 0.5 * (CHOI2005["width"] - W) * math.tan(math.radians(angle))
-        area -= 0.5 * (CHOI2005["width"] - W) * min(z_t, fill)
-    grains = 0.8 * area / (0.25 * math.pi * d * d)
-    q = beverloo_flow_rate(W, d, angle)
-    spots = q * 0.8 / (0.25 * math.pi * d * d) / (0.0024 * 0.8 * (2.5 / 0.5) ** 2) * t_sim
-    steps = spots * (fill + 2.5 * d) / (0.1 * d)
-    return runs * (grains * _PACK_S_PER_GRAIN + steps * _SPOT_S_PER_STEP)
 
 
 def _thin(tracks: xr.Dataset, max_elements: int) -> xr.Dataset:
@@ -319,11 +227,6 @@ def _tasks(cfg: StudyConfig, seed: int) -> list[_Task]:
     seeds = [int(s.generate_state(1, dtype=np.uint32)[0]) for s in ss.spawn(len(tasks))]
     tasks = [replace(t, params={**t.params, "seed": s}) for t, s in zip(tasks, seeds, strict=True)]
     return sorted(tasks, key=lambda t: -t.cost)  # longest first: balances the workers
-
-
-#: CPU seconds per simulated second of the void silo, its fits and diffusion included
-#: (``granflow study``, the same run as :data:`_MEASURED_S_PER_SIM_S`: 8.4 s for 4.5 s).
-_VOID_S_PER_SIM_S = 1.9
 
 
 def _run_tasks(tasks: list[_Task], cfg: StudyConfig, say: Callable[[str], None],
