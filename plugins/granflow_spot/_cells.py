@@ -30,7 +30,7 @@ Cells = namedtuple("Cells", ["grid", "head", "nxt", "prv", "pcell"])
 #: Scratch and output: ``stats`` (``ST_*``), the exit queue ``exitq``, the movable list
 #: ``buf_idx`` and its flags ``mark``, the displacements ``buf_dx``, ``buf_dz`` of the
 #: grains of a sweep, the sweep lists ``list_a``, ``list_b`` (``in_list`` flags),
-#: ``over`` (a grain of the sweep met an overlap).
+#: ``over`` (a grain of the sweep was pushed, by a pair above the sweep's threshold or a wall).
 Work = namedtuple("Work", ["stats", "exitq", "buf_idx", "buf_dx", "buf_dz", "mark", "list_a",
                            "list_b", "in_list", "over"])
 #: The neighbour lists of the relaxation (:mod:`granflow_spot._pairs`), kept across

@@ -107,8 +107,9 @@ __all__ = [
 #: 53 movable grains instead of 100 in the paper silo). The path region is a different
 #: model: in whole runs of the paper silo (4 seeds, 0.3 s) it gave back 0.189 of the block
 #: moves against 0.175, the centre speed fell 6 %, and 3.6 times as many relaxations
-#: stalled (1.6 sweeps per relaxation -> 2.5); so it is off. Numba freezes both
-#: constants when it compiles: clear the ``__pycache__`` after changing them.
+#: stalled (1.6 sweeps per relaxation -> 2.5; measured before the repair sweeps); so it
+#: is off. Numba freezes both constants when it compiles: clear the ``__pycache__`` after
+#: changing them.
 PATH_REGION = False
 REGION_MARGIN = 1.0
 

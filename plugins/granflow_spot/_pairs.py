@@ -150,10 +150,11 @@ def _sweep(g, geo, work, pairs, alpha, items, n, above):  # type: ignore[no-unty
     the relaxation: ``relax_tol``) pushes grain ``i`` by ``alpha`` times the
     overlap along the line of centres, half of it when the other grain is
     movable too (``work.mark``); a wall overlap pushes by ``alpha`` times the
-    way back inside. ``work.over[k]``: grain ``k`` met such an overlap. The
-    worst overlap (of any overlapping pair, pushed or not) is relative to the
-    pair's contact distance.
-    The neighbours are read from the (valid) lists. Each pair is computed
+    way back inside. ``work.over[k]``: grain ``items[k]`` was pushed (by such a
+    pair, or a wall). The worst overlap (of any overlapping pair, pushed or
+    not) is relative to the pair's contact distance; "more than ``above``" is
+    tested in squares, ``r^2 < (1 - above)^2 c^2``, as :func:`_worst` lists
+    them. The neighbours are read from the (valid) lists. Each pair is computed
     from both sides: computing a pair of two swept grains once and pushing
     the other by the opposite amount halves the square roots, but its
     scattered stores made the sweep about 1.1x slower, and a version without
@@ -162,6 +163,8 @@ def _sweep(g, geo, work, pairs, alpha, items, n, above):  # type: ignore[no-unty
     skip the wall function: 1.12x faster.
     """
     worst = 0.0
+    # "above": closer than (1 - above) contact distances, in squares as in _worst's list
+    q_above = (1.0 - above) * (1.0 - above)
     px = g.px
     pz = g.pz
     rad = g.rad
@@ -196,7 +199,7 @@ def _sweep(g, geo, work, pairs, alpha, items, n, above):  # type: ignore[no-unty
                     r = math.sqrt(r2)
                     if cij - r > worst * cij:
                         worst = (cij - r) / cij
-                    if cij - r <= above * cij:
+                    if r2 >= q_above * c2:
                         continue
                     hit = True
                     f = alpha * (cij - r) / r
@@ -275,10 +278,11 @@ def _worst(g, work, pairs, items, n, tol, out):  # type: ignore[no-untyped-def]
 def _next_items(g, work, pairs, items, n, out):  # type: ignore[no-untyped-def]
     """The grains the next sweep must visit, into ``out``; returns their count.
 
-    Those of ``items[:n]`` that met an overlap, and their movable neighbours
-    (only they can overlap now). A sweep over them gives exactly the
-    displacements a sweep over every movable grain would: the others met no
-    overlap before, and none of their neighbours moved.
+    Those of ``items[:n]`` that the sweep before pushed (``work.over``: a pair
+    above its threshold, or a wall), and their movable neighbours: only their
+    pairs changed. A sweep over them gives exactly the displacements a sweep
+    over every movable grain would: nothing pushed the others, and none of
+    their neighbours moved.
     """
     over = work.over
     alive = g.alive

@@ -77,7 +77,8 @@ def relax_set_np(
     ddz = z[idx, None] - z[None, others]
     r = np.hypot(ddx, ddz)
     c = rad[idx, None] + rad[None, others]
-    over = (r < c) & (r > 1e-15 * c) & (idx[:, None] != others[None, :]) & (c - r > above * c)
+    closer = ddx * ddx + ddz * ddz < (1.0 - above) * (1.0 - above) * c * c  # as the kernel
+    over = (r < c) & (r > 1e-15 * c) & (idx[:, None] != others[None, :]) & closer
     weight = np.where(movable[others][None, :], 0.5, 1.0)
     f = np.where(over, alpha * weight * (c - r) / np.where(r > 0, r, 1.0), 0.0)
     sx = np.sum(f * ddx, axis=1)

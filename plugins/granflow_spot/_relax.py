@@ -18,7 +18,8 @@ relaxations whose check failed, visited nearly every movable grain each
 time, and stalled in 0.24 % of relaxations (a region whose worst pair, in
 99.5 % of the stalls between two movable grains, stayed at 1.0-1.7 % after
 120 sweeps); repair sweeps visit the grains of the pairs above ``relax_tol``
-and their movable neighbours only, and stall in 0.011 %. CPU per run 34.0 s
+(the first) or the grains the sweep before pushed and their movable
+neighbours (the others), and stall in 0.011 %. CPU per run 34.0 s
 against 40.4 s (the two side by side), the share of the block moves that
 relaxation gives back 0.149 against 0.168 (one sweep per relaxation: 0.165),
 every pair with a movable grain within 1 % in both.
@@ -278,37 +279,43 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
     if not done:
         # after the first sweep nearly every movable grain still overlaps a little; most
         # relaxations end here, at a check alone, which lists the grains of the pairs
-        # above tol: the first repair sweep visits them and their movable neighbours
+        # above tol: the first repair sweep visits them
         worst, n = _worst(g, work, pairs, items, n_mov, tol, work.list_b)
         stats[ST_WORST] = worst
-        if worst <= tol:
+        if worst <= tol or n == 0:  # n == 0: a worst above tol by a rounding of its root
             stats[ST_CHECKS] += 1.0
             done = True
         cur = work.list_b
-        for k in range(n):
-            work.over[k] = True
     mark_worst = 1e300  # the worst overlap STALL sweeps ago
     it = 0
+    # the first repair sweep (and one after a failed final check) visits the check's list
+    # alone: the grains of the pairs above tol; their neighbours have no pair to repair
+    listed = True
     while not done and it < MAX_SWEEPS - 1:
         out = work.list_a if it % 2 == 0 else work.list_b
-        n = _next_items(g, work, pairs, cur, n, out)
+        if listed:
+            for k in range(n):
+                out[k] = cur[k]
+            listed = False
+        else:
+            n = _next_items(g, work, pairs, cur, n, out)
         cur = out
         # repair sweeps: only the pairs overlapping by more than tol push (work.over: the
-        # grains they pushed), so the next sweep visits those and their movable neighbours
+        # grains they, or a wall, pushed), so the next sweep visits those and their movable
+        # neighbours
         worst = _sweep(g, geo, work, pairs, alpha, cur, n, tol)
         stats[ST_WORST] = worst
         if worst <= tol:
             # the sweeps visited only the grains whose pairs changed; the check over every
-            # movable grain ends the relaxation (it cannot fail: a pair whose grains no
+            # movable grain ends the relaxation (it should not fail: a pair whose grains no
             # repair sweep moved kept the overlap it had at the check that began them)
             worst, n = _worst(g, work, pairs, items, n_mov, tol, out)  # cur (= out) is spent
             stats[ST_WORST] = worst
-            if worst <= tol:
+            if worst <= tol or n == 0:
                 stats[ST_CHECKS] += 1.0
                 break
             cur = out
-            for k in range(n):
-                work.over[k] = True
+            listed = True
             it += 1
             continue
         n_exit = _apply(g, c, geo, work, pairs, p, cur, n, n_exit)
@@ -340,9 +347,10 @@ def relax_region(g, c, geo, work, pairs, p, reg, n_exit):  # type: ignore[no-unt
     check alone (each pair with a movable grain once, no displacement): most
     relaxations end there. Otherwise repair sweeps, in which only the pairs
     overlapping by more than ``relax_tol`` times their contact distance push,
-    over only the grains of those pairs (the first; then the grains the sweep
-    before pushed) and the movable grains around them (the same displacements
-    as repair sweeps of every movable grain, at a fraction of the cost), until
+    over only the grains of those pairs (the first, as the check listed them),
+    then over the grains the sweep before pushed and the movable grains around
+    them (the same displacements as repair sweeps of every movable grain, to
+    rounding of the walls' clamp, at a fraction of the cost), until
     a sweep finds no such pair and a check over every movable grain confirms
     it (at most ``MAX_SWEEPS`` sweeps), or (after ``5 STALL`` sweeps) until
     ``STALL`` sweeps cut the worst overlap by less than 10 % (a jammed region;

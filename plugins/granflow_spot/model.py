@@ -120,13 +120,14 @@ defaults in a 30 d silo after 0.1 s + 1.5 s; 0.15 in the paper's silo after 0.5
 s + 1.5 s, where the packing has compacted); :meth:`SpotModel.estimate` counts
 it. ``spot_exits`` and ``spot_reinserted`` count the grains that left during the
 recording and their re-insertions; ``spot_relaxations`` counts relaxations,
-``spot_sweeps`` their sweeps and ``spot_checks`` the final checks;
-``spot_seconds_per_spot`` is the simulated time per spot (s).
-``spot_steady_state`` is 1 once the warm-up has let the plug fall ``15 d``
-(``spot_warmup_fall``, in d; measured: a 20 d silo after 1 s of warm-up, a 16.7
-d fall, has a flux check of 0.993, after 0.05 s 0.95), else 0 with a
-:class:`granflow.GranflowWarning`: the default warm-up (0.02 s) is too short for
-that in the scenes of the tests.
+``spot_sweeps`` their sweeps and ``spot_checks`` the relaxations that ended at a
+passing check (one each; a relaxation with repair sweeps makes two checks, and
+failed checks are not counted); ``spot_seconds_per_spot`` is the simulated time
+per spot (s). ``spot_steady_state`` is 1 once the warm-up has let the plug fall
+``15 d`` (``spot_warmup_fall``, in d; measured: a 20 d silo after 1 s of
+warm-up, a 16.7 d fall, has a flux check of 0.993, after 0.05 s 0.95), else 0
+with a :class:`granflow.GranflowWarning`: the default warm-up (0.02 s) is too
+short for that in the scenes of the tests.
 
 Defaults are the 2-D values of PHYSICS.md: ``b = 1.3 d``, ``w = 0.0024``,
 ``r_s = 2.5 d`` (spot diameter 5 d), ``dz_s = 0.1 d``; ``None`` means "that

@@ -207,7 +207,7 @@ def test_restricted_sweeps_relax_as_full_sweeps_do(squeeze: float, factor: float
     # than relax_tol push, over only the grains the sweep before pushed and the movable
     # grains around them, reading the neighbour lists (made again once a grain has moved
     # more than half their margin, 0.1 d: the compressed region, whose edge grains move
-    # back by up to 0.4 d; at 7 % no grain moved 0.1 d): the same displacements as one
+    # back by up to 0.4 d; squeezed by 3 % no grain moved 0.1 d): the same displacements as one
     # full sweep and then repair sweeps of every movable grain with brute-force
     # neighbours (the numpy reference), so the two end in the same state
     scene = _silo()
@@ -286,6 +286,40 @@ def test_relaxation_leaves_no_pair_overlapping_above_its_tolerance(factor, poly)
     if factor < 0.95:
         assert work.stats[K.ST_REBUILDS] > 0
     _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
+
+
+def test_a_pair_at_the_tolerance_to_rounding_ends_the_relaxation_at_its_check() -> None:
+    # One movable grain pinched symmetrically between two fixed ones, each pair at an
+    # overlap that exceeds relax_tol by a rounding of the square root but not in squares
+    # (the test that lists and pushes pairs): the first sweep moves nothing (symmetric),
+    # the check finds "worst > tol" and no pair to repair. It must end there, counted as
+    # a check; before, the repair loop ran 399 empty sweeps and counted nothing (review
+    # of the repair sweeps, 2026-12-22).
+    from granflow_spot import _kernels as K
+
+    tol = 0.01
+    q_tol = (1 - tol) ** 2
+    a0 = (1 - tol) * D
+    gaps = [a0 + k * np.spacing(a0) for k in range(-40, 41)]
+    gap = next(a for a in gaps
+               if 1.0 - math.sqrt(a * a / (D * D)) > tol and not a * a < q_tol * D * D)
+    scene = _silo(30 * D, 60 * D)
+    geo = gp.Container.from_scene(scene).array
+    z0 = 10 * D
+    px, pz = np.array([0.0, -gap, gap]), np.full(3, z0)
+    g = K.Grains(px, pz, np.full(3, 0.5 * D), np.ones(3, bool))
+    h = 1.25 * D
+    L2 = geo[gp.GEO_L2]
+    ncx, ncz = int(math.ceil((2 * L2 + 2 * D) / h)) + 1, int(math.ceil(30 * D / h)) + 1
+    cells = K.Cells(np.array([-L2 - D, -D, h, ncx, ncz]), np.full(ncx * ncz, -1, np.int64),
+                    np.full(3, -1, np.int64), np.full(3, -1, np.int64), np.full(3, -1, np.int64))
+    K.build_cells(g, cells)
+    work = K.work_arrays(3)
+    p = _params(K, 0.0, relax=10, relax_tol=tol)
+    K.relax_region(g, cells, geo, work, K.pair_arrays(3), p, K.Region(0.0, z0, 0.3 * D), 0)
+    assert work.stats[K.ST_CHECKS] == 1 and work.stats[K.ST_STALLS] == 0
+    assert work.stats[K.ST_SWEEPS] == 1  # the first sweep only
+    assert work.stats[K.ST_WORST] == pytest.approx(tol, abs=1e-12)
 
 
 def test_the_relaxation_region_follows_the_spot_path() -> None:
@@ -464,10 +498,11 @@ def test_polydisperse_grains_stay_inside_without_overlap() -> None:
 
 
 def test_default_relaxation_leaves_no_overlap_above_one_percent_in_any_frame() -> None:
-    # The default model (relax=10, relax_tol=0.01): each relaxation sweeps until no
-    # pair in its region overlaps by more than 1 % of its contact distance, and a
-    # leaving spot relaxes its last steps, so no frame holds a larger overlap.
-    # Measured (seed 3): worst 0.998 % over 38 frames. With one sweep per relaxation
+    # The default model (relax=10, relax_tol=0.01): each relaxation sweeps (then
+    # repairs) until no pair in its region overlaps by more than 1 % of its contact
+    # distance, and a leaving spot relaxes its last steps, so no frame holds a larger
+    # overlap. Measured (seed 3): worst 0.998 % over 38 frames (0.9994 % after the repair
+    # sweeps). With one sweep per relaxation
     # (relax_tol=0) frames showed up to 1.5-4 %. (About 5 s.)
     scene = _silo(30 * D, 48 * D)
     ds = granflow.solve(scene, model="spot", duration=0.3, warmup=0.05, seed=3)
@@ -480,7 +515,8 @@ def test_default_relaxation_leaves_no_overlap_above_one_percent_in_any_frame() -
 def test_a_jammed_packing_says_so_and_one_sweep_per_relaxation_runs() -> None:
     # A silo 3 d wide with a 1.15 d orifice: relaxing to 1 % gives back all of the
     # block moves (measured: 0.0 % progress over 2,048 spots, 2,870 relaxations
-    # stalled; with a 1.2 d orifice it drains, slowly: giveback 0.87), so the clock
+    # stalled; with a 1.2 d orifice it drains with this seed, slowly: giveback 0.87;
+    # seed 7 jams there), so the clock
     # would never advance; a clear error names the way out. One sweep per relaxation
     # runs (it jams at 1.1 d).
     scene = granflow.Scene(granflow.Silo(3 * D, 1.15 * D, 20 * D), D, 1e-3,
