@@ -20,8 +20,9 @@ relaxation (:func:`relax_step`, :func:`relax_region`) in
 :mod:`granflow_spot._relax` and its neighbour lists (:class:`Pairs`, kept
 across relaxations) in :mod:`granflow_spot._pairs`; this module re-exports
 them. (Numba's cache of
-a kernel is keyed on its own file: after editing one of those modules, or
-:mod:`granflow.numerics.walls`, clear this package's ``__pycache__``.)
+a kernel is keyed on its own file; this module deletes, when imported, the
+package's cached kernels older than any of those modules or the toolkit
+modules they inline: :func:`_drop_stale_cache`.)
 :func:`spot_move` is inlined into :func:`run_spots` (numba ``inline="always"``):
 called, every move paid for its record arguments, and five more arrays in
 :class:`Work` made moves twice as slow.
@@ -356,3 +357,61 @@ def max_overlap(g, c):  # type: ignore[no-untyped-def]
                                 worst = ov
                     j = nxt[j]
     return worst
+
+
+def _stale_files(cache_dir: str, sources: list[str]) -> list[str]:
+    """The numba cache files in ``cache_dir`` older than the newest of ``sources``.
+
+    Each index (``*.nbi``) older than the newest source, and its data files
+    (``*.nbc`` of the same stem). Missing sources or folders give nothing.
+    """
+    import glob
+    import os
+
+    try:
+        newest = max(os.stat(s).st_mtime for s in sources)
+    except (OSError, ValueError):
+        return []
+    out: list[str] = []
+    for index in glob.glob(os.path.join(glob.escape(cache_dir), "*.nbi")):
+        try:
+            if os.stat(index).st_mtime >= newest:
+                continue
+        except OSError:
+            continue
+        stem = os.path.basename(index)[: -len(".nbi")]
+        out.append(index)
+        out.extend(glob.glob(os.path.join(glob.escape(cache_dir), glob.escape(stem) + ".*nbc")))
+    return out
+
+
+def _drop_stale_cache() -> None:
+    """Delete this package's cached kernels that are older than any of their sources.
+
+    numba's cache (``cache=True``) checks only the file of the function it
+    compiled: after an edit, or a ``git pull``, of :mod:`granflow_spot._relax`,
+    ``_pairs``, ``_cells`` or the toolkit modules they inline, :func:`run_spots`
+    (whose own file did not change) would load its cached old code (measured:
+    the relaxation of the code before, 52 stalls where the new code has 6).
+    Runs at import, before any kernel loads its cache; errors (a read-only
+    cache folder) are ignored, and numba then compiles or loads as before.
+    """
+    import contextlib
+    import os
+
+    from granflow.numerics import packing, particles, walls
+
+    cache = getattr(run_spots, "_cache", None)
+    cache_dir = getattr(cache, "_cache_path", None)
+    if not isinstance(cache_dir, str) or not os.path.isdir(cache_dir):
+        return
+    here = os.path.dirname(os.path.abspath(__file__))
+    sources = [os.path.join(here, f) for f in ("_cells.py", "_kernels.py", "_pairs.py",
+                                                 "_relax.py")]
+    sources += [m.__file__ for m in (walls, particles, packing) if m.__file__]
+    for f in _stale_files(cache_dir, sources):
+        with contextlib.suppress(OSError):
+            os.remove(f)
+
+
+_drop_stale_cache()

@@ -288,6 +288,36 @@ def test_relaxation_leaves_no_pair_overlapping_above_its_tolerance(factor, poly)
     _assert_legal(g.px[g.alive], g.pz[g.alive], g.rad[g.alive], geo)
 
 
+def test_cached_kernels_older_than_a_kernel_source_are_dropped(tmp_path) -> None:
+    # numba's cache checks only the file of the function it compiled: run_spots inlines
+    # _relax, _pairs, _cells and toolkit modules, so an index older than any of them is
+    # stale (a git pull changing only _relax kept the old relaxation running). Found:
+    # the older index and its data file; kept: an index written after the sources.
+    import os
+
+    from granflow_spot import _kernels as K
+
+    src = tmp_path / "_relax.py"
+    src.write_text("# a kernel source\n")
+    t = os.stat(src).st_mtime
+    files = {name: tmp_path / name for name in (
+        "_relax.f-10.py311.nbi", "_relax.f-10.py311.1.nbc", "_relax.f-10.py311.2.nbc",
+        "_cells.g-20.py311.nbi", "_cells.g-20.py311.1.nbc")}
+    for name, f in files.items():
+        f.write_bytes(b"")
+        age = -100 if name.startswith("_relax") else 100
+        os.utime(f, (t + age, t + age))
+    stale = sorted(K._stale_files(str(tmp_path), [str(src)]))
+    assert stale == sorted(str(files[n]) for n in files if n.startswith("_relax"))
+    assert K._stale_files(str(tmp_path / "missing"), [str(src)]) == []
+    # the package's own cache holds no stale kernel once the kernels have run
+    granflow.solve(_silo(10 * D, 25 * D), model="spot", duration=0.01, seed=2)
+    here = os.path.dirname(K.__file__)
+    sources = [os.path.join(here, f) for f in ("_cells.py", "_kernels.py", "_pairs.py",
+                                                 "_relax.py")]
+    assert K._stale_files(K.run_spots._cache._cache_path, sources) == []
+
+
 def test_a_pair_at_the_tolerance_to_rounding_ends_the_relaxation_at_its_check() -> None:
     # One movable grain pinched symmetrically between two fixed ones, each pair at an
     # overlap that exceeds relax_tol by a rounding of the square root but not in squares
