@@ -120,11 +120,15 @@ class Container:
                              self.array, margin)
         return np.asarray(cx, dtype=float), np.asarray(cz, dtype=float)
 
-    def area(self, top: float, n: int = 4001) -> float:
-        """Area of the container between ``z = 0`` and ``top`` (m^2)."""
+    def area(self, top: float, n: int = 4001, margin: float = 0.0) -> float:
+        """Area of the container between ``z = 0`` and ``top`` (m^2), trapezoids on ``n`` heights.
+
+        With ``margin`` (m): the area where a centre keeps that far from every
+        wall (:meth:`x_bounds`), zero at heights where none can.
+        """
         z = np.linspace(0.0, top, n)
-        lo, hi = self.x_bounds(z, 0.0)
-        w = hi - lo
+        lo, hi = self.x_bounds(z, margin)
+        w = np.maximum(hi - lo, 0.0)
         return float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(z)))
 
 

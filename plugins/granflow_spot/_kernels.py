@@ -293,12 +293,13 @@ def run_spots(g, c, geo, work, pairs, p, z_delete, n_spots, disp_target, rng, n_
                                n_exit)
             for q in range(n_before, n_exit):  # gone: listed again if it comes back
                 pairs.x_ref[work.exitq[q]] = FAR
-            if relax > 0:
+            step = math.sqrt(ddx * ddx + dzs * dzs)
+            if relax > 0 and PATH_REGION:  # a compile-time constant: off, no work per step
                 path_x[m] = sx + 0.5 * ddx
                 path_z[m] = sz + 0.5 * dzs
-                path_r[m] = rs + max(margin, w2 * math.sqrt(ddx * ddx + dzs * dzs))
+                path_r[m] = rs + max(margin, w2 * step)
                 m += 1
-            length += math.sqrt(ddx * ddx + dzs * dzs)
+            length += step
             sx = nx
             sz = nz
             k += 1
@@ -391,8 +392,10 @@ def _drop_stale_cache() -> None:
     numba's cache (``cache=True``) checks only the file of the function it
     compiled: after an edit, or a ``git pull``, of :mod:`granflow_spot._relax`,
     ``_pairs``, ``_cells`` or the toolkit modules they inline, :func:`run_spots`
-    (whose own file did not change) would load its cached old code (measured:
-    the relaxation of the code before, 52 stalls where the new code has 6).
+    (whose own file did not change) would load its cached old code (measured
+    on the 2-core development machine after the repair sweeps were written:
+    the paper-silo benchmark cost 1.62x one sweep, the old relaxation's,
+    until the cache was cleared: 1.37x).
     Runs at import, before any kernel loads its cache; errors (a read-only
     cache folder) are ignored, and numba then compiles or loads as before.
     """

@@ -20,7 +20,7 @@ time, and stalled in 0.24 % of relaxations (a region whose worst pair, in
 120 sweeps); repair sweeps visit the grains of the pairs above ``relax_tol``
 (the first) or the grains the sweep before pushed and their movable
 neighbours (the others), and stall in 0.011 %. CPU per run 34.0 s
-against 40.4 s (the two side by side), the share of the block moves that
+against 40.4 s (the two side by side on the 2-core development machine), the share of the block moves that
 relaxation gives back 0.149 against 0.168 (one sweep per relaxation: 0.165),
 every pair with a movable grain within 1 % in both.
 """
@@ -280,22 +280,21 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
         # after the first sweep nearly every movable grain still overlaps a little; most
         # relaxations end here, at a check alone, which lists the grains of the pairs
         # above tol: the first repair sweep visits them
-        worst, n = _worst(g, work, pairs, items, n_mov, tol, work.list_b)
+        worst, n = _worst(g, work, pairs, items, n_mov, tol, work.list_a)
         stats[ST_WORST] = worst
         if worst <= tol or n == 0:  # n == 0: a worst above tol by a rounding of its root
             stats[ST_CHECKS] += 1.0
             done = True
-        cur = work.list_b
     mark_worst = 1e300  # the worst overlap STALL sweeps ago
     it = 0
-    # the first repair sweep (and one after a failed final check) visits the check's list
-    # alone: the grains of the pairs above tol; their neighbours have no pair to repair
+    # sweep it reads list_a (it even) or list_b; the first repair sweep (and one after a
+    # failed final check) reads the check's list as it is: the grains of the pairs above
+    # tol (their neighbours have no pair to repair), later ones the grains pushed and
+    # their movable neighbours (_next_items from the other list)
     listed = True
     while not done and it < MAX_SWEEPS - 1:
         out = work.list_a if it % 2 == 0 else work.list_b
         if listed:
-            for k in range(n):
-                out[k] = cur[k]
             listed = False
         else:
             n = _next_items(g, work, pairs, cur, n, out)
@@ -309,14 +308,14 @@ def relax_lists(g, c, geo, work, pairs, p, path, n_exit):  # type: ignore[no-unt
             # the sweeps visited only the grains whose pairs changed; the check over every
             # movable grain ends the relaxation (it should not fail: a pair whose grains no
             # repair sweep moved kept the overlap it had at the check that began them)
-            worst, n = _worst(g, work, pairs, items, n_mov, tol, out)  # cur (= out) is spent
+            it += 1  # the check lists into the next sweep's list (cur is spent)
+            worst, n = _worst(g, work, pairs, items, n_mov, tol,
+                              work.list_a if it % 2 == 0 else work.list_b)
             stats[ST_WORST] = worst
             if worst <= tol or n == 0:
                 stats[ST_CHECKS] += 1.0
                 break
-            cur = out
             listed = True
-            it += 1
             continue
         n_exit = _apply(g, c, geo, work, pairs, p, cur, n, n_exit)
         if pairs.state[0] < 0.5:

@@ -136,11 +136,7 @@ def cell_lists(K: Any, g: Any, geo: np.ndarray, d: float, top: float) -> Any:
 
 def bulk_area(container: gp.Container, z_top: float, d: float) -> float:
     """Area (m2) of the flowing bulk below ``z_top``: the container less its 1.5 d wall layers."""
-    m = _WALL_LAYER_IN_D * d
-    z = np.linspace(0.0, z_top, 2001)
-    lo, hi = container.x_bounds(z, m)
-    width = np.maximum(hi - lo, 0.0)
-    return float(np.sum(0.5 * (width[1:] + width[:-1]) * np.diff(z)))
+    return container.area(z_top, n=2001, margin=_WALL_LAYER_IN_D * d)
 
 
 def bulk_fraction(

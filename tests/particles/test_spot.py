@@ -38,15 +38,21 @@ def _state(scene: granflow.Scene, seed: int, top: float = 20 * D, squeeze: float
     px *= squeeze
     pz *= squeeze
     n = px.size
-    h = 1.25 * D  # >= the largest contact distance, 1.2 d at polydispersity 0.2 (as the model)
-    L2 = c.array[gp.GEO_L2]
-    ncx = int(math.ceil((2 * L2 + 2 * D) / h)) + 1
-    ncz = int(math.ceil((top + 12 * D) / h)) + 1
     g = K.Grains(px, pz, np.full(n, 0.5 * D), np.ones(n, bool))
+    return K, g, _cells(K, g, c.array, top + 12 * D), c.array, K.work_arrays(n), rng
+
+
+def _cells(K, g, geo: np.ndarray, height: float):
+    """A cell list of the grains ``g`` over the container's width and ``height`` (m)."""
+    n = g.px.size
+    h = 1.25 * D  # >= the largest contact distance, 1.2 d at polydispersity 0.2 (as the model)
+    L2 = geo[gp.GEO_L2]
+    ncx = int(math.ceil((2 * L2 + 2 * D) / h)) + 1
+    ncz = int(math.ceil(height / h)) + 1
     cells = K.Cells(np.array([-L2 - D, -D, h, ncx, ncz]), np.full(ncx * ncz, -1, np.int64),
                     np.full(n, -1, np.int64), np.full(n, -1, np.int64), np.full(n, -1, np.int64))
     K.build_cells(g, cells)
-    return K, g, cells, c.array, K.work_arrays(n), rng
+    return cells
 
 
 def _params(K, w: float, rs: float = 2.5 * D, alpha: float = 0.8, z_meas: float = 1.0,
@@ -338,12 +344,7 @@ def test_a_pair_at_the_tolerance_to_rounding_ends_the_relaxation_at_its_check() 
     z0 = 10 * D
     px, pz = np.array([0.0, -gap, gap]), np.full(3, z0)
     g = K.Grains(px, pz, np.full(3, 0.5 * D), np.ones(3, bool))
-    h = 1.25 * D
-    L2 = geo[gp.GEO_L2]
-    ncx, ncz = int(math.ceil((2 * L2 + 2 * D) / h)) + 1, int(math.ceil(30 * D / h)) + 1
-    cells = K.Cells(np.array([-L2 - D, -D, h, ncx, ncz]), np.full(ncx * ncz, -1, np.int64),
-                    np.full(3, -1, np.int64), np.full(3, -1, np.int64), np.full(3, -1, np.int64))
-    K.build_cells(g, cells)
+    cells = _cells(K, g, geo, 30 * D)
     work = K.work_arrays(3)
     p = _params(K, 0.0, relax=10, relax_tol=tol)
     K.relax_region(g, cells, geo, work, K.pair_arrays(3), p, K.Region(0.0, z0, 0.3 * D), 0)
@@ -806,7 +807,7 @@ def _binned_speed(ds, z0: float, half: float, edges: np.ndarray) -> np.ndarray:
 
 def _mean_flow_errors(duration: float, runs: int, n_bins: int, seed: int = 2005,
                       heights: tuple[float, ...] = (20.0,), factors: tuple[float, ...] = (1.0,),
-                      **model) -> dict[tuple[float, float], float]:
+                      **model) -> dict:
     """Relative L2 of the spot model's mean speed against the kinematic one, and its flux.
 
     30 d silo, 0.1 s warm-up; ``model``: spot parameters (default: the default
