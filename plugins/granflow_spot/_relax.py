@@ -19,10 +19,10 @@ time, and stalled in 0.24 % of relaxations (a region whose worst pair, in
 99.5 % of the stalls between two movable grains, stayed at 1.0-1.7 % after
 120 sweeps); repair sweeps visit the grains of the pairs above ``relax_tol``
 (the first) or the grains the sweep before pushed and their movable
-neighbours (the others), and stall in 0.011 %. CPU per run 34.0 s
-against 40.4 s (the two side by side on the 2-core development machine), the share of the block moves that
-relaxation gives back 0.149 against 0.168 (one sweep per relaxation: 0.165),
-every pair with a movable grain within 1 % in both.
+neighbours (the others), and stall in 0.011 %. CPU per run 34.0 s against
+40.4 s (the two side by side on the 2-core development machine), the share
+of the block moves that relaxation gives back 0.149 against 0.168 (one sweep
+per relaxation: 0.165), every pair with a movable grain within 1 % in both.
 """
 
 from __future__ import annotations
